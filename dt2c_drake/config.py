@@ -1,0 +1,108 @@
+"""Typed YAML loading with errors that name the file and the key.
+
+Every configuration in this package (the paper's parameters, the scenarios, the marker
+layout) is a dataclass read with pydrake's ``yaml_load_typed``. pydrake's own messages do
+not always say where the problem is (a wrong type inside a nested mapping names no key), so
+the raw document is first checked against the dataclass schema here, and the error names
+the file and the dotted key (a field with ``metadata={'choices': ...}`` is checked
+against them too), e.g. ``diagrams/x.yaml: key 'camera.rate_hz': expected a
+number, got 'fast'``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydrake.common.yaml import yaml_load, yaml_load_typed
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration file is missing or does not match its schema."""
+
+
+def load_typed(schema: type[T], filename: str | Path) -> T:
+    """Loads ``filename`` into the dataclass ``schema`` or raises ConfigError."""
+    path = Path(filename)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    try:
+        raw = yaml_load(filename=str(path))
+    except RuntimeError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+    if raw is None:
+        raw = {}
+    problem = _check(schema, raw, "")
+    if problem:
+        raise ConfigError(f"{path}: {problem}")
+    try:
+        return yaml_load_typed(schema=schema, filename=str(path))
+    except (RuntimeError, TypeError, ValueError) as exc:  # pragma: no cover - caught above
+        raise ConfigError(f"{path}: {exc}") from exc
+
+
+def _check(tp: Any, value: Any, key: str) -> str | None:
+    """Returns a message naming ``key`` if ``value`` does not fit type ``tp``."""
+    where = f"key '{key}'" if key else "document"
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            return f"{where}: expected a mapping, got {value!r}"
+        hints = typing.get_type_hints(tp)
+        fields = {f.name: f for f in dataclasses.fields(tp)}
+        names = set(fields)
+        for name in value:
+            if name not in names:
+                return f"unknown key '{_join(key, name)}' (known: {', '.join(sorted(names))})"
+        for name, sub in value.items():
+            problem = _check(hints[name], sub, _join(key, name))
+            if problem:
+                return problem
+            choices = fields[name].metadata.get("choices")
+            if choices is not None and sub not in choices:
+                return f"key '{_join(key, name)}': expected one of {list(choices)}, got {sub!r}"
+        return None
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            return f"{where}: expected a list, got {value!r}"
+        for i, sub in enumerate(value):
+            problem = _check(item, sub, f"{key}[{i}]")
+            if problem:
+                return problem
+        return None
+    if tp is float:
+        if isinstance(value, bool) or not _is_number(value):
+            return f"{where}: expected a number, got {value!r}"
+        return None
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"{where}: expected an integer, got {value!r}"
+        return None
+    if tp is bool:
+        if not isinstance(value, bool):
+            return f"{where}: expected true or false, got {value!r}"
+        return None
+    if tp is str:
+        if not isinstance(value, str):
+            return f"{where}: expected a string, got {value!r}"
+        return None
+    return None
+
+
+def _is_number(value: Any) -> bool:
+    if isinstance(value, int | float):
+        return True
+    try:  # YAML 1.1 reads "1.0e3" (no sign) as a string; Drake's typed reader accepts it.
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return isinstance(value, str)
+
+
+def _join(key: str, name: str) -> str:
+    return f"{key}.{name}" if key else name

@@ -1,0 +1,64 @@
+# The one place every number of the paper lives (Tedrake-style typed YAML, loaded into the
+# dataclasses of dt2c_drake/params.py with pydrake's yaml_load_typed).
+# Source: the DT2C paper (Sec. IV-VI, Tables II-III) with the readings adopted by the team
+# where its text is ambiguous; see ../shared/reference/paper_parameters.yaml for the reasons.
+
+frames:
+  # {C*} relative to {T} (Sec. VI): T_R_Cstar = diag(1, -1, -1), T_t_Cstar in metres.
+  T_R_Cstar: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+  T_t_Cstar: [0.0, 0.1, 0.7]
+
+whole_body_qp:                # Table III, eqs. (1)-(7)
+  M: 1.0e3
+  mu: 1.0e-6
+  eta: 0.1
+  rho_s: 0.1                  # rad
+  rho_i: 0.9                  # rad (printed rho_l in Table III)
+  w_b: 0.075
+  w_a: 0.01
+  k_sigma: 50.0
+  d0: 0.75                    # m
+  w_fov: 0.5
+  w_eps: 0.05
+  k_fov: 0.8
+  # Reading: Table III prints 14 entries for 15 variables; all six arm joints get 0.5 rad/s.
+  kappa_plus: [1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]
+  kappa_minus: [-1.0, -1.0, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -1.0, -1.0, -1.0, -0.5, -0.5, -0.5]
+  # Reading: floor of g(e) = M (1 - sigma(||e||)) so that W stays positive definite.
+  g_floor: 1.0e-3
+
+hmc:                          # the baseline as its public implementation has it
+  w_arm: 0.01                 # arm weight
+  w_base: 0.01                # divided by e (L1 translational error)
+  w_slack: 1.0                # divided by e
+  k_eps: 0.5                  # base-alignment term on the yaw joint
+  eta: 1.0                    # damper gain
+  rho_s: 0.1
+  rho_i: 0.9
+  slack_bound: 10.0
+  e_floor: 1.0e-3             # keeps 1/e finite at the goal
+
+pbvs:                         # Table II, eqs. (8), (14)
+  k_l: {a_l: 3.0, b_l: 2.0, c_l: 0.1, k_l_max: 0.7, a_h: 2.4, b_h: 0.03}
+  k_fl: {t_min: 0.08, t_low: 0.1, t_high: 1.0, t_max: 1.1,
+         v_min: 0.01, v_low: 0.02, v_high: 1.0, v_max: 1.1, k_fl_max: 0.5}
+  k_o: {a_o: 2.0, b_o: 0.5, c_o: 0.1, k_o_max: 1.0}
+
+kalman:                       # Sec. V, eqs. (9)-(13)
+  r: 0.0075                   # R = r I3
+  a_s: 49.0                   # zeta_i = a_s |(C_t_C*)_i| + b_s
+  b_s: 0.01
+
+vision:                       # Sec. III
+  no_filter_below_m: 2.5      # the distance-dependent low-pass is off below this distance
+
+experiments:                  # Sec. VI
+  qp_rate_hz: 500.0
+  static_initial_distance_m: 4.1
+  dynamic_initial_distance_m: 4.75
+  dynamic_hold_s: 6.0
+  dynamic_duration_s: 10.0
+  dynamic_peak_speed_mps: 1.5
+  settling_tolerance_position_m: 0.005
+  settling_tolerance_angle_deg: 2.0
+  runs_per_strategy: 5

@@ -1,0 +1,173 @@
+"""The paper's parameters (Tables II-III, Secs. IV-VI) as typed dataclasses.
+
+The numbers live only in ``dt2c_drake/data/paper_parameters.yaml``; the defaults below are
+deliberately absent (NaN / empty) so that a number can never silently come from code.
+Use :func:`paper_params` everywhere. (No ``from __future__ import annotations`` in schema
+modules: pydrake's YAML reader needs the field types as real types.)
+"""
+
+
+import dataclasses
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from dt2c_drake.config import load_typed
+
+PAPER_PARAMETERS_FILE = Path(__file__).parent / "data" / "paper_parameters.yaml"
+
+_NAN = math.nan
+
+
+def _nan_list() -> list[float]:
+    return []
+
+
+@dataclasses.dataclass
+class FramesParams:
+    """The desired camera frame {C*} relative to the target frame {T} (Sec. VI)."""
+
+    T_R_Cstar: list[list[float]] = dataclasses.field(default_factory=list)
+    T_t_Cstar: list[float] = dataclasses.field(default_factory=_nan_list)
+
+    def X_TCstar(self) -> np.ndarray:
+        """The 4x4 homogeneous transform T_T_C*."""
+        X = np.eye(4)
+        X[:3, :3] = np.asarray(self.T_R_Cstar, dtype=float)
+        X[:3, 3] = np.asarray(self.T_t_Cstar, dtype=float)
+        return X
+
+
+@dataclasses.dataclass
+class WholeBodyQpParams:
+    """DT2C's QP, Table III and eqs. (1)-(7)."""
+
+    M: float = _NAN
+    mu: float = _NAN
+    eta: float = _NAN
+    rho_s: float = _NAN
+    rho_i: float = _NAN
+    w_b: float = _NAN
+    w_a: float = _NAN
+    k_sigma: float = _NAN
+    d0: float = _NAN
+    w_fov: float = _NAN
+    w_eps: float = _NAN
+    k_fov: float = _NAN
+    kappa_plus: list[float] = dataclasses.field(default_factory=_nan_list)
+    kappa_minus: list[float] = dataclasses.field(default_factory=_nan_list)
+    g_floor: float = _NAN
+
+
+@dataclasses.dataclass
+class HmcParams:
+    """The HMC baseline (Haviland et al., RA-L 2022) as its public code forms it."""
+
+    w_arm: float = _NAN
+    w_base: float = _NAN
+    w_slack: float = _NAN
+    k_eps: float = _NAN
+    eta: float = _NAN
+    rho_s: float = _NAN
+    rho_i: float = _NAN
+    slack_bound: float = _NAN
+    e_floor: float = _NAN
+
+
+@dataclasses.dataclass
+class KlParams:
+    """k_l: quadratic, constant and hyperbolic pieces (Table II)."""
+
+    a_l: float = _NAN
+    b_l: float = _NAN
+    c_l: float = _NAN
+    k_l_max: float = _NAN
+    a_h: float = _NAN
+    b_h: float = _NAN
+
+
+@dataclasses.dataclass
+class KflParams:
+    """k_fl = min(Gamma_1 Gamma_2, k_fl_max): two flat-top trapezoids (Table II)."""
+
+    t_min: float = _NAN
+    t_low: float = _NAN
+    t_high: float = _NAN
+    t_max: float = _NAN
+    v_min: float = _NAN
+    v_low: float = _NAN
+    v_high: float = _NAN
+    v_max: float = _NAN
+    k_fl_max: float = _NAN
+
+
+@dataclasses.dataclass
+class KoParams:
+    """k_o = min(a_o theta^2 + b_o |theta| + c_o, k_o_max) (Table II)."""
+
+    a_o: float = _NAN
+    b_o: float = _NAN
+    c_o: float = _NAN
+    k_o_max: float = _NAN
+
+
+@dataclasses.dataclass
+class PbvsParams:
+    k_l: KlParams = dataclasses.field(default_factory=KlParams)
+    k_fl: KflParams = dataclasses.field(default_factory=KflParams)
+    k_o: KoParams = dataclasses.field(default_factory=KoParams)
+
+
+@dataclasses.dataclass
+class KalmanParams:
+    """The constant-acceleration Kalman filter, eqs. (9)-(13)."""
+
+    r: float = _NAN
+    a_s: float = _NAN
+    b_s: float = _NAN
+
+
+@dataclasses.dataclass
+class VisionParams:
+    """Sec. III: the distance-dependent low-pass is off below ``no_filter_below_m``."""
+
+    no_filter_below_m: float = _NAN
+
+
+@dataclasses.dataclass
+class ExperimentParams:
+    """Sec. VI: scenario figures and the metrics' tolerances."""
+
+    qp_rate_hz: float = _NAN
+    static_initial_distance_m: float = _NAN
+    dynamic_initial_distance_m: float = _NAN
+    dynamic_hold_s: float = _NAN
+    dynamic_duration_s: float = _NAN
+    dynamic_peak_speed_mps: float = _NAN
+    settling_tolerance_position_m: float = _NAN
+    settling_tolerance_angle_deg: float = _NAN
+    runs_per_strategy: int = 0
+
+
+@dataclasses.dataclass
+class PaperParams:
+    frames: FramesParams = dataclasses.field(default_factory=FramesParams)
+    whole_body_qp: WholeBodyQpParams = dataclasses.field(default_factory=WholeBodyQpParams)
+    hmc: HmcParams = dataclasses.field(default_factory=HmcParams)
+    pbvs: PbvsParams = dataclasses.field(default_factory=PbvsParams)
+    kalman: KalmanParams = dataclasses.field(default_factory=KalmanParams)
+    vision: VisionParams = dataclasses.field(default_factory=VisionParams)
+    experiments: ExperimentParams = dataclasses.field(default_factory=ExperimentParams)
+
+
+def load_paper_params(filename: str | Path = PAPER_PARAMETERS_FILE) -> PaperParams:
+    """Loads a parameter file of the same schema (e.g. a tuned copy)."""
+    return load_typed(PaperParams, filename)
+
+
+@functools.cache
+def paper_params() -> PaperParams:
+    """The paper's parameters, loaded once from the package's YAML file."""
+    return load_paper_params()
