@@ -1,0 +1,80 @@
+"""The robot and target models, and the frames the stages talk about.
+
+Frames (Drake monogram notation; see the paper's Fig. 1):
+- {W} world; {B} ``BASE_FRAME``, the RB-KAIROS chassis; {E} ``FLANGE_FRAME``, the UR5e tool
+  flange; {C} ``CAMERA_FRAME``, the camera's optical frame (x right, y down, z out of the
+  lens), rigidly fixed to {E}; {T} ``TARGET_FRAME``, the centre of the marker rectangle.
+
+Robot generalized positions (9, in this order): world-frame virtual base joints x, y, yaw,
+then the six UR5e joints; velocities likewise (world-frame rates of the base joints).
+"""
+
+import numpy as np
+from pydrake.geometry import GeometryInstance, Mesh
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+
+from dt2c_drake.markers import MODELS_DIR, MarkerLayout, marker_layout, marker_meshes
+
+ROBOT_SDF = MODELS_DIR / "rb_kairos_ur5e" / "rb_kairos_ur5e.sdf"
+TARGET_SDF = MODELS_DIR / "husky_target" / "husky_target.sdf"
+
+BASE_FRAME = "base_link"
+FLANGE_FRAME = "ur_flange"
+CAMERA_FRAME = "camera_optical"
+UR_BASE_FRAME = "ur_base_link"
+TARGET_BODY = "husky_base"
+TARGET_FRAME = "target_T"
+
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")
+ARM_JOINTS = ("ur_shoulder_pan", "ur_shoulder_lift", "ur_elbow",
+              "ur_wrist_1", "ur_wrist_2", "ur_wrist_3")
+TARGET_JOINTS = ("target_x", "target_y", "target_yaw")
+
+N_BASE = len(BASE_JOINTS)
+N_ARM = len(ARM_JOINTS)
+N = N_BASE + N_ARM  # the paper's n = n_b + n_a = 9
+
+# Markers sit this far in front of the board so that their faces never z-fight with it.
+_MARKER_STANDOFF_M = 5e-4
+
+
+def add_robot(plant: MultibodyPlant) -> ModelInstanceIndex:
+    """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order."""
+    (robot,) = Parser(plant).AddModels(str(ROBOT_SDF))
+    return robot
+
+
+def add_target(plant: MultibodyPlant, layout: MarkerLayout | None = None) -> ModelInstanceIndex:
+    """Adds the Husky-sized target vehicle and its textured ArUco markers from ``layout``."""
+    layout = layout or marker_layout()
+    (target,) = Parser(plant, "target").AddModels(str(TARGET_SDF))
+    body = plant.GetBodyByName(TARGET_BODY, target)
+    X_BT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
+    for marker_id, mesh in marker_meshes(layout).items():
+        X_TM = RigidTransform(layout.p_TM(marker_id) + np.array([0.0, 0.0, _MARKER_STANDOFF_M]))
+        plant.RegisterVisualGeometry(
+            body, GeometryInstance(X_BT @ X_TM, Mesh(str(mesh)), f"aruco_{marker_id}"))
+    return target
+
+
+def joint_position_limits(plant: MultibodyPlant, robot: ModelInstanceIndex
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper position limits of the robot's 9 joints (base: +-inf)."""
+    lower, upper = [], []
+    for name in BASE_JOINTS + ARM_JOINTS:
+        joint = plant.GetJointByName(name, robot)
+        lower.append(joint.position_lower_limits()[0])
+        upper.append(joint.position_upper_limits()[0])
+    return np.array(lower), np.array(upper)
+
+
+def make_robot_kinematics_plant() -> tuple[MultibodyPlant, ModelInstanceIndex]:
+    """A finalized continuous-time plant of the robot alone, for controller-side kinematics
+    (Jacobians, Hessians, frame poses). Its positions/velocities are the robot's 9."""
+    plant = MultibodyPlant(0.0)
+    robot = add_robot(plant)
+    plant.Finalize()
+    return plant, robot
