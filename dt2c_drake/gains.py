@@ -30,9 +30,7 @@ def k_l(t: ArrayLike, params: KlParams | None = None) -> np.ndarray:
     return np.minimum(np.minimum(quadratic, p.k_l_max), hyperbolic)
 
 
-def trapezoid(
-    x: ArrayLike, x_min: float, x_low: float, x_high: float, x_max: float
-) -> np.ndarray:
+def trapezoid(x: ArrayLike, x_min: float, x_low: float, x_high: float, x_max: float) -> np.ndarray:
     """Flat-top trapezoid of height 1 (the shape of Gamma_1 and Gamma_2, Fig. 2).
 
         0                              x <= x_min

@@ -118,6 +118,9 @@ class PbvsParams:
     k_l: KlParams = dataclasses.field(default_factory=KlParams)
     k_fl: KflParams = dataclasses.field(default_factory=KflParams)
     k_o: KoParams = dataclasses.field(default_factory=KoParams)
+    # Ours, not the paper's: without a valid measurement for longer than this the servo
+    # outputs zero (the paper's "target lost" behaviour).
+    lost_timeout_s: float = _NAN
 
 
 @dataclasses.dataclass
@@ -127,6 +130,11 @@ class KalmanParams:
     r: float = _NAN
     a_s: float = _NAN
     b_s: float = _NAN
+    # Ours, not the paper's: the initial covariance diag(r, p0_velocity_std^2,
+    # p0_acceleration_std^2) per axis, and the measurement gap after which the filter restarts.
+    p0_velocity_std: float = _NAN
+    p0_acceleration_std: float = _NAN
+    reset_timeout_s: float = _NAN
 
 
 @dataclasses.dataclass

@@ -43,11 +43,15 @@ pbvs:                         # Table II, eqs. (8), (14)
   k_fl: {t_min: 0.08, t_low: 0.1, t_high: 1.0, t_max: 1.1,
          v_min: 0.01, v_low: 0.02, v_high: 1.0, v_max: 1.1, k_fl_max: 0.5}
   k_o: {a_o: 2.0, b_o: 0.5, c_o: 0.1, k_o_max: 1.0}
+  lost_timeout_s: 0.25        # ours: no valid measurement for longer -> zero command
 
 kalman:                       # Sec. V, eqs. (9)-(13)
   r: 0.0075                   # R = r I3
   a_s: 49.0                   # zeta_i = a_s |(C_t_C*)_i| + b_s
   b_s: 0.01
+  p0_velocity_std: 1.0        # ours: m/s, initial velocity std (position starts at r)
+  p0_acceleration_std: 2.0    # ours: m/s^2, initial acceleration std
+  reset_timeout_s: 1.0        # ours: a measurement gap longer than this restarts the filter
 
 vision:                       # Sec. III
   no_filter_below_m: 2.5      # the distance-dependent low-pass is off below this distance

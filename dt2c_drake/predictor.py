@@ -1,0 +1,235 @@
+"""Constant-acceleration Kalman predictor of {C*} seen from the camera (Sec. V, eqs. 9-13).
+
+Core: :class:`ConstantAccelerationPredictor` (numpy + filterpy), fed with the measurement
+``m = C_t_C*`` (the translation of ``X_CC* = X_CT X_TC*``) at the vision's irregular times and
+queried at any time for ``(C_t_C*,KF, C_v_C*,KF)``.
+System: :class:`TargetPredictor`, a thin LeafSystem that runs the core at the control rate.
+"""
+
+import logging
+
+import numpy as np
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import KalmanFilter
+from numpy.typing import ArrayLike
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+
+from dt2c_drake.params import KalmanParams, paper_params
+
+_log = logging.getLogger(__name__)
+
+_DIM_X = 9  # xi, eq. (9): [x xd xdd y yd ydd z zd zdd] of C_t_C*
+_DIM_Z = 3  # m = C_t_C*, eq. (10b)
+_POS = slice(0, _DIM_X, 3)  # x, y, z entries of xi
+_VEL = slice(1, _DIM_X, 3)  # their rates
+
+
+def transition_matrix(T: float) -> np.ndarray:
+    """A = diag(A_x, A_y, A_z), A_i = [[1, T, T^2/2], [0, 1, T], [0, 0, 1]] (eq. 11)."""
+    A_i = np.array([[1.0, T, 0.5 * T * T], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
+    return np.kron(np.eye(3), A_i)
+
+
+def process_noise(T: float, zeta: np.ndarray) -> np.ndarray:
+    """Q = diag(Q_x, Q_y, Q_z), Q_i = zeta_i^2 [[T^5/20, T^4/8, T^3/6], ...] (eq. 12).
+
+    filterpy's continuous white-noise (jerk) discretisation is exactly the matrix of eq. (12).
+    """
+    Q = np.zeros((_DIM_X, _DIM_X))
+    for i, zeta_i in enumerate(zeta):
+        Q[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = Q_continuous_white_noise(
+            dim=3, dt=T, spectral_density=zeta_i**2
+        )
+    return Q
+
+
+class ConstantAccelerationPredictor:
+    """Kalman filter of the constant-acceleration model of C_t_C* (eqs. 9-13).
+
+    * T in A (eq. 11) and Q (eq. 12) is the actual time between two accepted measurements,
+      so irregular vision rates and dropped frames are handled by the model itself.
+    * R = r I_3 (eq. 10b). Q is adaptive: zeta_i = a_s |(C_t_C*)_i| + b_s (eq. 13), with
+      (C_t_C*)_i the filter's latest estimate (the posterior of the previous update, i.e. the
+      estimate available when the new measurement arrives).
+    * Initialisation on the first accepted measurement: position = m, velocity and
+      acceleration = 0; covariance diag(r, p0_velocity_std^2, p0_acceleration_std^2) per axis
+      (position as uncertain as one measurement; the std values are ours, in the YAML).
+    * Rejected (the filter state is untouched): a NaN/inf measurement or time
+      (``num_rejected_nan``), a measurement not later than the last accepted one, T <= 0
+      (``num_rejected_time``).
+    * A gap longer than ``reset_timeout_s`` (target lost for long) restarts the filter from
+      the new measurement (``num_resets``).
+    * :meth:`predict_to` evaluates A(t - t_last) xi without advancing the filter.
+
+    The whole state is exported by :meth:`to_vector` / restored by :meth:`load_vector`
+    (``STATE_SIZE`` floats), so that a Drake context can own it.
+    """
+
+    STATE_SIZE = _DIM_X + _DIM_X * _DIM_X + 5
+
+    def __init__(self, params: KalmanParams | None = None) -> None:
+        self._params = params or paper_params().kalman
+        p = self._params
+        self._kf = KalmanFilter(dim_x=_DIM_X, dim_z=_DIM_Z)
+        self._kf.H = np.kron(np.eye(3), np.array([[1.0, 0.0, 0.0]]))  # H_i = [1 0 0], eq. (11)
+        self._kf.R = p.r * np.eye(_DIM_Z)  # R = r I_3
+        self._P0 = np.kron(
+            np.eye(3), np.diag([p.r, p.p0_velocity_std**2, p.p0_acceleration_std**2])
+        )
+        self.initialized = False
+        self.t_last = np.nan  # time of the last accepted measurement
+        self.num_rejected_nan = 0
+        self.num_rejected_time = 0
+        self.num_resets = 0
+
+    @property
+    def reset_timeout_s(self) -> float:
+        return self._params.reset_timeout_s
+
+    @property
+    def xi(self) -> np.ndarray:
+        """The filter's state (eq. 9), a copy, shape (9,)."""
+        return self._kf.x[:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """The filter's covariance, a copy, shape (9, 9)."""
+        return self._kf.P.copy()
+
+    def _start(self, t_meas: float, m: np.ndarray) -> None:
+        self._kf.x = np.zeros((_DIM_X, 1))
+        self._kf.x[_POS, 0] = m
+        self._kf.P = self._P0.copy()
+        self.t_last = t_meas
+        self.initialized = True
+
+    def update(self, t_meas: float, C_t_Cstar_meas: ArrayLike) -> bool:
+        """Fuses the measurement m = C_t_C* taken at ``t_meas``; False if it was rejected."""
+        m = np.asarray(C_t_Cstar_meas, dtype=float).reshape(_DIM_Z)
+        if not (np.all(np.isfinite(m)) and np.isfinite(t_meas)):
+            self.num_rejected_nan += 1
+            return False
+        if not self.initialized:
+            self._start(t_meas, m)
+            return True
+        dt = t_meas - self.t_last  # T of eqs. (11)-(12)
+        if dt <= 0.0:
+            self.num_rejected_time += 1
+            return False
+        if dt > self._params.reset_timeout_s:
+            self.num_resets += 1
+            self._start(t_meas, m)
+            return True
+        zeta = self._params.a_s * np.abs(self._kf.x[_POS, 0]) + self._params.b_s  # eq. (13)
+        self._kf.predict(F=transition_matrix(dt), Q=process_noise(dt, zeta))  # eq. (10a)
+        self._kf.update(m.reshape(_DIM_Z, 1))  # eq. (10b)
+        self.t_last = t_meas
+        return True
+
+    def predict_to(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(C_t_C*,KF, C_v_C*,KF) at time ``t``: A(t - t_last) xi, the filter is unchanged.
+
+        The horizon is capped at ``reset_timeout_s`` (a target unseen for longer is lost and
+        its extrapolation meaningless; the next measurement restarts the filter).
+        """
+        if not self.initialized:
+            raise RuntimeError("ConstantAccelerationPredictor.predict_to before any measurement")
+        dt = min(t - self.t_last, self._params.reset_timeout_s)
+        xi = transition_matrix(dt) @ self._kf.x[:, 0]
+        return xi[_POS].copy(), xi[_VEL].copy()
+
+    def to_vector(self) -> np.ndarray:
+        """[xi (9), P (81, row-major), t_last, initialized, 3 counters]."""
+        return np.concatenate(
+            [
+                self._kf.x[:, 0],
+                self._kf.P.ravel(),
+                [
+                    self.t_last,
+                    float(self.initialized),
+                    self.num_rejected_nan,
+                    self.num_rejected_time,
+                    self.num_resets,
+                ],
+            ]
+        )
+
+    def load_vector(self, vector: ArrayLike) -> None:
+        """Restores the state written by :meth:`to_vector`."""
+        v = np.asarray(vector, dtype=float)
+        if v.shape != (self.STATE_SIZE,):
+            raise ValueError(f"predictor state must have {self.STATE_SIZE} entries, got {v.shape}")
+        n = _DIM_X * _DIM_X
+        self._kf.x = v[:_DIM_X].reshape(_DIM_X, 1).copy()
+        self._kf.P = v[_DIM_X : _DIM_X + n].reshape(_DIM_X, _DIM_X).copy()
+        tail = v[_DIM_X + n :]
+        self.t_last = float(tail[0])
+        self.initialized = bool(tail[1])
+        self.num_rejected_nan, self.num_rejected_time, self.num_resets = (int(c) for c in tail[2:])
+
+
+def C_t_Cstar_of(X_CT: RigidTransform, X_TCstar: RigidTransform) -> np.ndarray:
+    """The measurement m = C_t_C*: the translation of X_CC* = X_CT X_TC* (Sec. V)."""
+    return (X_CT @ X_TCstar).translation()
+
+
+class TargetPredictor(LeafSystem):
+    """The Kalman predictor as a discrete system at the control rate (Sec. V).
+
+    Inputs: ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1), ``measurement_time`` (1).
+    Outputs (state reads): ``C_t_Cstar_kf`` (3), ``C_v_Cstar_kf`` (3), zero until the first
+    valid measurement.
+
+    Every control period: if a valid measurement newer than the last accepted one is on the
+    inputs, the filter fuses it; then the outputs are set to the prediction at the current
+    time. The filter lives in the context (a discrete state group holding
+    ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
+    """
+
+    def __init__(self, control_rate_hz: float, params: KalmanParams | None = None) -> None:
+        super().__init__()
+        if not control_rate_hz > 0.0:
+            raise ValueError(f"TargetPredictor: control_rate_hz must be > 0, got {control_rate_hz}")
+        self._params = params or paper_params().kalman
+        self._core = ConstantAccelerationPredictor(self._params)
+        self._X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+        self._valid = self.DeclareVectorInputPort("valid", 1)
+        self._measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
+        self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
+        # measurement_time of the last measurement handed to the filter (accepted or not).
+        self._last_seen_state = self.DeclareDiscreteState([-np.inf])
+        self._C_t_Cstar_kf_state = self.DeclareDiscreteState(3)
+        self._C_v_Cstar_kf_state = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
+        self.DeclareStateOutputPort("C_t_Cstar_kf", self._C_t_Cstar_kf_state)
+        self.DeclareStateOutputPort("C_v_Cstar_kf", self._C_v_Cstar_kf_state)
+        self._warned_nan = False
+
+    def filter_state(self, context: Context) -> ConstantAccelerationPredictor:
+        """A core object holding this context's filter (for logging and tests)."""
+        core = ConstantAccelerationPredictor(self._params)
+        core.load_vector(context.get_discrete_state(self._filter_state).get_value())
+        return core
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        core = self._core
+        core.load_vector(context.get_discrete_state(self._filter_state).get_value())
+        t_meas = self._measurement_time.Eval(context)[0]
+        last_seen = context.get_discrete_state(self._last_seen_state).get_value()[0]
+        is_new = not (t_meas == last_seen or (np.isnan(t_meas) and np.isnan(last_seen)))
+        if is_new and self._valid.Eval(context)[0] > 0.5:
+            discrete_state.set_value(self._last_seen_state, [t_meas])
+            rejected_nan = core.num_rejected_nan
+            core.update(t_meas, C_t_Cstar_of(self._X_CT.Eval(context), self._X_TCstar))
+            if core.num_rejected_nan > rejected_nan and not self._warned_nan:
+                _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
+                self._warned_nan = True
+            discrete_state.set_value(self._filter_state, core.to_vector())
+        if not core.initialized:
+            return
+        C_t_Cstar_kf, C_v_Cstar_kf = core.predict_to(context.get_time())
+        discrete_state.set_value(self._C_t_Cstar_kf_state, C_t_Cstar_kf)
+        discrete_state.set_value(self._C_v_Cstar_kf_state, C_v_Cstar_kf)
