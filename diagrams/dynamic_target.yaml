@@ -1,0 +1,26 @@
+# The paper's dynamic-target experiment (Sec. VI-B, Table IV, Figs. 4-5).
+# The robot starts at the origin with the camera looking along +x; the target vehicle stands
+# 4.75 m ({C} to {C*}) ahead with its marker board facing the robot, holds for 6 s, then
+# drives a 10 m path that turns it by 100 degrees to the left (cubic timing law over 10 s:
+# peak speed 1.5 m/s), so that {C*} rotates a lot about the world z axis.
+# Schema: dt2c_drake/scenario.py. Checked against the paper's figures in tests/test_scenario.py.
+name: dynamic_target
+seed: 0
+duration_s: 30.0
+plant_time_step_s: 0.001
+strategy: {servo: apvs, controller: dt2c}
+robot:
+  base_pose: [0.0, 0.0, 0.0]
+  arm_q: [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]
+  initial_perturbation: [0.05, 0.05, 0.02]
+target:
+  initial_pose: [6.783, 0.0, 0.0]
+  waypoints: [[9.86, 0.0], [12.11, 1.23], [12.93, 3.59], [12.73, 5.33]]
+  hold_s: 6.0
+  duration_s: 10.0
+camera:
+  mode: rendered
+  width: 848
+  height: 480
+  fov_x_deg: 90.0
+  rate_hz: 30.0

@@ -1,0 +1,249 @@
+"""The simulated station: MultibodyPlant + SceneGraph with the velocity-controlled
+RB-KAIROS + UR5e and the target vehicle following its trajectory.
+
+Like the real robot, the robot is velocity controlled (Sec. IV): ``velocity_command`` takes
+[v_x, v_y] of the base in {B} and its yaw rate (a ``cmd_vel``), then the six UR5e joint rates
+(a ``speedj``). The plant's PD-controlled actuators realise it: each joint's PD tracks the
+integrated command (a PI velocity loop); the base's gains act on the real chassis inertia, so
+a command is followed with a lag, not teleported; the arm's are stiff; arm gravity is
+compensated (gravity off for the robot). The target's virtual x, y, yaw joints track its
+:class:`~dt2c_drake.trajectory.TargetTrajectory` with stiff PD and velocity feedforward.
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiagramBuilder,
+    DiscreteValues,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+)
+
+from dt2c_drake.models import (
+    ARM_JOINTS,
+    BASE_JOINTS,
+    CAMERA_FRAME,
+    TARGET_FRAME,
+    TARGET_JOINTS,
+    N,
+    add_robot,
+    add_target,
+)
+from dt2c_drake.scenario import Scenario
+from dt2c_drake.trajectory import TargetTrajectory
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveGains:
+    """PD gains of the simulated drives (ours: chosen to model the real robot's response)."""
+
+    # Base velocity loops (PI on velocity = PD on the integrated command): kd = inertia / tau
+    # with tau = 0.1 s, kp = kd / tau_i with tau_i = 0.5 s. Measured (tests/test_plant.py,
+    # `python -m dt2c_drake.plant`): 90 % of a 1 m/s step in 0.17 s, 12 % overshoot, no
+    # steady-state error even while turning (a pure velocity loop lags 7 % there).
+    base_kd_linear: float = 1260.0     # N s / m   (about 126 kg moved by the x, y joints)
+    base_kd_yaw: float = 190.0         # N m s / rad (about 19 kg m^2 about the yaw axis)
+    base_kp_linear: float = 2520.0     # N / m
+    base_kp_yaw: float = 380.0         # N m / rad
+    arm_kp: float = 2000.0             # N m / rad (drake-facts: follows 0.5 rad/s within 2e-3)
+    arm_kd: float = 200.0              # N m s / rad
+    target_kp_linear: float = 1.0e6    # the target follows its path within 1 mm
+    target_kd_linear: float = 1.5e4
+    target_kp_yaw: float = 1.0e5
+    target_kd_yaw: float = 1.7e3
+
+
+def base_command_to_joint_rates(command: np.ndarray, yaw: float) -> np.ndarray:
+    """Maps a command [v_x^B, v_y^B, yaw rate, arm rates] to joint rates of the plant's
+    world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    qdot = np.array(command, dtype=float)
+    qdot[0] = c * command[0] - s * command[1]
+    qdot[1] = s * command[0] + c * command[1]
+    return qdot
+
+
+class VelocityCommandInterface(LeafSystem):
+    """Turns ``velocity_command`` into the robot actuators' desired state, every plant step.
+
+    Discrete state: the desired state [q_des (9), v_des (9)] of the robot's PD actuators
+    (actuator order = joint order). v_des is the command mapped to joint rates at the
+    measured yaw; q_des integrates it (the PD on [q_des, v_des] is a PI velocity loop).
+    """
+
+    def __init__(self, time_step: float, q0: np.ndarray) -> None:
+        super().__init__()
+        self._dt = time_step
+        self._q0 = np.asarray(q0, dtype=float).copy()
+        self.velocity_command = self.DeclareVectorInputPort("velocity_command", N)
+        self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
+        state = self.DeclareDiscreteState(np.concatenate([self._q0, np.zeros(N)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.desired_state = self.DeclareStateOutputPort("desired_state", state)
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        command = self.velocity_command.Eval(context)
+        x = self.robot_state.Eval(context)
+        previous = context.get_discrete_state_vector().get_value()
+        qdot = base_command_to_joint_rates(command, x[2])
+        if not np.all(np.isfinite(qdot)):
+            qdot = np.zeros(N)  # a bad command stops the robot rather than poisoning q_des
+        q_des = previous[:N] + self._dt * qdot
+        discrete_state.set_value(np.concatenate([q_des, qdot]))
+
+
+class TargetDriver(LeafSystem):
+    """The target vehicle's desired state from its trajectory, sampled one plant step ahead
+    (the discrete plant applies the PD toward the end of the step)."""
+
+    def __init__(self, trajectory: TargetTrajectory, time_step: float) -> None:
+        super().__init__()
+        self._trajectory = trajectory
+        self._dt = time_step
+        state = self.DeclareDiscreteState(self._desired(time_step))
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.desired_state = self.DeclareStateOutputPort("desired_state", state)
+
+    def _desired(self, t: float) -> np.ndarray:
+        sample = self._trajectory.state(t)
+        return np.concatenate([sample.pose, sample.velocity])
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        discrete_state.set_value(self._desired(context.get_time() + self._dt))
+
+
+class GroundTruth(LeafSystem):
+    """The true poses the metrics use (the paper's Vicon): ``X_WC``, ``X_WT``, ``X_WB`` as
+    RigidTransforms and ``V_WT`` = [omega; v] of {T} in {W} (6). Pulled only by consumers
+    at their own rates (camera-rate detector, logger)."""
+
+    def __init__(self, plant: MultibodyPlant, robot: ModelInstanceIndex,
+                 target: ModelInstanceIndex, base_frame: str) -> None:
+        super().__init__()
+        camera = plant.GetFrameByName(CAMERA_FRAME, robot)
+        target_frame = plant.GetFrameByName(TARGET_FRAME, target)
+        base = plant.GetFrameByName(base_frame, robot)
+        self._camera = (int(camera.body().index()), camera.GetFixedPoseInBodyFrame())
+        self._target = (int(target_frame.body().index()), target_frame.GetFixedPoseInBodyFrame())
+        self._base = (int(base.body().index()), base.GetFixedPoseInBodyFrame())
+        self.body_poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()]))
+        self.body_spatial_velocities = self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        self.X_WC = self._declare_pose_output("X_WC", self._camera)
+        self.X_WT = self._declare_pose_output("X_WT", self._target)
+        self.X_WB = self._declare_pose_output("X_WB", self._base)
+        self.V_WT = self.DeclareVectorOutputPort("V_WT", 6, self._calc_V_WT)
+
+    def _declare_pose_output(self, name: str, frame: tuple[int, RigidTransform]) -> OutputPort:
+        body, X_BF = frame
+
+        def calc(context: Context, output: AbstractValue) -> None:
+            output.set_value(self.body_poses.Eval(context)[body] @ X_BF)
+
+        return self.DeclareAbstractOutputPort(
+            name, lambda: AbstractValue.Make(RigidTransform()), calc)
+
+    def _calc_V_WT(self, context: Context, output: BasicVector) -> None:
+        body, X_BT = self._target
+        X_WBody = self.body_poses.Eval(context)[body]
+        V_WBody = self.body_spatial_velocities.Eval(context)[body]
+        V_WT = V_WBody.Shift(X_WBody.rotation() @ X_BT.translation())
+        output.SetFromVector(V_WT.get_coeffs())
+
+
+@dataclasses.dataclass
+class Station:
+    """Handles to what :func:`add_station` built (ports to connect, systems to query)."""
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    robot: ModelInstanceIndex
+    target: ModelInstanceIndex
+    velocity_interface: VelocityCommandInterface
+    target_driver: TargetDriver
+    ground_truth: GroundTruth
+    velocity_command: InputPort
+    robot_state: OutputPort
+    q0: np.ndarray
+
+
+def robot_initial_positions(scenario: Scenario) -> np.ndarray:
+    """q0 (9) of the robot: the scenario's (seed-perturbed) base pose and arm configuration."""
+    return np.concatenate([scenario.perturbed_base_pose(), scenario.robot.arm_q])
+
+
+def add_station(builder: DiagramBuilder, scenario: Scenario,
+                gains: DriveGains = DriveGains()) -> Station:
+    """Adds the plant (discrete SAP), scene graph, robot and target to ``builder``, with the
+    robot's velocity interface and the target's driver; sets their initial positions."""
+    config = MultibodyPlantConfig(time_step=scenario.plant_time_step_s,
+                                  discrete_contact_approximation="sap")
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    robot = add_robot(plant)
+    target = add_target(plant)
+    for instance in (robot, target):
+        plant.set_gravity_enabled(instance, False)  # robot: gravity compensation
+    _set_pd_gains(plant, robot, BASE_JOINTS,
+                  kp=(gains.base_kp_linear, gains.base_kp_linear, gains.base_kp_yaw),
+                      kd=(gains.base_kd_linear, gains.base_kd_linear, gains.base_kd_yaw))
+    _set_pd_gains(plant, robot, ARM_JOINTS, kp=(gains.arm_kp,) * len(ARM_JOINTS),
+                      kd=(gains.arm_kd,) * len(ARM_JOINTS))
+    _set_pd_gains(plant, target, TARGET_JOINTS,
+                      kp=(gains.target_kp_linear, gains.target_kp_linear, gains.target_kp_yaw),
+                      kd=(gains.target_kd_linear, gains.target_kd_linear, gains.target_kd_yaw))
+    plant.Finalize()
+    _filter_robot_self_collisions(plant, scene_graph, robot)
+
+    q0 = robot_initial_positions(scenario)
+    trajectory = scenario.target.trajectory()
+    plant.SetDefaultPositions(robot, q0)
+    plant.SetDefaultPositions(target, trajectory.state(0.0).pose)
+
+    dt = scenario.plant_time_step_s
+    interface = builder.AddNamedSystem("velocity_interface", VelocityCommandInterface(dt, q0))
+    driver = builder.AddNamedSystem("target_driver", TargetDriver(trajectory, dt))
+    truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
+    builder.Connect(plant.get_state_output_port(robot), interface.robot_state)
+    builder.Connect(interface.desired_state, plant.get_desired_state_input_port(robot))
+    builder.Connect(driver.desired_state, plant.get_desired_state_input_port(target))
+    builder.Connect(plant.get_body_poses_output_port(), truth.body_poses)
+    builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                    truth.body_spatial_velocities)
+    return Station(plant=plant, scene_graph=scene_graph, robot=robot, target=target,
+                   velocity_interface=interface, target_driver=driver, ground_truth=truth,
+                   velocity_command=interface.velocity_command,
+                   robot_state=plant.get_state_output_port(robot), q0=q0)
+
+
+def _set_pd_gains(plant: MultibodyPlant, instance: ModelInstanceIndex,
+                  joints: tuple[str, ...], kp: tuple[float, ...], kd: tuple[float, ...]) -> None:
+    """Arms the PD controllers of the actuators the SDF parser made (one per joint, named
+    after it, effort limits from the model)."""
+    for name, p, d in zip(joints, kp, kd, strict=True):
+        actuator = plant.GetJointActuatorByName(name, instance)
+        actuator.set_controller_gains(PdControllerGains(p=p, d=d))
+
+
+def _filter_robot_self_collisions(plant: MultibodyPlant, scene_graph: SceneGraph,
+                                  robot: ModelInstanceIndex) -> None:
+    """The paper's controller has no self-collision avoidance (its future work): the robot's
+    links may not push each other in simulation either."""
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot)]
+    geometries = plant.CollectRegisteredGeometries(bodies)
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(geometries))

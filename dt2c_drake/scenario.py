@@ -1,0 +1,153 @@
+"""Scenario files (``diagrams/*.yaml``): what one experiment run is.
+
+Loaded with :func:`load_scenario` into the dataclasses below (pydrake's ``yaml_load_typed``
+through :func:`dt2c_drake.config.load_typed`): an unknown key, a wrong type, an unknown
+choice or a missing file raises one :class:`~dt2c_drake.config.ConfigError` naming the file
+and the key. Schema (every key optional; defaults in brackets):
+
+- ``name`` [""]: label for outputs.
+- ``seed`` [0]: seeds image noise and the initial-pose perturbation of a run.
+- ``duration_s`` [30]: simulated time of the run.
+- ``plant_time_step_s`` [0.001]: discrete MultibodyPlant (SAP) step.
+- ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS, predictor and QP.
+- ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
+- ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
+  ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
+- ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
+  (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
+- ``camera``: see :class:`CameraSettings`.
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from dt2c_drake.config import ConfigError, load_typed
+from dt2c_drake.models import N_ARM
+from dt2c_drake.params import paper_params
+from dt2c_drake.trajectory import TargetTrajectory
+
+DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+
+SERVOS = ("avs", "apvs")
+CONTROLLERS = ("hmc", "dt2c")
+CAMERA_MODES = ("rendered", "projected")
+
+
+@dataclasses.dataclass
+class StrategyConfig:
+    servo: str = dataclasses.field(default="apvs", metadata={"choices": SERVOS})
+    controller: str = dataclasses.field(default="dt2c", metadata={"choices": CONTROLLERS})
+
+    @property
+    def name(self) -> str:
+        """The paper's label, e.g. ``apvs+dt2c``."""
+        return f"{self.servo}+{self.controller}"
+
+
+def parse_strategy(text: str) -> StrategyConfig:
+    """``apvs+dt2c`` -> StrategyConfig; a clear ValueError for anything else."""
+    servo, _, controller = text.strip().lower().partition("+")
+    if servo not in SERVOS or controller not in CONTROLLERS:
+        valid = ", ".join(f"{s}+{c}" for s in SERVOS for c in CONTROLLERS)
+        raise ValueError(f"unknown strategy {text!r} (valid: {valid})")
+    return StrategyConfig(servo=servo, controller=controller)
+
+
+@dataclasses.dataclass
+class RobotConfig:
+    base_pose: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    arm_q: list[float] = dataclasses.field(default_factory=lambda: [0.0] * N_ARM)
+    initial_perturbation: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 3)
+
+
+@dataclasses.dataclass
+class TargetConfig:
+    initial_pose: list[float] = dataclasses.field(default_factory=lambda: [3.0, 0.0, 0.0])
+    waypoints: list[list[float]] = dataclasses.field(default_factory=list)
+    hold_s: float = 0.0
+    duration_s: float = 1.0
+
+    def trajectory(self) -> TargetTrajectory:
+        return TargetTrajectory(self.initial_pose, self.waypoints, self.hold_s, self.duration_s)
+
+
+@dataclasses.dataclass
+class CameraSettings:
+    """The eye-in-hand camera: D455-like colour stream; ``mode`` picks the rendered camera
+    or the projected-corner model (ground-truth corners through the same intrinsics)."""
+
+    mode: str = dataclasses.field(default="rendered", metadata={"choices": CAMERA_MODES})
+    width: int = 848
+    height: int = 480
+    fov_x_deg: float = 90.0
+    rate_hz: float = 30.0
+    pixel_noise_px: float = 0.3     # projected mode: corner noise sigma
+    drop_probability: float = 0.0   # projected mode: a frame is lost
+    latency_s: float = 0.0          # projected mode: measurement delay
+
+
+@dataclasses.dataclass
+class Scenario:
+    name: str = ""
+    seed: int = 0
+    duration_s: float = 30.0
+    plant_time_step_s: float = 1e-3
+    control_rate_hz: float = math.nan
+    strategy: StrategyConfig = dataclasses.field(default_factory=StrategyConfig)
+    robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
+    target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
+    camera: CameraSettings = dataclasses.field(default_factory=CameraSettings)
+
+    def validate(self, source: str) -> None:
+        """Checks what the schema cannot (lengths, signs); raises ConfigError naming the key."""
+        def need(ok: bool, key: str, what: str) -> None:
+            if not ok:
+                raise ConfigError(f"{source}: key '{key}': {what}")
+
+        need(len(self.robot.base_pose) == 3, "robot.base_pose", "expected [x, y, yaw]")
+        need(len(self.robot.arm_q) == N_ARM, "robot.arm_q", f"expected {N_ARM} joint angles")
+        need(len(self.robot.initial_perturbation) == 3, "robot.initial_perturbation",
+             "expected [dx, dy, dyaw]")
+        need(len(self.target.initial_pose) == 3, "target.initial_pose", "expected [x, y, yaw]")
+        for i, w in enumerate(self.target.waypoints):
+            need(len(w) == 2, f"target.waypoints[{i}]", "expected [x, y]")
+        need(self.target.hold_s >= 0, "target.hold_s", "must be >= 0")
+        need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
+        need(self.duration_s > 0, "duration_s", "must be > 0")
+        need(0 < self.plant_time_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
+        need(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
+        need(self.camera.rate_hz > 0, "camera.rate_hz", "must be > 0")
+        need(self.camera.width > 0 and self.camera.height > 0, "camera.width",
+             "image size must be positive")
+        need(0 < self.camera.fov_x_deg < 170, "camera.fov_x_deg", "must be in (0, 170)")
+        need(0 <= self.camera.drop_probability < 1, "camera.drop_probability",
+             "must be in [0, 1)")
+        try:
+            self.target.trajectory()
+        except ValueError as exc:
+            raise ConfigError(f"{source}: key 'target.waypoints': {exc}") from exc
+
+    def perturbed_base_pose(self) -> np.ndarray:
+        """The robot's initial base pose with this seed's perturbation (seed 0: none)."""
+        pose = np.asarray(self.robot.base_pose, dtype=float)
+        if self.seed == 0:
+            return pose
+        rng = np.random.default_rng(self.seed)
+        return pose + rng.normal(0.0, 1.0, 3) * np.asarray(self.robot.initial_perturbation)
+
+
+def load_scenario(filename: str | Path) -> Scenario:
+    """Loads and validates a scenario file (see the module docstring for the schema)."""
+    path = Path(filename)
+    if not path.exists() and not path.suffix and (DIAGRAMS_DIR / f"{path}.yaml").exists():
+        path = DIAGRAMS_DIR / f"{path}.yaml"  # ``dynamic_target`` names the shipped file
+    scenario = load_typed(Scenario, path)
+    if math.isnan(scenario.control_rate_hz):
+        scenario.control_rate_hz = paper_params().experiments.qp_rate_hz
+    if not scenario.name:
+        scenario.name = path.stem
+    scenario.validate(str(path))
+    return scenario

@@ -1,0 +1,95 @@
+"""Target trajectories: a static pose, or a hold followed by a smooth path with a cubic
+timing law (Sec. VI-B: the Husky stands still for ``hold_s``, then follows a path with a
+cubic timing law over ``duration_s``; a 10 m path in 10 s peaks at 1.5 m/s).
+
+The path is a C2 cubic spline through the start point and the waypoints, its initial
+tangent along the vehicle's initial heading, re-parameterised by arc length; the heading
+follows the path tangent. Everything is plain numpy and can be sampled at any t.
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+# Samples of the spline per metre of chord for the arc-length and heading tables.
+_SAMPLES_PER_M = 400
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanarState:
+    """Pose [x, y, yaw] of the vehicle frame in {W}, its rates, and its accelerations."""
+
+    pose: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+def cubic_timing(tau: float) -> tuple[float, float, float]:
+    """s/L, d(s/L)/dtau, d2(s/L)/dtau2 of the cubic law 3 tau^2 - 2 tau^3, tau in [0, 1]."""
+    tau = min(max(tau, 0.0), 1.0)
+    return 3 * tau**2 - 2 * tau**3, 6 * tau - 6 * tau**2, 6 - 12 * tau
+
+
+class TargetTrajectory:
+    """The vehicle's planar motion: ``pose0`` = [x, y, yaw] held until ``hold_s``, then along
+    the path through ``waypoints`` ([[x, y], ...]) in ``duration_s``. No waypoints: static."""
+
+    def __init__(self, pose0: np.ndarray, waypoints: np.ndarray | list, hold_s: float = 0.0,
+                 duration_s: float = 1.0) -> None:
+        self.pose0 = np.asarray(pose0, dtype=float).reshape(3)
+        points = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        self.hold_s = float(hold_s)
+        self.duration_s = float(duration_s)
+        if len(points) and self.duration_s <= 0:
+            raise ValueError(f"duration_s must be positive, got {duration_s}")
+        self.length = 0.0
+        if len(points) == 0:
+            return
+        nodes = np.vstack([self.pose0[:2], points])
+        chords = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+        if np.any(chords < 1e-6):
+            raise ValueError("waypoints must be distinct from each other and from the start")
+        u_nodes = np.concatenate([[0.0], np.cumsum(chords)])
+        heading0 = np.array([np.cos(self.pose0[2]), np.sin(self.pose0[2])])
+        self._spline = CubicSpline(u_nodes, nodes, bc_type=((1, heading0), (2, np.zeros(2))))
+        u = np.linspace(0.0, u_nodes[-1], max(int(u_nodes[-1] * _SAMPLES_PER_M), 100))
+        d1, d2 = self._spline(u, 1), self._spline(u, 2)
+        speed = np.linalg.norm(d1, axis=1)
+        ds = 0.5 * (speed[1:] + speed[:-1]) * np.diff(u)
+        self._s_table = np.concatenate([[0.0], np.cumsum(ds)])
+        self._u_table = u
+        self._heading_table = self.pose0[2] + np.concatenate(
+            [[0.0], np.cumsum(np.diff(np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))))])
+        self._curvature_table = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+        self.length = float(self._s_table[-1])
+
+    @property
+    def is_static(self) -> bool:
+        return self.length == 0.0
+
+    @property
+    def peak_speed(self) -> float:
+        """Peak path speed of the cubic law: 1.5 L / duration."""
+        return 0.0 if self.is_static else 1.5 * self.length / self.duration_s
+
+    def end_time(self) -> float:
+        return self.hold_s + (0.0 if self.is_static else self.duration_s)
+
+    def state(self, t: float) -> PlanarState:
+        """Pose, velocity and acceleration of the vehicle frame at time ``t``."""
+        if self.is_static or t <= self.hold_s:
+            return PlanarState(self.pose0.copy(), np.zeros(3), np.zeros(3))
+        L, D = self.length, self.duration_s
+        f, df, ddf = cubic_timing((t - self.hold_s) / D)
+        s, s_dot, s_ddot = L * f, L * df / D, L * ddf / D**2
+        u = np.interp(s, self._s_table, self._u_table)
+        p = self._spline(u)
+        heading = np.interp(s, self._s_table, self._heading_table)
+        kappa = np.interp(s, self._s_table, self._curvature_table)
+        tangent = np.array([np.cos(heading), np.sin(heading)])
+        normal = np.array([-tangent[1], tangent[0]])
+        velocity = np.array([*(s_dot * tangent), kappa * s_dot])
+        acceleration = np.array([*(s_ddot * tangent + kappa * s_dot**2 * normal),
+                                 kappa * s_ddot])
+        return PlanarState(np.array([p[0], p[1], heading]), velocity, acceleration)
