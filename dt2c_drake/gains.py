@@ -25,8 +25,8 @@ def k_l(t: ArrayLike, params: KlParams | None = None) -> np.ndarray:
     p = params or paper_params().pbvs.k_l
     t = np.abs(np.asarray(t, dtype=float))
     quadratic = p.a_l * t**2 + p.b_l * t + p.c_l
-    with np.errstate(divide="ignore"):
-        hyperbolic = np.where(t > 0.0, p.a_h / np.where(t > 0.0, t, 1.0) + p.b_h, np.inf)
+    with np.errstate(divide="ignore", over="ignore"):
+        hyperbolic = p.a_h / t + p.b_h  # +inf at t = 0
     return np.minimum(np.minimum(quadratic, p.k_l_max), hyperbolic)
 
 

@@ -170,9 +170,12 @@ class ConstantAccelerationPredictor:
         self.num_rejected_nan, self.num_rejected_time, self.num_resets = (int(c) for c in tail[2:])
 
 
-def C_t_Cstar_of(X_CT: RigidTransform, X_TCstar: RigidTransform) -> np.ndarray:
-    """The measurement m = C_t_C*: the translation of X_CC* = X_CT X_TC* (Sec. V)."""
-    return (X_CT @ X_TCstar).translation()
+def measured_pose_error(
+    X_CT: RigidTransform, X_TCstar: RigidTransform
+) -> tuple[np.ndarray, np.ndarray]:
+    """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m."""
+    X_CCstar = X_CT @ X_TCstar
+    return X_CCstar.translation().copy(), X_CCstar.rotation().matrix().T.copy()
 
 
 class TargetPredictor(LeafSystem):
@@ -223,7 +226,8 @@ class TargetPredictor(LeafSystem):
         if is_new and self._valid.Eval(context)[0] > 0.5:
             discrete_state.set_value(self._last_seen_state, [t_meas])
             rejected_nan = core.num_rejected_nan
-            core.update(t_meas, C_t_Cstar_of(self._X_CT.Eval(context), self._X_TCstar))
+            m, _ = measured_pose_error(self._X_CT.Eval(context), self._X_TCstar)
+            core.update(t_meas, m)
             if core.num_rejected_nan > rejected_nan and not self._warned_nan:
                 _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
                 self._warned_nan = True

@@ -1,0 +1,266 @@
+"""Adaptive(-Predictive) PBVS: the camera velocity law (14a)-(14b) and its LeafSystem (Sec. V).
+
+Core (numpy): :func:`pbvs_law` gives the camera twist ``C_V_C = [C_v_C, C_omega_C]`` and the
+gains used; :func:`camera_to_flange_in_base` turns it into the reference ``B_V_E =
+[B_v_E, B_omega_E]`` of constraint (1b); :class:`CameraKinematics` gives ``B_R_C``, ``C_t_E``
+and ``C_v_C_hat`` from the robot state on a robot-only plant.
+
+Two modes (Sec. VI): ``"apvs"`` uses the Kalman prediction (C_t_C*,KF, C_v_C*,KF) with the
+k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no feedforward.
+"""
+
+import dataclasses
+import logging
+
+import numpy as np
+from numpy.typing import ArrayLike
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+from scipy.spatial.transform import Rotation
+
+from dt2c_drake import gains
+from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
+from dt2c_drake.params import PbvsParams, paper_params
+from dt2c_drake.predictor import measured_pose_error
+
+_log = logging.getLogger(__name__)
+
+MODES = ("avs", "apvs")
+
+
+@dataclasses.dataclass(frozen=True)
+class PbvsCommand:
+    """The camera twist of eqs. (14a)-(14b), in {C}, and the gains that produced it."""
+
+    C_v_C: np.ndarray  # (3,) m/s
+    C_omega_C: np.ndarray  # (3,) rad/s
+    k_l: float
+    k_fl: float
+    k_o: float
+
+
+def pbvs_law(
+    C_t_Cstar: ArrayLike,
+    Cstar_R_C: ArrayLike,
+    C_v_Cstar_kf: ArrayLike | None = None,
+    C_v_C_hat: ArrayLike | None = None,
+    params: PbvsParams | None = None,
+) -> PbvsCommand:
+    """The Adaptive(-Predictive) PBVS law, eqs. (14a)-(14b).
+
+        C_v_C     = k_l C_t_C* + k_fl (C_v_C*,KF + C_v_C_hat)          (14a)
+        C_omega_C = -k_o theta u                                        (14b)
+
+    ``C_t_Cstar`` is the position of {C*}'s origin in {C} (C_t_C*,KF in APVS, the measured
+    C_t_C* in AVS); (theta, u) is the axis-angle of ``Cstar_R_C`` (the printed C_R_C is a
+    typo: paper_parameters.yaml, pbvs.readings.axis_angle). The axis of a rotation is the
+    same in both frames it relates (C*_R_C u = u), so "C_u_C" is u itself.
+
+    Why it converges (static {C*}): d/dt C_t_C* = -C_v_C - C_omega_C x C_t_C*, and the
+    cross term is orthogonal to C_t_C*, so d/dt ||C_t_C*||^2 = -2 k_l ||C_t_C*||^2; and
+    d/dt C*_R_C = C*_R_C [C_omega_C]x = exp(theta [u]x) [-k_o theta u]x, i.e. the same axis
+    with theta_dot = -k_o theta.
+
+    Gains (Sec. V-A): k_l(||C_t_C*||), k_o(theta), and, in APVS only (``C_v_Cstar_kf`` and
+    ``C_v_C_hat`` given), k_fl(||C_t_C*||, ||C_v_C*,FF||), C_v_C*,FF = C_v_C*,KF + C_v_C_hat.
+    In AVS the feedforward term is absent and k_fl is reported as 0.
+    """
+    p = params or paper_params().pbvs
+    C_t_Cstar = np.asarray(C_t_Cstar, dtype=float).reshape(3)
+    theta_u = Rotation.from_matrix(np.asarray(Cstar_R_C, dtype=float)).as_rotvec()
+    t = np.linalg.norm(C_t_Cstar)
+    k_l = float(gains.k_l(t, p.k_l))
+    k_o = float(gains.k_o(np.linalg.norm(theta_u), p.k_o))
+    C_v_C = k_l * C_t_Cstar  # (14a), feedback part
+    k_fl = 0.0
+    if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
+        raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
+    if C_v_Cstar_kf is not None:
+        C_v_Cstar_FF = np.asarray(C_v_Cstar_kf, dtype=float).reshape(3) + np.asarray(
+            C_v_C_hat, dtype=float
+        ).reshape(3)
+        k_fl = float(gains.k_fl(t, np.linalg.norm(C_v_Cstar_FF), p.k_fl))
+        C_v_C = C_v_C + k_fl * C_v_Cstar_FF  # (14a), feedforward part
+    return PbvsCommand(C_v_C=C_v_C, C_omega_C=-k_o * theta_u, k_l=k_l, k_fl=k_fl, k_o=k_o)
+
+
+def camera_to_flange_in_base(
+    C_v_C: ArrayLike, C_omega_C: ArrayLike, B_R_C: ArrayLike, C_t_E: ArrayLike
+) -> np.ndarray:
+    """B_V_E = [B_v_E, B_omega_E] (6) from the camera twist in {C} (end of Sec. V).
+
+    {C} and {E} are fixed to the same body, so they share the angular velocity:
+        B_omega_E = B_R_C C_omega_C.
+    For two points of one rigid body, v_E = v_C + omega x p_CE, where p_CE is E's origin
+    relative to C's origin; in {B}, p_CE = B_R_C C_t_E (C_t_E: E's origin in {C}). Hence
+        B_v_E = B_R_C C_v_C + B_omega_E x (B_R_C C_t_E).
+    (The paper prints "B_omega_E C_t_E": the cross product, with C_t_E rotated into {B}.)
+    """
+    B_R_C = np.asarray(B_R_C, dtype=float)
+    B_omega_E = B_R_C @ np.asarray(C_omega_C, dtype=float)
+    B_v_E = B_R_C @ np.asarray(C_v_C, dtype=float) + np.cross(
+        B_omega_E, B_R_C @ np.asarray(C_t_E, dtype=float)
+    )
+    return np.concatenate([B_v_E, B_omega_E])
+
+
+class CameraKinematics:
+    """Camera quantities from the robot state on a robot-only plant.
+
+    ``C_t_E``: E's origin in {C} (constant: both frames are fixed to the last link).
+    :meth:`calc` gives B_R_C and C_v_C_hat, the camera's linear velocity in {W} expressed in
+    {C} by differential kinematics, (J_V_WC_C(q) v)_linear; the plant's base velocities are
+    the world-frame rates of x, y, yaw, which J v takes as they are.
+    """
+
+    def __init__(self, plant: MultibodyPlant, robot: ModelInstanceIndex) -> None:
+        self._plant = plant
+        self._robot = robot
+        self._context = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._B = plant.GetFrameByName(BASE_FRAME, robot)
+        self._C = plant.GetFrameByName(CAMERA_FRAME, robot)
+        E = plant.GetFrameByName(FLANGE_FRAME, robot)
+        self.num_states = plant.num_positions(robot) + plant.num_velocities(robot)
+        self.C_t_E = plant.CalcRelativeTransform(self._context, self._C, E).translation().copy()
+
+    def calc(self, robot_state: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(B_R_C (3x3), C_v_C_hat (3)) at ``robot_state`` = [q, v]."""
+        x = np.asarray(robot_state, dtype=float)
+        if x.shape != (self.num_states,):
+            raise ValueError(f"robot_state must have {self.num_states} entries, got {x.shape}")
+        self._plant.SetPositionsAndVelocities(self._context, self._robot, x)
+        B_R_C = self._plant.CalcRelativeRotationMatrix(self._context, self._B, self._C).matrix()
+        V_WC_C = self._C.CalcSpatialVelocity(self._context, self._world, self._C)  # J v
+        return B_R_C, V_WC_C.translational().copy()
+
+
+# Layout of the "memory" discrete state group of AdaptivePbvs.
+_T_LAST, _T_MEAS, _R_MEAS, _NUM_REJECTED = 0, slice(1, 4), slice(4, 13), 13
+
+
+class AdaptivePbvs(LeafSystem):
+    """The AVS / APVS reference generator at the control rate (Sec. V, Sec. VI).
+
+    Inputs: ``robot_state`` (18), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
+    ``measurement_time`` (1); in APVS mode also ``C_t_Cstar_kf`` (3), ``C_v_Cstar_kf`` (3).
+    Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
+    k_o] used for it.
+
+    Every control period it remembers the latest valid measurement (C_t_C*, C*_R_C and its
+    measurement_time). The target is lost, and both outputs are zero, if no valid
+    measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
+    AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
+    feedforward from C_v_C*,KF and C_v_C_hat; the rotation is the measured one in both modes
+    (the paper does not estimate it). A non-finite input is ignored (zero output for that
+    period if it is needed), counted, and logged once.
+    """
+
+    def __init__(
+        self,
+        mode: str,
+        control_rate_hz: float,
+        plant: MultibodyPlant | None = None,
+        robot: ModelInstanceIndex | None = None,
+        lost_timeout_s: float | None = None,
+        params: PbvsParams | None = None,
+    ) -> None:
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"AdaptivePbvs: mode must be one of {MODES}, got {mode!r}")
+        if not control_rate_hz > 0.0:
+            raise ValueError(f"AdaptivePbvs: control_rate_hz must be > 0, got {control_rate_hz}")
+        if (plant is None) != (robot is None):
+            raise ValueError("AdaptivePbvs: give both plant and robot, or neither")
+        if plant is None:
+            plant, robot = make_robot_kinematics_plant()
+        self._mode = mode
+        self._params = params or paper_params().pbvs
+        self._lost_timeout_s = (
+            self._params.lost_timeout_s if lost_timeout_s is None else lost_timeout_s
+        )
+        self._kinematics = CameraKinematics(plant, robot)
+        self._X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+
+        self._robot_state = self.DeclareVectorInputPort("robot_state", self._kinematics.num_states)
+        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+        self._valid = self.DeclareVectorInputPort("valid", 1)
+        self._measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
+        if mode == "apvs":
+            self._C_t_Cstar_kf = self.DeclareVectorInputPort("C_t_Cstar_kf", 3)
+            self._C_v_Cstar_kf = self.DeclareVectorInputPort("C_v_Cstar_kf", 3)
+
+        memory = np.zeros(14)
+        memory[_T_LAST] = np.nan  # no valid measurement yet
+        self._memory = self.DeclareDiscreteState(memory)
+        self._B_v_E_state = self.DeclareDiscreteState(6)
+        self._gains_state = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
+        self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
+        self.DeclareStateOutputPort("gains", self._gains_state)
+        self._warned = False
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    def num_rejected(self, context: Context) -> int:
+        """Control periods in which a needed input was non-finite."""
+        return int(context.get_discrete_state(self._memory).get_value()[_NUM_REJECTED])
+
+    def _reject(self, memory: np.ndarray, what: str, t: float) -> None:
+        memory[_NUM_REJECTED] += 1
+        if not self._warned:
+            _log.warning("AdaptivePbvs: ignoring a non-finite %s at t=%g", what, t)
+            self._warned = True
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        t = context.get_time()
+        memory = context.get_discrete_state(self._memory).get_value().copy()
+        if self._valid.Eval(context)[0] > 0.5:
+            t_meas = self._measurement_time.Eval(context)[0]
+            C_t_Cstar, Cstar_R_C = measured_pose_error(self._X_CT.Eval(context), self._X_TCstar)
+            if (
+                np.isfinite(t_meas)
+                and np.all(np.isfinite(C_t_Cstar))
+                and np.all(np.isfinite(Cstar_R_C))
+            ):
+                memory[_T_LAST] = t_meas
+                memory[_T_MEAS] = C_t_Cstar
+                memory[_R_MEAS] = Cstar_R_C.ravel()
+            else:
+                self._reject(memory, "measurement", t)
+        B_V_E, used_gains = np.zeros(6), np.zeros(3)
+        if t - memory[_T_LAST] <= self._lost_timeout_s:  # False when NaN: never seen
+            command = self._command(context, memory, t)
+            if command is not None:
+                B_V_E, used_gains = command
+        discrete_state.set_value(self._memory, memory)
+        discrete_state.set_value(self._B_v_E_state, B_V_E)
+        discrete_state.set_value(self._gains_state, used_gains)
+
+    def _command(
+        self, context: Context, memory: np.ndarray, t: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        robot_state = self._robot_state.Eval(context)
+        if not np.all(np.isfinite(robot_state)):
+            self._reject(memory, "robot_state", t)
+            return None
+        B_R_C, C_v_C_hat = self._kinematics.calc(robot_state)
+        Cstar_R_C = memory[_R_MEAS].reshape(3, 3)
+        if self._mode == "avs":
+            command = pbvs_law(memory[_T_MEAS], Cstar_R_C, params=self._params)
+        else:
+            C_t_Cstar_kf = self._C_t_Cstar_kf.Eval(context)
+            C_v_Cstar_kf = self._C_v_Cstar_kf.Eval(context)
+            if not (np.all(np.isfinite(C_t_Cstar_kf)) and np.all(np.isfinite(C_v_Cstar_kf))):
+                self._reject(memory, "Kalman prediction", t)
+                return None
+            command = pbvs_law(C_t_Cstar_kf, Cstar_R_C, C_v_Cstar_kf, C_v_C_hat, self._params)
+        B_V_E = camera_to_flange_in_base(
+            command.C_v_C, command.C_omega_C, B_R_C, self._kinematics.C_t_E
+        )
+        return B_V_E, np.array([command.k_l, command.k_fl, command.k_o])

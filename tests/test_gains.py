@@ -1,0 +1,124 @@
+"""The adaptive PBVS gains (Sec. V-A, Table II) against their closed forms and invariants."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dt2c_drake import gains
+from dt2c_drake.params import paper_params
+
+P = paper_params().pbvs
+KL, KFL, KO = P.k_l, P.k_fl, P.k_o
+
+distances = st.floats(min_value=0.0, max_value=50.0, allow_nan=False)
+speeds = st.floats(min_value=0.0, max_value=10.0, allow_nan=False)
+angles = st.floats(min_value=-np.pi, max_value=np.pi, allow_nan=False)
+
+
+def _breakpoints_k_l() -> list[float]:
+    """Where the active piece of k_l changes: quadratic = k_l_max and hyperbola = k_l_max."""
+    a, b, c = KL.a_l, KL.b_l, KL.c_l - KL.k_l_max
+    t_quad = (-b + np.sqrt(b * b - 4 * a * c)) / (2 * a)
+    t_hyp = KL.a_h / (KL.k_l_max - KL.b_h)
+    return [t_quad, t_hyp]
+
+
+def _assert_continuous(f, x0: float, h: float = 1e-7, tol: float = 1e-5) -> None:
+    left, mid, right = f(x0 - h), f(x0), f(x0 + h)
+    assert abs(left - mid) < tol and abs(right - mid) < tol, (x0, left, mid, right)
+
+
+def test_k_l_closed_form_on_each_piece() -> None:
+    t_quad, t_hyp = _breakpoints_k_l()
+    for t in np.linspace(0.0, t_quad, 7):
+        assert gains.k_l(t) == pytest.approx(KL.a_l * t**2 + KL.b_l * t + KL.c_l)
+    for t in np.linspace(t_quad, t_hyp, 7):
+        assert gains.k_l(t) == pytest.approx(KL.k_l_max)
+    for t in np.linspace(t_hyp, 20.0, 7):
+        assert gains.k_l(t) == pytest.approx(KL.a_h / t + KL.b_h)
+    assert gains.k_l(0.0) == pytest.approx(KL.c_l)
+    # The reading in paper_parameters.yaml: flat from ~0.22 m to ~3.58 m.
+    assert t_quad == pytest.approx(0.22, abs=0.01) and t_hyp == pytest.approx(3.58, abs=0.01)
+
+
+def test_k_l_continuous_at_breakpoints() -> None:
+    for t0 in _breakpoints_k_l():
+        _assert_continuous(gains.k_l, t0)
+    _assert_continuous(gains.k_l, 1e-6)  # k_l(0+) = c_l despite the hyperbola
+
+
+def test_trapezoid_closed_form() -> None:
+    x_min, x_low, x_high, x_max = 1.0, 2.0, 4.0, 8.0
+    xs = np.array([0.0, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 9.0])
+    expected = [0.0, 0.0, 0.5, 1.0, 1.0, 1.0, 0.5, 0.0, 0.0]
+    np.testing.assert_allclose(gains.trapezoid(xs, x_min, x_low, x_high, x_max), expected)
+
+
+def test_trapezoid_rejects_unordered_breakpoints() -> None:
+    with pytest.raises(ValueError, match="x_min < x_low"):
+        gains.trapezoid(0.5, 1.0, 0.5, 2.0, 3.0)
+
+
+def test_gammas_and_k_fl_continuous_at_breakpoints() -> None:
+    for t0 in (KFL.t_min, KFL.t_low, KFL.t_high, KFL.t_max):
+        _assert_continuous(gains.gamma_1, t0)
+        _assert_continuous(lambda t: gains.k_fl(t, 0.5), t0)
+    for v0 in (KFL.v_min, KFL.v_low, KFL.v_high, KFL.v_max):
+        _assert_continuous(gains.gamma_2, v0)
+        _assert_continuous(lambda v: gains.k_fl(0.5, v), v0)
+
+
+def test_gamma_values_at_breakpoints() -> None:
+    np.testing.assert_allclose(
+        gains.gamma_1([KFL.t_min, KFL.t_low, KFL.t_high, KFL.t_max]), [0, 1, 1, 0], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        gains.gamma_2([KFL.v_min, KFL.v_low, KFL.v_high, KFL.v_max]), [0, 1, 1, 0], atol=1e-12
+    )
+
+
+def test_k_o_closed_form_and_continuity() -> None:
+    for theta in (0.0, 0.1, -0.2, 0.3):
+        assert gains.k_o(theta) == pytest.approx(KO.a_o * theta**2 + KO.b_o * abs(theta) + KO.c_o)
+    assert gains.k_o(np.pi) == pytest.approx(KO.k_o_max)
+    theta_sat = (-KO.b_o + np.sqrt(KO.b_o**2 - 4 * KO.a_o * (KO.c_o - KO.k_o_max))) / (2 * KO.a_o)
+    _assert_continuous(gains.k_o, theta_sat)
+    _assert_continuous(gains.k_o, 0.0)
+
+
+def test_vectorised_matches_scalar() -> None:
+    ts = np.linspace(0.0, 6.0, 31)
+    vs = np.linspace(0.0, 1.5, 31)
+    np.testing.assert_allclose(gains.k_l(ts), [gains.k_l(t) for t in ts])
+    np.testing.assert_allclose(
+        gains.k_fl(ts, vs), [gains.k_fl(t, v) for t, v in zip(ts, vs, strict=True)]
+    )
+
+
+@given(distances)
+def test_k_l_positive_and_bounded(t: float) -> None:
+    k = gains.k_l(t)
+    assert 0.0 < k <= KL.k_l_max
+    assert k >= min(KL.c_l, KL.b_h)
+
+
+@given(angles)
+def test_k_o_positive_and_bounded(theta: float) -> None:
+    assert KO.c_o <= gains.k_o(theta) <= KO.k_o_max
+
+
+@given(distances, speeds)
+def test_k_fl_bounded_and_on_exactly_inside_both_trapezoids(t: float, v: float) -> None:
+    k = gains.k_fl(t, v)
+    assert 0.0 <= k <= KFL.k_fl_max
+    inside = KFL.t_min < t < KFL.t_max and KFL.v_min < v < KFL.v_max
+    assert (k > 0.0) == inside, (t, v, k)
+
+
+def test_k_fl_off_outside_and_saturated_on_plateau() -> None:
+    assert gains.k_fl(0.5 * KFL.t_min, 0.5) == 0.0  # target reached: feedback suffices
+    assert gains.k_fl(2.0 * KFL.t_max, 0.5) == 0.0  # far: estimate unreliable
+    assert gains.k_fl(0.5, 0.5 * KFL.v_min) == 0.0  # slow target
+    assert gains.k_fl(0.5, 2.0 * KFL.v_max) == 0.0  # implausibly fast estimate
+    assert gains.k_fl(0.5, 0.5) == pytest.approx(KFL.k_fl_max)  # Gamma_1 Gamma_2 = 1 > max

@@ -1,0 +1,257 @@
+"""The constant-acceleration Kalman predictor (Sec. V, eqs. 9-13) and its LeafSystem."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+
+from dt2c_drake.params import paper_params
+from dt2c_drake.predictor import (
+    ConstantAccelerationPredictor,
+    TargetPredictor,
+    measured_pose_error,
+    process_noise,
+    transition_matrix,
+)
+
+KP = paper_params().kalman
+CAMERA_PERIOD = 1.0 / 30.0
+# Detector-like noise on C_t_C*: 2 mm per axis, i.e. an ArUco board pose at about 1 m
+# (a few tenths of a degree of orientation noise times the 0.7 m lever arm of X_TC*).
+SIGMA_M = 0.002
+
+
+def _feed_constant_velocity(
+    kf: ConstantAccelerationPredictor, p0: np.ndarray, v: np.ndarray, rng, duration: float
+) -> float:
+    """30 Hz measurements (+-5 ms jitter) of p0 + v t with SIGMA_M noise; returns the last t."""
+    t = 0.0
+    while t <= duration:
+        kf.update(t, p0 + v * t + rng.normal(0.0, SIGMA_M, 3))
+        t_last = t
+        t += CAMERA_PERIOD + rng.uniform(-0.005, 0.005)
+    return t_last
+
+
+def test_model_matrices_are_eqs_11_and_12() -> None:
+    T = 0.04
+    A = transition_matrix(T)
+    A_i = np.array([[1, T, T**2 / 2], [0, 1, T], [0, 0, 1]])
+    np.testing.assert_allclose(A, np.kron(np.eye(3), A_i))
+    zeta = np.array([0.5, 1.0, 2.0])
+    Q = process_noise(T, zeta)
+    M = np.array(
+        [[T**5 / 20, T**4 / 8, T**3 / 6], [T**4 / 8, T**3 / 3, T**2 / 2], [T**3 / 6, T**2 / 2, T]]
+    )
+    for i in range(3):
+        np.testing.assert_allclose(Q[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], zeta[i] ** 2 * M)
+    Q[0:3, 0:3] = Q[3:6, 3:6] = Q[6:9, 6:9] = 0.0
+    assert not Q.any()  # block diagonal
+
+
+def test_first_measurement_initialises_with_zero_rates() -> None:
+    kf = ConstantAccelerationPredictor()
+    with pytest.raises(RuntimeError, match="before any measurement"):
+        kf.predict_to(0.0)
+    m = np.array([0.1, -0.2, 1.5])
+    assert kf.update(2.0, m)
+    p, v = kf.predict_to(2.5)
+    np.testing.assert_allclose(p, m)
+    np.testing.assert_allclose(v, 0.0)
+    assert np.diag(kf.P)[0] == pytest.approx(KP.r)
+    assert np.diag(kf.P)[1] == pytest.approx(KP.p0_velocity_std**2)
+
+
+def test_tracks_constant_velocity_within_5_percent_after_1_s() -> None:
+    p0 = np.array([-0.4, 0.1, 0.3])
+    v = np.array([0.8, -0.2, 0.3])
+    vel_errors, pos_errors = [], []
+    for seed in range(20):
+        kf = ConstantAccelerationPredictor()
+        t_last = _feed_constant_velocity(kf, p0, v, np.random.default_rng(seed), 1.0)
+        p_kf, v_kf = kf.predict_to(1.0)
+        p_true = p0 + v * 1.0
+        vel_errors.append(np.linalg.norm(v_kf - v) / np.linalg.norm(v))
+        pos_errors.append(np.linalg.norm(p_kf - p_true) / np.linalg.norm(p_true))
+        assert t_last > 0.95
+    assert np.median(vel_errors) < 0.05, vel_errors
+    assert max(pos_errors) < 0.05, pos_errors
+
+
+def test_predict_to_does_not_change_the_filter() -> None:
+    kf = ConstantAccelerationPredictor()
+    _feed_constant_velocity(
+        kf, np.zeros(3), np.array([0.5, 0.0, 0.0]), np.random.default_rng(1), 0.5
+    )
+    xi, P, t_last = kf.xi, kf.P, kf.t_last
+    p1, v1 = kf.predict_to(t_last + 0.02)
+    kf.predict_to(t_last + 0.3)
+    np.testing.assert_array_equal(kf.xi, xi)
+    np.testing.assert_array_equal(kf.P, P)
+    p2, v2 = kf.predict_to(t_last + 0.02)
+    np.testing.assert_array_equal(p1, p2)
+    np.testing.assert_array_equal(v1, v2)
+    # A(dt) xi: position moves on with the estimated velocity and acceleration.
+    acc = xi[2::3]
+    np.testing.assert_allclose(p1, xi[0::3] + 0.02 * xi[1::3] + 0.5 * 0.02**2 * acc)
+
+
+def test_rejects_nan_and_non_increasing_times_without_touching_the_state() -> None:
+    kf = ConstantAccelerationPredictor()
+    kf.update(0.0, [0.1, 0.2, 0.3])
+    kf.update(0.033, [0.11, 0.2, 0.3])
+    before = kf.to_vector()
+    assert not kf.update(0.05, [np.nan, 0.2, 0.3])
+    assert not kf.update(np.nan, [0.1, 0.2, 0.3])
+    assert not kf.update(0.033, [0.5, 0.5, 0.5])  # repeated time, T = 0
+    assert not kf.update(0.01, [0.5, 0.5, 0.5])  # out of order, T < 0
+    assert kf.num_rejected_nan == 2 and kf.num_rejected_time == 2
+    after = kf.to_vector()
+    np.testing.assert_array_equal(after[:-5], before[:-5])
+
+
+def test_long_gap_restarts_the_filter() -> None:
+    kf = ConstantAccelerationPredictor()
+    _feed_constant_velocity(
+        kf, np.zeros(3), np.array([0.5, 0.0, 0.0]), np.random.default_rng(2), 0.5
+    )
+    t_back = kf.t_last + 1.5 * KP.reset_timeout_s
+    m = np.array([1.0, 1.0, 1.0])
+    assert kf.update(t_back, m)
+    assert kf.num_resets == 1
+    p, v = kf.predict_to(t_back)
+    np.testing.assert_allclose(p, m)
+    np.testing.assert_allclose(v, 0.0)
+    # An unseen target's prediction is capped at the reset horizon.
+    far_1, _ = kf.predict_to(t_back + 10 * KP.reset_timeout_s)
+    far_2, _ = kf.predict_to(t_back + 20 * KP.reset_timeout_s)
+    np.testing.assert_array_equal(far_1, far_2)
+
+
+def test_state_vector_round_trip() -> None:
+    kf = ConstantAccelerationPredictor()
+    _feed_constant_velocity(
+        kf, np.ones(3), np.array([0.1, 0.2, 0.3]), np.random.default_rng(3), 0.3
+    )
+    kf.update(np.nan, np.zeros(3))
+    other = ConstantAccelerationPredictor()
+    other.load_vector(kf.to_vector())
+    np.testing.assert_array_equal(other.to_vector(), kf.to_vector())
+    assert other.predict_to(1.0)[0] == pytest.approx(kf.predict_to(1.0)[0])
+    with pytest.raises(ValueError, match="entries"):
+        other.load_vector(np.zeros(3))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    gaps=st.lists(
+        st.one_of(
+            st.floats(min_value=0.005, max_value=0.1),  # irregular camera period
+            st.floats(min_value=0.1, max_value=2.0),  # dropped frames, up to beyond the reset
+            st.just(0.0),  # repeated timestamp
+        ),
+        min_size=1,
+        max_size=60,
+    ),
+    scale=st.floats(min_value=0.0, max_value=5.0),
+    seed=st.integers(min_value=0, max_value=2**16),
+)
+def test_state_stays_finite_under_irregular_and_dropped_frames(
+    gaps: list[float], scale: float, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    kf = ConstantAccelerationPredictor()
+    t = 0.0
+    for gap in gaps:
+        t += gap
+        kf.update(t, scale * rng.uniform(-1.0, 1.0, 3))
+        p, v = kf.predict_to(t + rng.uniform(0.0, 0.05))
+        assert np.all(np.isfinite(p)) and np.all(np.isfinite(v))
+    P = kf.P
+    assert np.all(np.isfinite(kf.xi)) and np.all(np.isfinite(P))
+    np.testing.assert_allclose(P, P.T, atol=1e-9)
+    assert np.linalg.eigvalsh(0.5 * (P + P.T)).min() > -1e-9
+
+
+# ---------------------------------------------------------------- LeafSystem
+
+
+def _X_CT_for(C_t_Cstar: np.ndarray, X_CCstar_R: RollPitchYaw) -> RigidTransform:
+    """The target pose that puts {C*} at C_t_C* with orientation X_CCstar_R."""
+    X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+    return RigidTransform(X_CCstar_R, C_t_Cstar) @ X_TCstar.inverse()
+
+
+def _fixture(rate_hz: float = 500.0):
+    system = TargetPredictor(control_rate_hz=rate_hz)
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    return system, simulator, context
+
+
+def _fix_inputs(system, context, X_CT: RigidTransform, valid: float, t_meas: float) -> None:
+    system.GetInputPort("X_CT").FixValue(context, X_CT)
+    system.GetInputPort("valid").FixValue(context, [valid])
+    system.GetInputPort("measurement_time").FixValue(context, [t_meas])
+
+
+def test_measured_pose_error_composes_X_CT_and_X_TCstar() -> None:
+    C_t_Cstar = np.array([0.2, -0.1, 1.3])
+    R = RollPitchYaw(0.1, -0.2, 0.3)
+    m, Cstar_R_C = measured_pose_error(
+        _X_CT_for(C_t_Cstar, R), RigidTransform(paper_params().frames.X_TCstar())
+    )
+    np.testing.assert_allclose(m, C_t_Cstar, atol=1e-12)
+    np.testing.assert_allclose(Cstar_R_C, R.ToRotationMatrix().matrix().T, atol=1e-12)
+
+
+def test_system_outputs_zero_until_a_valid_measurement() -> None:
+    system, simulator, context = _fixture()
+    _fix_inputs(system, context, _X_CT_for(np.ones(3), RollPitchYaw(0, 0, 0)), 0.0, 0.0)
+    simulator.AdvanceTo(0.05)
+    np.testing.assert_array_equal(system.GetOutputPort("C_t_Cstar_kf").Eval(context), 0.0)
+    np.testing.assert_array_equal(system.GetOutputPort("C_v_Cstar_kf").Eval(context), 0.0)
+    assert not system.filter_state(context).initialized
+
+
+def test_system_matches_the_core_on_a_30_hz_stream() -> None:
+    system, simulator, context = _fixture()
+    core = ConstantAccelerationPredictor()
+    rng = np.random.default_rng(4)
+    p0, v = np.array([0.3, -0.2, 0.8]), np.array([0.4, 0.1, -0.3])
+    R = RollPitchYaw(0.05, 0.1, -0.2)
+    t_meas = 0.0
+    for k in range(15):
+        m = p0 + v * t_meas + rng.normal(0.0, SIGMA_M, 3)
+        valid = 0.0 if k == 7 else 1.0  # one missed detection
+        _fix_inputs(system, context, _X_CT_for(m, R), valid, t_meas)
+        if valid:
+            core.update(t_meas, m)
+        t_meas += CAMERA_PERIOD
+        simulator.AdvanceTo(t_meas)
+    # Discrete updates at the final time run on the next step: step past the tick at t_meas.
+    simulator.AdvanceTo(t_meas + 0.001)
+    p_core, v_core = core.predict_to(t_meas)
+    np.testing.assert_allclose(
+        system.GetOutputPort("C_t_Cstar_kf").Eval(context), p_core, atol=1e-9
+    )
+    np.testing.assert_allclose(
+        system.GetOutputPort("C_v_Cstar_kf").Eval(context), v_core, atol=1e-9
+    )
+    # The held measurement is fused once, not at every control period.
+    assert system.filter_state(context).num_rejected_time == 0
+
+
+def test_system_ignores_a_nan_measurement() -> None:
+    system, simulator, context = _fixture()
+    _fix_inputs(system, context, _X_CT_for(np.array([0.1, 0.0, 1.0]), RollPitchYaw(0, 0, 0)), 1, 0)
+    simulator.AdvanceTo(0.02)
+    before = system.GetOutputPort("C_t_Cstar_kf").Eval(context).copy()
+    nan_pose = RigidTransform(RollPitchYaw(0, 0, 0), [np.nan, 0.0, 1.0])
+    _fix_inputs(system, context, nan_pose, 1.0, 0.033)
+    simulator.AdvanceTo(0.06)
+    after = system.GetOutputPort("C_t_Cstar_kf").Eval(context)
+    np.testing.assert_allclose(after, before)  # zero velocity: the prediction stays put
+    assert system.filter_state(context).num_rejected_nan == 1
