@@ -14,12 +14,12 @@ import logging
 
 import numpy as np
 from numpy.typing import ArrayLike
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
-from scipy.spatial.transform import Rotation
 
 from dt2c_drake import gains
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
@@ -68,23 +68,28 @@ def pbvs_law(
     ``C_v_C_hat`` given), k_fl(||C_t_C*||, ||C_v_C*,FF||), C_v_C*,FF = C_v_C*,KF + C_v_C_hat.
     In AVS the feedforward term is absent and k_fl is reported as 0.
     """
-    p = params or paper_params().pbvs
-    C_t_Cstar = np.asarray(C_t_Cstar, dtype=float).reshape(3)
-    theta_u = Rotation.from_matrix(np.asarray(Cstar_R_C, dtype=float)).as_rotvec()
-    t = np.linalg.norm(C_t_Cstar)
-    k_l = float(gains.k_l(t, p.k_l))
-    k_o = float(gains.k_o(np.linalg.norm(theta_u), p.k_o))
-    C_v_C = k_l * C_t_Cstar  # (14a), feedback part
-    k_fl = 0.0
     if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
         raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
+    p = params or paper_params().pbvs
+    C_t_Cstar = np.asarray(C_t_Cstar, dtype=float).reshape(3)
+    axis_angle = AngleAxis(np.asarray(Cstar_R_C, dtype=float))  # Eigen's: theta in [0, pi]
+    theta = axis_angle.angle()
+    t = np.linalg.norm(C_t_Cstar)
+    k_l = float(gains.k_l(t, p.k_l))
+    k_o = float(gains.k_o(theta, p.k_o))
+    C_v_C = k_l * C_t_Cstar  # (14a), feedback part
+    k_fl = 0.0
     if C_v_Cstar_kf is not None:
+        # C_v_C*,KF is the rate of C_t_C* seen from the moving camera, so adding the camera's
+        # own velocity gives (up to the omega x C_t_C* term, which the paper omits) the
+        # velocity of {C*} itself: the feedforward of a moving target.
         C_v_Cstar_FF = np.asarray(C_v_Cstar_kf, dtype=float).reshape(3) + np.asarray(
             C_v_C_hat, dtype=float
         ).reshape(3)
         k_fl = float(gains.k_fl(t, np.linalg.norm(C_v_Cstar_FF), p.k_fl))
         C_v_C = C_v_C + k_fl * C_v_Cstar_FF  # (14a), feedforward part
-    return PbvsCommand(C_v_C=C_v_C, C_omega_C=-k_o * theta_u, k_l=k_l, k_fl=k_fl, k_o=k_o)
+    C_omega_C = -k_o * theta * axis_angle.axis()  # (14b)
+    return PbvsCommand(C_v_C=C_v_C, C_omega_C=C_omega_C, k_l=k_l, k_fl=k_fl, k_o=k_o)
 
 
 def camera_to_flange_in_base(
@@ -101,10 +106,18 @@ def camera_to_flange_in_base(
     """
     B_R_C = np.asarray(B_R_C, dtype=float)
     B_omega_E = B_R_C @ np.asarray(C_omega_C, dtype=float)
-    B_v_E = B_R_C @ np.asarray(C_v_C, dtype=float) + np.cross(
-        B_omega_E, B_R_C @ np.asarray(C_t_E, dtype=float)
+    B_p_CE = B_R_C @ np.asarray(C_t_E, dtype=float)
+    B_V_E = np.empty(6)
+    B_V_E[:3] = B_R_C @ np.asarray(C_v_C, dtype=float) + _cross(B_omega_E, B_p_CE)
+    B_V_E[3:] = B_omega_E
+    return B_V_E
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors (np.cross costs ~10 us per call, this ~1 us)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
-    return np.concatenate([B_v_E, B_omega_E])
 
 
 class CameraKinematics:
@@ -182,6 +195,8 @@ class AdaptivePbvs(LeafSystem):
         self._lost_timeout_s = (
             self._params.lost_timeout_s if lost_timeout_s is None else lost_timeout_s
         )
+        if not self._lost_timeout_s > 0.0:
+            raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
         self._kinematics = CameraKinematics(plant, robot)
         self._X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
 
@@ -202,10 +217,6 @@ class AdaptivePbvs(LeafSystem):
         self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
         self.DeclareStateOutputPort("gains", self._gains_state)
         self._warned = False
-
-    @property
-    def mode(self) -> str:
-        return self._mode
 
     def num_rejected(self, context: Context) -> int:
         """Control periods in which a needed input was non-finite."""

@@ -24,12 +24,17 @@ _DIM_X = 9  # xi, eq. (9): [x xd xdd y yd ydd z zd zdd] of C_t_C*
 _DIM_Z = 3  # m = C_t_C*, eq. (10b)
 _POS = slice(0, _DIM_X, 3)  # x, y, z entries of xi
 _VEL = slice(1, _DIM_X, 3)  # their rates
+# Entries of A holding T (position <- velocity, velocity <- acceleration) and T^2 / 2.
+_ROW_T, _COL_T = np.array([0, 1, 3, 4, 6, 7]), np.array([1, 2, 4, 5, 7, 8])
+_ROW_T2, _COL_T2 = np.array([0, 3, 6]), np.array([2, 5, 8])
 
 
 def transition_matrix(T: float) -> np.ndarray:
     """A = diag(A_x, A_y, A_z), A_i = [[1, T, T^2/2], [0, 1, T], [0, 0, 1]] (eq. 11)."""
-    A_i = np.array([[1.0, T, 0.5 * T * T], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
-    return np.kron(np.eye(3), A_i)
+    A = np.eye(_DIM_X)
+    A[_ROW_T, _COL_T] = T
+    A[_ROW_T2, _COL_T2] = 0.5 * T * T
+    return A
 
 
 def process_noise(T: float, zeta: np.ndarray) -> np.ndarray:

@@ -122,3 +122,11 @@ def test_k_fl_off_outside_and_saturated_on_plateau() -> None:
     assert gains.k_fl(0.5, 0.5 * KFL.v_min) == 0.0  # slow target
     assert gains.k_fl(0.5, 2.0 * KFL.v_max) == 0.0  # implausibly fast estimate
     assert gains.k_fl(0.5, 0.5) == pytest.approx(KFL.k_fl_max)  # Gamma_1 Gamma_2 = 1 > max
+
+
+def test_plot_gains_command_writes_a_png(tmp_path) -> None:
+    from dt2c_drake.commands import plot_gains
+
+    out = tmp_path / "fig2" / "gains.png"
+    assert plot_gains.main(["--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
