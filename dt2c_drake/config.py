@@ -32,7 +32,7 @@ def load_typed(schema: type[T], filename: str | Path) -> T:
         raise ConfigError(f"{path}: no such file")
     try:
         raw = yaml_load(filename=str(path))
-    except RuntimeError as exc:
+    except Exception as exc:  # the YAML parser's own error types vary
         raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
     if raw is None:
         raw = {}

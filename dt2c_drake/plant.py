@@ -3,11 +3,12 @@ RB-KAIROS + UR5e and the target vehicle following its trajectory.
 
 Like the real robot, the robot is velocity controlled (Sec. IV): ``velocity_command`` takes
 [v_x, v_y] of the base in {B} and its yaw rate (a ``cmd_vel``), then the six UR5e joint rates
-(a ``speedj``). The plant's PD-controlled actuators realise it: each joint's PD tracks the
-integrated command (a PI velocity loop); the base's gains act on the real chassis inertia, so
-a command is followed with a lag, not teleported; the arm's are stiff; arm gravity is
-compensated (gravity off for the robot). The target's virtual x, y, yaw joints track its
-:class:`~dt2c_drake.trajectory.TargetTrajectory` with stiff PD and velocity feedforward.
+(a ``speedj``). The plant's PD-controlled actuators realise it: the base joints are velocity
+loops acting on the real chassis inertia, so a command is followed with a first-order lag,
+not teleported; the arm joints track the integrated command with a stiff PD, like the UR
+controller's ``speedj``; arm gravity is compensated (gravity off for the robot). The target's
+virtual x, y, yaw joints track its :class:`~dt2c_drake.trajectory.TargetTrajectory` with a
+stiff PD on [pose, rates].
 """
 
 import dataclasses
@@ -51,20 +52,23 @@ from dt2c_drake.trajectory import TargetTrajectory
 class DriveGains:
     """PD gains of the simulated drives (ours: chosen to model the real robot's response)."""
 
-    # Base velocity loops (PI on velocity = PD on the integrated command): kd = inertia / tau
-    # with tau = 0.1 s, kp = kd / tau_i with tau_i = 0.5 s. Measured (tests/test_plant.py,
-    # `python -m dt2c_drake.plant`): 90 % of a 1 m/s step in 0.17 s, 12 % overshoot, no
-    # steady-state error even while turning (a pure velocity loop lags 7 % there).
+    # Base: pure velocity loops (kp = 0), kd = inertia / tau with tau = 0.1 s: a first-order
+    # lag. Measured by `dt2c bench plant`: 90 % of a step in about 0.24 s, no overshoot, no
+    # steady-state error; while turning and translating at once the world-frame loops need a
+    # velocity error to supply the centripetal force (a few % at 0.3 rad/s). A PI loop
+    # (kp > 0) removes that error but overshoots a step by 12 % with a slow tail.
     base_kd_linear: float = 1260.0     # N s / m   (about 126 kg moved by the x, y joints)
     base_kd_yaw: float = 190.0         # N m s / rad (about 19 kg m^2 about the yaw axis)
-    base_kp_linear: float = 2520.0     # N / m
-    base_kp_yaw: float = 380.0         # N m / rad
+    base_kp_linear: float = 0.0
+    base_kp_yaw: float = 0.0
     arm_kp: float = 2000.0             # N m / rad (drake-facts: follows 0.5 rad/s within 2e-3)
     arm_kd: float = 200.0              # N m s / rad
-    target_kp_linear: float = 1.0e6    # the target follows its path within 1 mm
-    target_kd_linear: float = 1.5e4
-    target_kp_yaw: float = 1.0e5
-    target_kd_yaw: float = 1.7e3
+    # Target: stiff, about critically damped PD with velocity feedforward; it follows its path
+    # within 1 mm (tests/test_plant.py). Ten times stiffer makes SAP fail to converge at rest.
+    target_kp_linear: float = 1.0e5
+    target_kd_linear: float = 5.0e3
+    target_kp_yaw: float = 1.0e4
+    target_kd_yaw: float = 5.0e2
 
 
 def base_command_to_joint_rates(command: np.ndarray, yaw: float) -> np.ndarray:
@@ -82,7 +86,7 @@ class VelocityCommandInterface(LeafSystem):
 
     Discrete state: the desired state [q_des (9), v_des (9)] of the robot's PD actuators
     (actuator order = joint order). v_des is the command mapped to joint rates at the
-    measured yaw; q_des integrates it (the PD on [q_des, v_des] is a PI velocity loop).
+    measured yaw; q_des integrates it (used by the joints whose kp > 0: the arm).
     """
 
     def __init__(self, time_step: float, q0: np.ndarray) -> None:
@@ -107,8 +111,14 @@ class VelocityCommandInterface(LeafSystem):
 
 
 class TargetDriver(LeafSystem):
-    """The target vehicle's desired state from its trajectory, sampled one plant step ahead
-    (the discrete plant applies the PD toward the end of the step)."""
+    """The target vehicle's desired state [pose, rates] from its trajectory.
+
+    The plant's step from t to t + dt applies its PD toward the desired state at the end of
+    the step, and reads this system's state as it was before the event at t (both update at
+    the same events). So the initial state holds the sample at dt and the event at t stores
+    the sample at t + 2 dt: the plant always steers toward where the target must be next.
+    (An M a_des feedforward was measured too: max error 0.33 mm with or without it.)
+    """
 
     def __init__(self, trajectory: TargetTrajectory, time_step: float) -> None:
         super().__init__()
@@ -123,7 +133,7 @@ class TargetDriver(LeafSystem):
         return np.concatenate([sample.pose, sample.velocity])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(self._desired(context.get_time() + self._dt))
+        discrete_state.set_value(self._desired(context.get_time() + 2 * self._dt))
 
 
 class GroundTruth(LeafSystem):

@@ -62,6 +62,7 @@ class TargetTrajectory:
         self._heading_table = self.pose0[2] + np.concatenate(
             [[0.0], np.cumsum(np.diff(np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))))])
         self._curvature_table = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+        self._curvature_rate_table = np.gradient(self._curvature_table, self._s_table)
         self.length = float(self._s_table[-1])
 
     @property
@@ -87,9 +88,10 @@ class TargetTrajectory:
         p = self._spline(u)
         heading = np.interp(s, self._s_table, self._heading_table)
         kappa = np.interp(s, self._s_table, self._curvature_table)
+        dkappa_ds = np.interp(s, self._s_table, self._curvature_rate_table)
         tangent = np.array([np.cos(heading), np.sin(heading)])
         normal = np.array([-tangent[1], tangent[0]])
         velocity = np.array([*(s_dot * tangent), kappa * s_dot])
         acceleration = np.array([*(s_ddot * tangent + kappa * s_dot**2 * normal),
-                                 kappa * s_ddot])
+                                 kappa * s_ddot + dkappa_ds * s_dot**2])
         return PlanarState(np.array([p[0], p[1], heading]), velocity, acceleration)

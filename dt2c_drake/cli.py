@@ -1,0 +1,46 @@
+"""The ``dt2c`` console script: one subcommand per module of :mod:`dt2c_drake.commands`.
+
+Each module has ``main(argv) -> int`` and is imported only when its command runs, so that
+``dt2c --help`` is instant. ``dt2c <command> --help`` describes each one.
+"""
+
+import importlib
+import logging
+import sys
+
+from dt2c_drake.config import ConfigError
+
+# command words -> (module, one-line summary)
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: dt2c <command> [options]   (dt2c <command> --help for its options)", "",
+             "commands:"]
+    for words, (_, summary) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):22s} {summary}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for words, (module, _) in sorted(COMMANDS.items(), key=lambda kv: -len(kv[0])):
+        if tuple(argv[: len(words)]) == words:
+            command = importlib.import_module(f"dt2c_drake.commands.{module}")
+            try:
+                return int(command.main(argv[len(words):]) or 0)
+            except (ConfigError, ValueError, FileNotFoundError) as exc:
+                print(f"dt2c {' '.join(words)}: error: {exc}", file=sys.stderr)
+                return 2
+    if argv and argv[0] not in ("-h", "--help"):
+        print(f"dt2c: unknown command {' '.join(argv)!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    print(_usage())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""The velocity-controlled station: commands in the base frame are followed with a lag,
+the target follows its trajectory, ground truth is consistent."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from dt2c_drake.plant import add_station, base_command_to_joint_rates
+from dt2c_drake.scenario import Scenario, load_scenario
+
+HOME_ARM = [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]
+
+
+def _simulate(command, heading=0.0, duration=1.5, scenario=None):
+    scenario = scenario or Scenario()
+    scenario.robot.arm_q = list(HOME_ARM)
+    scenario.robot.base_pose = [0.0, 0.0, heading]
+    builder = DiagramBuilder()
+    station = add_station(builder, scenario)
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
+    builder.Connect(source.get_output_port(), station.velocity_command)
+    logger = LogVectorOutput(station.robot_state, builder, 0.01)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(duration)
+    log = logger.FindLog(simulator.get_context())
+    return log.sample_times(), log.data(), station, simulator
+
+
+def _base_frame_rates(x: np.ndarray) -> np.ndarray:
+    yaw, v = x[2], x[9:12]
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+
+
+def test_command_mapping_rotates_base_velocities_into_the_world():
+    qdot = base_command_to_joint_rates(np.array([1.0, 0.0, 0.2, *range(6)]), np.pi / 2)
+    np.testing.assert_allclose(qdot[:3], [0.0, 1.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(qdot[3:], range(6))
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.8, 2.5, -2.0])
+def test_constant_base_command_is_followed_in_the_base_frame(heading):
+    command = [0.6, -0.3, 0.0, 0.1, -0.1, 0.1, 0.0, 0.05, 0.2]
+    t, x, _, _ = _simulate(command, heading)
+    after = t >= 1.0
+    for k in np.flatnonzero(after):
+        v_B = _base_frame_rates(x[:, k])
+        np.testing.assert_allclose(v_B[:2], command[:2], atol=0.02 * 0.6)
+        np.testing.assert_allclose(x[12:, k], command[3:], atol=0.02 * 0.2)
+    # The base has real inertia: the command is not reached at once.
+    assert np.linalg.norm(_base_frame_rates(x[:, 2])[:2]) < 0.5 * np.linalg.norm(command[:2])
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.0])
+def test_yaw_rate_command_is_followed(heading):
+    t, x, _, _ = _simulate([0, 0, 0.4, 0, 0, 0, 0, 0, 0], heading)
+    assert np.all(np.abs(x[11, t >= 1.0] - 0.4) < 0.02 * 0.4)
+
+
+def test_turning_while_translating_lags_by_a_few_percent():
+    command = [0.5, 0.2, 0.3, 0, 0, 0, 0, 0, 0]
+    _, x, _, _ = _simulate(command, duration=2.0)
+    v_B = _base_frame_rates(x[:, -1])
+    # The centripetal force comes from a velocity error of the loops (documented in plant.py).
+    np.testing.assert_allclose(v_B, command[:3], atol=0.1 * np.linalg.norm(command[:2]))
+
+
+def test_target_follows_its_trajectory_within_a_millimetre():
+    scenario = load_scenario("dynamic_target")
+    scenario.target.hold_s = 0.5  # keep the test short: the motion is what matters
+    trajectory = scenario.target.trajectory()
+    builder = DiagramBuilder()
+    station = add_station(builder, scenario)
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(9)))
+    builder.Connect(source.get_output_port(), station.velocity_command)
+    logger = LogVectorOutput(station.plant.get_state_output_port(station.target), builder, 0.02)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(trajectory.end_time() + 0.5)
+    log = logger.FindLog(simulator.get_context())
+    errors, speeds = [], []
+    for t, x in zip(log.sample_times(), log.data().T, strict=True):
+        expected = trajectory.state(t)
+        errors.append(np.linalg.norm(x[:2] - expected.pose[:2]))
+        errors.append(abs(x[2] - expected.pose[2]) * 0.5)  # heading error at the board's reach
+        speeds.append(np.linalg.norm(x[3:5]))
+    assert max(errors) < 1e-3
+    assert max(speeds) == pytest.approx(trajectory.peak_speed, rel=0.01)
+    assert trajectory.peak_speed == pytest.approx(1.5, abs=0.01)
+
+
+def test_ground_truth_target_velocity_matches_its_pose_rate():
+    scenario = load_scenario("dynamic_target")
+    scenario.target.hold_s = 0.0
+    builder = DiagramBuilder()
+    station = add_station(builder, scenario)
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(9)))
+    builder.Connect(source.get_output_port(), station.velocity_command)
+    simulator = Simulator(builder.Build())
+    truth = station.ground_truth
+    samples = []
+    for t in (4.0, 4.01):
+        simulator.AdvanceTo(t)
+        context = truth.GetMyContextFromRoot(simulator.get_context())
+        samples.append((truth.X_WT.Eval(context).translation().copy(),
+                        truth.V_WT.Eval(context).copy()))
+    finite_difference = (samples[1][0] - samples[0][0]) / 0.01
+    np.testing.assert_allclose(samples[0][1][3:], finite_difference, atol=0.02)
+    assert np.linalg.norm(samples[0][1][3:]) > 0.5  # it is moving

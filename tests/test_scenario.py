@@ -1,0 +1,86 @@
+"""Scenario files: the shipped ones match the paper, bad ones fail with one clear message."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import DiagramBuilder
+
+from dt2c_drake.config import ConfigError
+from dt2c_drake.params import paper_params
+from dt2c_drake.plant import add_station
+from dt2c_drake.scenario import DIAGRAMS_DIR, load_scenario, parse_strategy
+
+
+def _initial_distance_C_Cstar(name: str) -> float:
+    scenario = load_scenario(name)
+    builder = DiagramBuilder()
+    station = add_station(builder, scenario)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    truth_context = station.ground_truth.GetMyContextFromRoot(context)
+    X_WC = station.ground_truth.X_WC.Eval(truth_context)
+    X_WCstar = station.ground_truth.X_WT.Eval(truth_context) @ RigidTransform(
+        paper_params().frames.X_TCstar())
+    return float(np.linalg.norm(X_WCstar.translation() - X_WC.translation()))
+
+
+def test_static_scenario_matches_the_paper():
+    assert _initial_distance_C_Cstar("static_target") == pytest.approx(
+        paper_params().experiments.static_initial_distance_m, abs=0.005)
+    assert load_scenario("static_target").target.trajectory().is_static
+
+
+def test_dynamic_scenario_matches_the_paper():
+    experiments = paper_params().experiments
+    scenario = load_scenario(DIAGRAMS_DIR / "dynamic_target.yaml")
+    assert _initial_distance_C_Cstar("dynamic_target") == pytest.approx(
+        experiments.dynamic_initial_distance_m, abs=0.005)
+    trajectory = scenario.target.trajectory()
+    assert scenario.target.hold_s == experiments.dynamic_hold_s
+    assert scenario.target.duration_s == experiments.dynamic_duration_s
+    assert trajectory.peak_speed == pytest.approx(experiments.dynamic_peak_speed_mps, abs=0.01)
+    turn = trajectory.state(trajectory.end_time()).pose[2] - trajectory.state(0.0).pose[2]
+    assert np.degrees(abs(turn)) >= 90.0
+    assert scenario.control_rate_hz == experiments.qp_rate_hz
+
+
+@pytest.mark.parametrize("text, message", [
+    ("strategy: {servo: fast}", "key 'strategy.servo': expected one of ['avs', 'apvs']"),
+    ("camera: {rate_hz: fast}", "key 'camera.rate_hz': expected a number, got 'fast'"),
+    ("camera: {width: 64.5}", "key 'camera.width': expected an integer"),
+    ("robot: {arm_q: [1, 2]}", "key 'robot.arm_q': expected 6 joint angles"),
+    ("target: {waypoints: [[1, 2, 3]]}", "key 'target.waypoints[0]': expected [x, y]"),
+    ("target: {speed: 3}", "unknown key 'target.speed'"),
+    ("durations: 3", "unknown key 'durations'"),
+    ("duration_s: -1", "key 'duration_s': must be > 0"),
+    ("robot: [1, 2]", "key 'robot': expected a mapping"),
+    ("{{{", "not valid YAML"),
+])
+def test_bad_scenario_files_name_the_file_and_the_key(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as error:
+        load_scenario(path)
+    assert str(path) in str(error.value)
+    assert message in str(error.value)
+
+
+def test_missing_scenario_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"no_such\.yaml: no such file"):
+        load_scenario(tmp_path / "no_such.yaml")
+
+
+def test_strategy_names():
+    assert parse_strategy("APVS+DT2C").name == "apvs+dt2c"
+    with pytest.raises(ValueError, match="unknown strategy 'pbvs\\+dt2c'"):
+        parse_strategy("pbvs+dt2c")
+
+
+def test_seed_perturbs_the_initial_pose_reproducibly():
+    scenario = load_scenario("dynamic_target")
+    base = np.asarray(scenario.robot.base_pose)
+    np.testing.assert_allclose(scenario.perturbed_base_pose(), base)
+    scenario.seed = 3
+    first = scenario.perturbed_base_pose()
+    assert 0 < np.linalg.norm(first - base) < 0.5
+    np.testing.assert_allclose(scenario.perturbed_base_pose(), first)
