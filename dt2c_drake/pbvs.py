@@ -214,6 +214,7 @@ class AdaptivePbvs(LeafSystem):
         self._B_v_E_state = self.DeclareDiscreteState(6)
         self._gains_state = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
         self.DeclareStateOutputPort("gains", self._gains_state)
         self._warned = False

@@ -212,6 +212,7 @@ class TargetPredictor(LeafSystem):
         self._C_t_Cstar_kf_state = self.DeclareDiscreteState(3)
         self._C_v_Cstar_kf_state = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.DeclareStateOutputPort("C_t_Cstar_kf", self._C_t_Cstar_kf_state)
         self.DeclareStateOutputPort("C_v_Cstar_kf", self._C_v_Cstar_kf_state)
         self._warned_nan = False

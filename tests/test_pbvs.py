@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from scipy.spatial.transform import Rotation
 
@@ -190,6 +191,29 @@ def test_camera_kinematics_matches_finite_differences(robot) -> None:
     np.testing.assert_allclose(kinematics.C_t_E, X_CE.translation(), atol=1e-12)
 
 
+def test_B_v_E_realised_by_the_robot_moves_the_camera_as_commanded(robot) -> None:
+    """Any joint velocity with B_J_E v = B_V_E gives the camera exactly the twist of (14)."""
+    plant, instance = robot
+    kinematics = CameraKinematics(plant, instance)
+    x = _robot_state(4)
+    B_R_C, _ = kinematics.calc(x)
+    cmd = pbvs_law([0.3, -0.2, 1.5], RotationMatrix(RollPitchYaw(0.2, -0.1, 0.4)).matrix())
+    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, kinematics.C_t_E)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, instance, x[:9])
+    B = plant.GetFrameByName(BASE_FRAME, instance)
+    E = plant.GetFrameByName(FLANGE_FRAME, instance)
+    C = plant.GetFrameByName(CAMERA_FRAME, instance)
+    J_WE_B = plant.CalcJacobianSpatialVelocity(
+        context, JacobianWrtVariable.kV, E, np.zeros(3), plant.world_frame(), B
+    )  # rows [angular; linear]
+    v = np.linalg.pinv(J_WE_B) @ np.concatenate([B_V_E[3:], B_V_E[:3]])
+    plant.SetVelocities(context, instance, v)
+    V_WC_C = C.CalcSpatialVelocity(context, plant.world_frame(), C)
+    np.testing.assert_allclose(V_WC_C.translational(), cmd.C_v_C, atol=1e-9)
+    np.testing.assert_allclose(V_WC_C.rotational(), cmd.C_omega_C, atol=1e-9)
+
+
 # ---------------------------------------------------------------- LeafSystem
 
 
@@ -292,3 +316,16 @@ def test_non_finite_inputs_give_zero_and_are_counted(robot) -> None:
     simulator.AdvanceTo(0.01)
     np.testing.assert_array_equal(system.GetOutputPort("B_v_E").Eval(context), 0.0)
     assert system.num_rejected(context) > 0
+
+
+def test_forced_update_computes_the_output_without_a_simulator(robot) -> None:
+    system = AdaptivePbvs("avs", CONTROL_HZ, *robot)
+    context = system.CreateDefaultContext()
+    C_t_Cstar, rpy, x = np.array([0.4, 0.1, 0.9]), [0.0, 0.1, 0.2], _robot_state(5)
+    _fix(system, context, _X_CT(C_t_Cstar, rpy), 1.0, 0.0, x)
+    update = system.AllocateDiscreteVariables()
+    system.CalcForcedDiscreteVariableUpdate(context, update)
+    context.SetDiscreteState(update)
+    Cstar_R_C = RotationMatrix(RollPitchYaw(*rpy)).matrix().T
+    B_V_E, _ = _expected(robot, x, C_t_Cstar, Cstar_R_C)
+    np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
