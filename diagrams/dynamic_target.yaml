@@ -18,9 +18,5 @@ target:
   waypoints: [[9.86, 0.0], [12.11, 1.23], [12.93, 3.59], [12.73, 5.33]]
   hold_s: 6.0
   duration_s: 10.0
-camera:
-  mode: rendered
-  width: 848
-  height: 480
-  fov_x_deg: 90.0
-  rate_hz: 30.0
+camera_mode: rendered      # or projected; camera, detector, projected: see dt2c_drake/data/vision.yaml
+camera: {width: 848, height: 480, fov_x_deg: 90.0, rate_hz: 30.0}

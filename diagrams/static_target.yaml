@@ -14,9 +14,5 @@ robot:
 target:
   initial_pose: [5.841, 1.6, 0.5236]
   waypoints: []
-camera:
-  mode: rendered
-  width: 848
-  height: 480
-  fov_x_deg: 90.0
-  rate_hz: 30.0
+camera_mode: rendered      # or projected; camera, detector, projected: see dt2c_drake/data/vision.yaml
+camera: {width: 848, height: 480, fov_x_deg: 90.0, rate_hz: 30.0}

@@ -25,8 +25,10 @@ class ConfigError(ValueError):
     """A configuration file is missing or does not match its schema."""
 
 
-def load_typed(schema: type[T], filename: str | Path) -> T:
-    """Loads ``filename`` into the dataclass ``schema`` or raises ConfigError."""
+def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None) -> T:
+    """Loads ``filename`` into the dataclass ``schema`` or raises ConfigError.
+
+    With ``defaults``, keys the file leaves out keep the defaults' values (nested too)."""
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
@@ -40,7 +42,9 @@ def load_typed(schema: type[T], filename: str | Path) -> T:
     if problem:
         raise ConfigError(f"{path}: {problem}")
     try:
-        return yaml_load_typed(schema=schema, filename=str(path))
+        if defaults is None:
+            return yaml_load_typed(schema=schema, filename=str(path))
+        return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
     except (RuntimeError, TypeError, ValueError) as exc:  # pragma: no cover - caught above
         raise ConfigError(f"{path}: {exc}") from exc
 

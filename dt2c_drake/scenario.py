@@ -15,7 +15,14 @@ and the key. Schema (every key optional; defaults in brackets):
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
-- ``camera``: see :class:`CameraSettings`.
+- ``camera_mode`` [rendered]: ``rendered`` (VTK-rendered colour images, ArUco detection)
+  or ``projected`` (the marker corners projected from ground truth through the same
+  intrinsics; fast, for many-run experiments).
+- ``camera``: :class:`~dt2c_drake.camera.CameraConfig` (width, height, fov_x_deg, rate_hz,
+  near_m, far_m); ``detector``: :class:`~dt2c_drake.vision.DetectorConfig`; ``projected``:
+  :class:`~dt2c_drake.vision.ProjectedCameraConfig` (pixel noise, dropped frames, ...). Each
+  key left out keeps its value from ``dt2c_drake/data/vision.yaml``. The projected camera's
+  noise is seeded by ``seed``.
 """
 
 import dataclasses
@@ -24,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.camera import CameraConfig
 from dt2c_drake.config import ConfigError, load_typed
 from dt2c_drake.models import N_ARM
 from dt2c_drake.params import paper_params
 from dt2c_drake.trajectory import TargetTrajectory
+from dt2c_drake.vision import DetectorConfig, ProjectedCameraConfig, VisionConfig, vision_config
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 
@@ -75,21 +84,6 @@ class TargetConfig:
 
 
 @dataclasses.dataclass
-class CameraSettings:
-    """The eye-in-hand camera: D455-like colour stream; ``mode`` picks the rendered camera
-    or the projected-corner model (ground-truth corners through the same intrinsics)."""
-
-    mode: str = dataclasses.field(default="rendered", metadata={"choices": CAMERA_MODES})
-    width: int = 848
-    height: int = 480
-    fov_x_deg: float = 90.0
-    rate_hz: float = 30.0
-    pixel_noise_px: float = 0.3     # projected mode: corner noise sigma
-    drop_probability: float = 0.0   # projected mode: a frame is lost
-    latency_s: float = 0.0          # projected mode: measurement delay
-
-
-@dataclasses.dataclass
 class Scenario:
     name: str = ""
     seed: int = 0
@@ -99,7 +93,17 @@ class Scenario:
     strategy: StrategyConfig = dataclasses.field(default_factory=StrategyConfig)
     robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
     target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
-    camera: CameraSettings = dataclasses.field(default_factory=CameraSettings)
+    camera_mode: str = dataclasses.field(default="rendered", metadata={"choices": CAMERA_MODES})
+    camera: CameraConfig = dataclasses.field(default_factory=lambda: vision_config().camera)
+    detector: DetectorConfig = dataclasses.field(
+        default_factory=lambda: vision_config().detector)
+    projected: ProjectedCameraConfig = dataclasses.field(
+        default_factory=lambda: vision_config().projected)
+
+    def vision(self) -> VisionConfig:
+        """The vision configuration of this run; the projected noise seeded by ``seed``."""
+        projected = dataclasses.replace(self.projected, seed=self.seed)
+        return VisionConfig(camera=self.camera, detector=self.detector, projected=projected)
 
     def validate(self, source: str) -> None:
         """Checks what the schema cannot (lengths, signs); raises ConfigError naming the key."""
@@ -119,12 +123,7 @@ class Scenario:
         need(self.duration_s > 0, "duration_s", "must be > 0")
         need(0 < self.plant_time_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
         need(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
-        need(self.camera.rate_hz > 0, "camera.rate_hz", "must be > 0")
-        need(self.camera.width > 0 and self.camera.height > 0, "camera.width",
-             "image size must be positive")
-        need(0 < self.camera.fov_x_deg < 170, "camera.fov_x_deg", "must be in (0, 170)")
-        need(0 <= self.camera.drop_probability < 1, "camera.drop_probability",
-             "must be in [0, 1)")
+        self.vision().validate(source)
         try:
             self.target.trajectory()
         except ValueError as exc:
@@ -144,7 +143,7 @@ def load_scenario(filename: str | Path) -> Scenario:
     path = Path(filename)
     if not path.exists() and not path.suffix and (DIAGRAMS_DIR / f"{path}.yaml").exists():
         path = DIAGRAMS_DIR / f"{path}.yaml"  # ``dynamic_target`` names the shipped file
-    scenario = load_typed(Scenario, path)
+    scenario = load_typed(Scenario, path, defaults=Scenario())
     if math.isnan(scenario.control_rate_hz):
         scenario.control_rate_hz = paper_params().experiments.qp_rate_hz
     if not scenario.name:
