@@ -157,6 +157,11 @@ class ExperimentParams:
     settling_tolerance_position_m: float = _NAN
     settling_tolerance_angle_deg: float = _NAN
     runs_per_strategy: int = 0
+    # Ours, not the paper's: the success criterion (target never undetected for longer
+    # than success_lost_max_s; at the end e_p* < success_position_m, |yaw| < success_yaw_deg).
+    success_lost_max_s: float = _NAN
+    success_position_m: float = _NAN
+    success_yaw_deg: float = _NAN
 
 
 @dataclasses.dataclass

@@ -66,3 +66,9 @@ experiments:                  # Sec. VI
   settling_tolerance_position_m: 0.005
   settling_tolerance_angle_deg: 2.0
   runs_per_strategy: 5
+  # Ours, not the paper's: the issue's success criterion. A run succeeds if the target is never
+  # undetected for longer than success_lost_max_s and, at the final sample, e_p* <
+  # success_position_m and |yaw error| < success_yaw_deg.
+  success_lost_max_s: 1.0
+  success_position_m: 0.05
+  success_yaw_deg: 5.0

@@ -1,0 +1,212 @@
+"""Tables and figures of Sec. VI: Table IV in Markdown, Figs. 3 and 5, a peak-speed sweep.
+
+Figures are bare matplotlib ``Figure`` objects saved as PNG with Agg: no display, no pyplot
+state, safe in worker processes.
+"""
+
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from dt2c_drake.metrics import METRICS, Log, pose_errors
+from dt2c_drake.params import paper_params
+
+# Table IV's column titles per metric.
+_COLUMN_TITLES = {
+    "position_m": ("Euclidean Distance Error", "m"),
+    "roll_deg": ("Roll Error", "deg"),
+    "pitch_deg": ("Pitch Error", "deg"),
+    "yaw_deg": ("Yaw Error", "deg"),
+}
+# Which statistics of a metric entry (metrics.strategy_table) a table shows.
+_TABLE_KINDS = {
+    "settling": ("mean", "sd"),
+    "whole_run": ("whole_run_mean", "whole_run_sd"),
+}
+
+
+def display_name(strategy: str) -> str:
+    """'apvs+dt2c' -> 'APVS + DT2C'."""
+    return " + ".join(part.strip().upper() for part in strategy.split("+"))
+
+
+def _fmt(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.3f}" if abs(x) >= 0.1 or x == 0.0 else f"{x:.3g}"
+
+
+def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def markdown_table(table: Mapping[str, Mapping[str, Any]], kind: str = "settling") -> str:
+    """Table IV's layout for a :func:`dt2c_drake.metrics.strategy_table` result.
+
+    ``kind="settling"``: the RMSE up to the settling time (Table IV); ``"whole_run"``: the
+    whole-run RMSE. Means and SDs are over successful runs; "-" where there is none.
+    """
+    if kind not in _TABLE_KINDS:
+        raise ValueError(f"markdown_table kind must be one of {sorted(_TABLE_KINDS)}, got {kind!r}")
+    mean_key, sd_key = _TABLE_KINDS[kind]
+    header = ["Strategy", "Success Rate"]
+    for metric in METRICS:
+        title, unit = _COLUMN_TITLES[metric]
+        header += [f"Mean RMSE ({title}) [{unit}]", f"RMSE SD ({title}) [{unit}]"]
+    rows = []
+    for strategy, entry in table.items():
+        row = [display_name(strategy), f"{entry['successes']}/{entry['runs']}"]
+        for metric in METRICS:
+            row += [_fmt(entry[metric][mean_key]), _fmt(entry[metric][sd_key])]
+        rows.append(row)
+    return _markdown(header, rows)
+
+
+def settling_markdown_table(table: Mapping[str, Mapping[str, Any]]) -> str:
+    """The settling time [s] per strategy and metric (over successful runs; "-" if none)."""
+    header = ["Strategy"] + [f"Settling time ({_COLUMN_TITLES[m][0]}) [s]" for m in METRICS]
+    rows = [[display_name(s)] + [_fmt(e[m]["settling_time_s"]) for m in METRICS]
+            for s, e in table.items()]
+    return _markdown(header, rows)
+
+
+def markdown_report(table: Mapping[str, Mapping[str, Any]]) -> str:
+    """Table IV (RMSE up to the settling time), the whole-run RMSEs and the settling times."""
+    return "\n".join([
+        "RMSE from t = 0 up to the settling time (Table IV):\n",
+        markdown_table(table, "settling"),
+        "Whole-run RMSE:\n",
+        markdown_table(table, "whole_run"),
+        "Settling times:\n",
+        settling_markdown_table(table),
+    ])
+
+
+def _figure() -> tuple[Figure, Axes, Axes, Axes]:
+    fig = Figure(figsize=(13, 5.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.0, 1.3))
+    ax_path = fig.add_subplot(grid[:, 0])
+    ax_pos = fig.add_subplot(grid[0, 1])
+    ax_yaw = fig.add_subplot(grid[1, 1], sharex=ax_pos)
+    ax_path.set(title="(A) top view", xlabel="x [m]", ylabel="y [m]")
+    ax_path.set_aspect("equal", adjustable="datalim")  # keep the panel's size for any path
+    ax_pos.set(title=r"(B) Euclidean position error $e_p^*$", ylabel=r"$e_p^*$ [m]")
+    ax_yaw.set(title=r"(C) yaw error $e_\psi^*$", xlabel="t [s]", ylabel=r"$e_\psi^*$ [deg]")
+    for ax in (ax_path, ax_pos, ax_yaw):
+        ax.grid(True, alpha=0.3)
+    return fig, ax_path, ax_pos, ax_yaw
+
+
+def _path(ax: Axes, xy: np.ndarray, color: str, style: str, width: float) -> None:
+    ax.plot(xy[:, 0], xy[:, 1], style, color=color, lw=width)
+    ax.plot(xy[0, 0], xy[0, 1], "o", color=color, ms=6, mfc="none")
+    ax.plot(xy[-1, 0], xy[-1, 1], "s", color=color, ms=6)
+
+
+def _positions(log: Log, key: str) -> np.ndarray:
+    if key not in log:
+        raise ValueError(f"run log has no '{key}' (keys: {sorted(log.keys())})")
+    xyz = np.asarray(log[key], dtype=float)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"run log '{key}' has shape {xyz.shape}, expected (K, 3)")
+    return xyz
+
+
+def _draw_run(axes: tuple[Axes, Axes, Axes], log: Log, color: str, label: str | None,
+              vehicle_color: str) -> None:
+    ax_path, ax_pos, ax_yaw = axes
+    _path(ax_path, _positions(log, "p_WB"), color, "-", 1.5)
+    _path(ax_path, _positions(log, "p_WC"), color, "--", 1.0)
+    _path(ax_path, _positions(log, "p_WV"), vehicle_color, ":", 1.5)
+    e = pose_errors(log)  # validates t and the poses
+    t = np.asarray(log["t"], dtype=float)
+    ax_pos.plot(t, e["position_m"], color=color, label=label)
+    ax_yaw.plot(t, e["yaw_deg"], color=color, label=label)
+
+
+def _path_legend(ax: Axes, robot_color: str) -> None:
+    handles = [
+        Line2D([], [], color=robot_color, ls="-", label="robot base"),
+        Line2D([], [], color=robot_color, ls="--", label="camera {C}"),
+        Line2D([], [], color="k", ls=":", label="target vehicle"),
+        Line2D([], [], color="k", ls="", marker="o", mfc="none", label="start"),
+        Line2D([], [], color="k", ls="", marker="s", label="end"),
+    ]
+    ax.legend(handles=handles, loc="best", fontsize="small")
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def plot_run(log: Log, path: str | Path, title: str | None = None) -> Path:
+    """One run as in Fig. 3: (A) top-view paths of the robot base, the camera and the target
+    vehicle (``p_WB``, ``p_WC``, ``p_WV``; start o, end square), (B) e_p*, (C) yaw error."""
+    fig, *axes = _figure()
+    _draw_run(tuple(axes), log, "C0", None, "k")
+    _path_legend(axes[0], "C0")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_strategies(logs_by_strategy: Mapping[str, Log], path: str | Path,
+                    title: str | None = None) -> Path:
+    """One representative run per strategy overlaid, as in Fig. 5 (panels as :func:`plot_run`;
+    one colour per strategy, the target vehicle's paths in black)."""
+    if not logs_by_strategy:
+        raise ValueError("plot_strategies needs at least one strategy's run")
+    fig, *axes = _figure()
+    for i, (strategy, log) in enumerate(logs_by_strategy.items()):
+        _draw_run(tuple(axes), log, f"C{i}", display_name(strategy), "k")
+    _path_legend(axes[0], "0.4")
+    axes[1].legend(loc="best", fontsize="small")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _sweep_rates(results: Sequence[Mapping[str, Any]]) -> dict[str, list[tuple[float, float]]]:
+    """{strategy: [(peak speed, success rate), ...] sorted by speed}."""
+    outcomes: dict[str, dict[float, list[bool]]] = defaultdict(lambda: defaultdict(list))
+    for i, r in enumerate(results):
+        missing = [k for k in ("strategy", "peak_speed", "success") if k not in r]
+        if missing:
+            raise ValueError(f"sweep result {i} has no {missing}: {dict(r)}")
+        outcomes[str(r["strategy"])][float(r["peak_speed"])].append(bool(r["success"]))
+    return {s: [(v, float(np.mean(by_speed[v]))) for v in sorted(by_speed)]
+            for s, by_speed in outcomes.items()}
+
+
+def plot_sweep(results: Sequence[Mapping[str, Any]], path: str | Path,
+               title: str | None = None) -> Path:
+    """Success rate against the target's peak speed, one line per strategy.
+
+    ``results``: one dict per run, ``{"strategy", "peak_speed" [m/s], "success"}``. The paper's
+    peak speed (Sec. VI) is marked.
+    """
+    if not results:
+        raise ValueError("plot_sweep needs at least one result")
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    for strategy, rates in _sweep_rates(results).items():
+        speeds, rate = zip(*rates, strict=True)
+        ax.plot(speeds, rate, "o-", label=display_name(strategy))
+    ax.axvline(paper_params().experiments.dynamic_peak_speed_mps, color="0.6", ls="--", lw=1.0,
+               label="paper's peak speed")
+    ax.set(xlabel="target peak speed [m/s]", ylabel="success rate", ylim=(-0.05, 1.05),
+           title=title or "success rate against target peak speed")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return _save(fig, path)

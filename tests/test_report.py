@@ -1,0 +1,105 @@
+"""Table IV in Markdown and the PNG figures (Figs. 3 and 5, sweep), without a display."""
+
+import numpy as np
+import pytest
+from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
+
+from dt2c_drake.metrics import strategy_table
+from dt2c_drake.report import (
+    display_name,
+    markdown_report,
+    markdown_table,
+    plot_run,
+    plot_strategies,
+    plot_sweep,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def table_iv_like() -> dict:
+    return strategy_table({
+        "apvs+dt2c": [record(TS, RUN_A), record(TS, RUN_B)],
+        "apvs+hmc": [record(TS, RUN_FAILED, False)] * 2,
+    })
+
+
+def rows(markdown: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip("|").split("|")] for line in markdown.splitlines()]
+
+
+def test_display_name():
+    assert display_name("apvs+dt2c") == "APVS + DT2C"
+    assert display_name("avs+hmc") == "AVS + HMC"
+
+
+def test_markdown_table_has_table_iv_columns_and_dashes_without_successes():
+    table = table_iv_like()
+    lines = rows(markdown_table(table))
+    header, _, good, failed = lines
+    assert header[:4] == ["Strategy", "Success Rate",
+                          "Mean RMSE (Euclidean Distance Error) [m]",
+                          "RMSE SD (Euclidean Distance Error) [m]"]
+    assert header[-1] == "RMSE SD (Yaw Error) [deg]"
+    assert len(header) == 10
+    assert good[:2] == ["APVS + DT2C", "2/2"]
+    assert float(good[2]) == pytest.approx(table["apvs+dt2c"]["position_m"]["mean"], abs=5e-4)
+    assert good[4:] == ["0.000"] * 6  # zero angle errors
+    assert failed == ["APVS + HMC", "0/2"] + ["-"] * 8
+
+
+def test_whole_run_table_and_report():
+    table = table_iv_like()
+    good = rows(markdown_table(table, "whole_run"))[2]
+    assert float(good[2]) == pytest.approx(table["apvs+dt2c"]["position_m"]["whole_run_mean"],
+                                           abs=5e-4)
+    report = markdown_report(table)
+    assert "Whole-run RMSE" in report
+    assert "Settling time (Yaw Error) [s]" in report
+    with pytest.raises(ValueError, match="kind"):
+        markdown_table(table, "bogus")
+
+
+def dynamic_log(seed: int) -> dict[str, np.ndarray]:
+    t = np.linspace(0.0, 16.0, 801)
+    rng = np.random.default_rng(seed)
+    return synthetic_log(t, 4.75 * np.exp(-0.4 * t) + 0.01 * rng.random(t.size),
+                         25.0 * np.exp(-0.3 * t) * np.cos(t))
+
+
+def assert_png(path) -> None:
+    data = path.read_bytes()
+    assert data.startswith(PNG_MAGIC)
+    assert len(data) > 10_000
+
+
+def test_plot_run_writes_a_png(tmp_path):
+    path = plot_run(dynamic_log(0), tmp_path / "figs" / "run.png", title="APVS + DT2C")
+    assert path == tmp_path / "figs" / "run.png"
+    assert_png(path)
+
+
+def test_plot_strategies_writes_a_png(tmp_path):
+    logs = {s: dynamic_log(i) for i, s in enumerate(("apvs+dt2c", "avs+dt2c", "apvs+hmc"))}
+    assert_png(plot_strategies(logs, tmp_path / "strategies.png"))
+    with pytest.raises(ValueError, match="at least one"):
+        plot_strategies({}, tmp_path / "none.png")
+
+
+def test_plot_run_names_a_missing_path():
+    log = dynamic_log(0)
+    del log["p_WV"]
+    with pytest.raises(ValueError, match="p_WV"):
+        plot_run(log, "unused.png")
+
+
+def test_plot_sweep_writes_a_png(tmp_path):
+    results = [
+        {"strategy": s, "peak_speed": v, "success": ok}
+        for s, limit in (("apvs+dt2c", 2.0), ("apvs+hmc", 0.5))
+        for v in (0.5, 1.0, 1.5, 2.0, 2.5)
+        for ok in (v <= limit, v < limit)
+    ]
+    assert_png(plot_sweep(results, tmp_path / "sweep.png"))
+    with pytest.raises(ValueError, match="peak_speed"):
+        plot_sweep([{"strategy": "s", "success": True}], tmp_path / "bad.png")
