@@ -19,11 +19,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 
 from dt2c_drake.camera import camera_info
+from dt2c_drake.metrics import run_summary
 from dt2c_drake.params import paper_params
 from dt2c_drake.pbvs import AdaptivePbvs
 from dt2c_drake.plant import Station, add_station
 from dt2c_drake.predictor import TargetPredictor
-from dt2c_drake.scenario import Scenario
+from dt2c_drake.scenario import CAMERA_MODES, Scenario, parse_strategy
 from dt2c_drake.vision import add_target_sensing, target_visibility
 from dt2c_drake.visualization import Playback
 from dt2c_drake.wholebody import WholeBodyController
@@ -193,3 +194,36 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
         path = experiment.playback.save(record)
         log.info("playback saved to %s", path)
     return RunResult(experiment.logger.arrays(), wall, simulator.get_context().get_time(), error)
+
+
+def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
+              camera: str | None = None, duration_s: float | None = None) -> Scenario:
+    """A copy of ``scenario`` with the command line's overrides (None: keep)."""
+    scenario = dataclasses.replace(scenario)
+    if strategy is not None:
+        scenario.strategy = parse_strategy(strategy)
+    if seed is not None:
+        scenario.seed = seed
+    if camera is not None:
+        if camera not in CAMERA_MODES:
+            raise ValueError(f"unknown camera {camera!r} (valid: {', '.join(CAMERA_MODES)})")
+        scenario.camera_mode = camera
+    if duration_s is not None:
+        scenario.duration_s = duration_s
+    return scenario
+
+
+def run(scenario: Scenario, meshcat: Meshcat | None = None,
+        record: str | Path | None = None) -> tuple[RunResult, dict]:
+    """Builds, simulates and scores one run; returns the result and its summary (the
+    :func:`dt2c_drake.metrics.run_summary` figures plus wall and simulated time)."""
+    experiment = build_experiment(scenario, meshcat=meshcat, visualize=record is not None)
+    result = simulate(experiment, record=record)
+    summary = run_summary(result.log)
+    summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
+                   camera=scenario.camera_mode, wall_s=result.wall_s, sim_s=result.sim_s,
+                   error=result.error)
+    if result.error:
+        summary["success"] = False
+        summary["failure_reasons"].append(result.error.splitlines()[0])
+    return result, summary

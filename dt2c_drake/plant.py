@@ -201,8 +201,10 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
                 gains: DriveGains = DriveGains()) -> Station:
     """Adds the plant (discrete SAP), scene graph, robot and target to ``builder``, with the
     robot's velocity interface and the target's driver; sets their initial positions."""
+    # Point contact: the models carry no hydroelastic properties, and the fallback's
+    # per-step checks cost about a third of a plant step.
     config = MultibodyPlantConfig(time_step=scenario.plant_time_step_s,
-                                  discrete_contact_approximation="sap")
+                                  discrete_contact_approximation="sap", contact_model="point")
     plant, scene_graph = AddMultibodyPlant(config, builder)
     robot = add_robot(plant)
     target = add_target(plant)

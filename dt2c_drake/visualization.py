@@ -30,12 +30,13 @@ class Playback:
 
     def __init__(self, builder: DiagramBuilder, scene_graph: SceneGraph,
                  meshcat: Meshcat | None = None) -> None:
-        self.meshcat = meshcat or start_meshcat()
+        live = meshcat is not None  # a served scene moves while recording; a recording only
+        self.meshcat = meshcat or start_meshcat()  # does not spend time on that
         params = MeshcatVisualizerParams(publish_period=_PUBLISH_PERIOD_S)
         self.visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph.get_query_output_port(), self.meshcat, params)
         self.visualizer.set_name("meshcat_visualizer")
-        self.visualizer.StartRecording(set_visualizations_while_recording=True)
+        self.visualizer.StartRecording(set_transforms_while_recording=live)
 
     def save(self, filename: str | Path) -> Path:
         """Publishes the recording and writes the self-contained HTML playback."""

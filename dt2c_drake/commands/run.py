@@ -1,0 +1,65 @@
+"""``dt2c run SCENARIO``: one experiment run, with a summary, time series, plots, playback.
+
+Writes into ``--out`` (default ``out/<scenario>_<strategy>_seed<N>``): ``summary.json``,
+``timeseries.npz`` (every logged signal, one row per 1/50 s) and ``run.png`` (Fig. 3/5-style:
+top-view paths, e_p* and yaw error against time); ``--record`` saves the Meshcat playback.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dt2c_drake.experiment import configure, run
+from dt2c_drake.report import plot_run
+from dt2c_drake.scenario import CAMERA_MODES, load_scenario
+from dt2c_drake.visualization import start_meshcat
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="a scenario file, or the name of one in diagrams/")
+    parser.add_argument("--camera", choices=CAMERA_MODES, help="override the scenario's camera")
+    parser.add_argument("--duration", type=float, help="override the simulated time (s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dt2c run", description=__doc__)
+    add_common_arguments(parser)
+    parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c, e.g. apvs+dt2c")
+    parser.add_argument("--seed", type=int, help="image noise and initial-pose perturbation")
+    parser.add_argument("--meshcat", action="store_true", help="serve the scene live")
+    parser.add_argument("--record", help="save the Meshcat playback to this HTML file")
+    parser.add_argument("--out", help="output folder")
+    args = parser.parse_args(argv)
+
+    scenario = configure(load_scenario(args.scenario), args.strategy, args.seed, args.camera,
+                         args.duration)
+    out = Path(args.out or f"out/{scenario.name}_{scenario.strategy.name}_seed{scenario.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    meshcat = start_meshcat() if args.meshcat else None
+    if meshcat is not None:
+        print(f"Meshcat: {meshcat.web_url()}")
+    result, summary = run(scenario, meshcat=meshcat, record=args.record)
+    np.savez_compressed(out / "timeseries.npz", **result.log)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(result.log, out / "run.png",
+             title=f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_mode} camera)")
+    print(format_summary(summary))
+    print(f"wrote {out}/summary.json, timeseries.npz, run.png"
+          + (f"; playback {args.record}" if args.record else ""))
+    return 0
+
+
+def format_summary(summary: dict) -> str:
+    verdict = "success" if summary["success"] else "FAILURE: " + "; ".join(
+        summary["failure_reasons"])
+    return (f"{summary['scenario']} {summary['strategy']} seed {summary['seed']} "
+            f"({summary['camera']} camera): {verdict}\n"
+            f"  final e_p* {summary['final_position_error_m']:.4f} m, final yaw error "
+            f"{summary['final_yaw_error_deg']:.2f} deg, target lost at most "
+            f"{summary['lost_max_s']:.2f} s\n"
+            f"  RMSE e_p* {summary['rmse_position_m']:.3f} m, yaw {summary['rmse_yaw_deg']:.2f} "
+            f"deg (whole run)\n"
+            f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
+            f"({summary['sim_s'] / summary['wall_s']:.2f}x real time)")
