@@ -13,6 +13,7 @@ from dt2c_drake.config import ConfigError
 # command words -> (module, one-line summary)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("run",): ("run", "one experiment run: summary, time series, plots, playback"),
+    ("benchmark",): ("benchmark", "the paper's four-strategy comparison (Table IV)"),
     ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
     ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),
 }

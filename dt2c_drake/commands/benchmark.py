@@ -1,0 +1,125 @@
+"""``dt2c benchmark SCENARIO``: the paper's comparison (Table IV) — every strategy, several
+seeded runs each, in parallel worker processes.
+
+Writes into ``--out`` (default ``out/benchmark_<scenario>``): ``runs/<strategy>_seed<k>.json``
+and ``.npz`` as each run finishes (an interrupted benchmark keeps them and still writes the
+tables of what it has), ``results.json`` (per strategy: ``runs``, ``successes`` and, per
+metric, the settling-time RMSE ``mean``/``sd`` and the whole-run RMSE), ``table.md`` (Table
+IV's layout) and ``strategies.png`` (one representative run per strategy, like Fig. 5).
+The runs of a strategy differ by seed: initial-pose perturbation and projected-camera noise.
+"""
+
+import argparse
+import concurrent.futures
+import json
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dt2c_drake.commands.run import add_common_arguments
+from dt2c_drake.experiment import configure, run
+from dt2c_drake.metrics import RunErrors, pose_errors, strategy_table
+from dt2c_drake.report import markdown_report, plot_strategies
+from dt2c_drake.scenario import CONTROLLERS, SERVOS, load_scenario, parse_strategy
+
+ALL_STRATEGIES = tuple(f"{s}+{c}" for c in reversed(CONTROLLERS) for s in reversed(SERVOS))
+
+
+def parse_strategies(text: str) -> list[str]:
+    if text == "all":
+        return list(ALL_STRATEGIES)
+    return [parse_strategy(s).name for s in text.split(",")]
+
+
+def run_one(scenario_file: str, strategy: str, seed: int, camera: str | None,
+            duration_s: float | None) -> tuple[dict, dict[str, np.ndarray]]:
+    """One run in a worker process: its summary and its log."""
+    scenario = configure(load_scenario(scenario_file), strategy, seed, camera, duration_s)
+    result, summary = run(scenario)
+    return summary, result.log
+
+
+def _save_run(folder: Path, summary: dict, log: dict[str, np.ndarray]) -> None:
+    stem = f"{summary['strategy']}_seed{summary['seed']}"
+    np.savez_compressed(folder / f"{stem}.npz", **log)
+    (folder / f"{stem}.json").write_text(json.dumps(summary, indent=2))
+
+
+def load_finished_runs(folder: Path) -> tuple[dict[str, list[RunErrors]], dict[str, dict]]:
+    """The runs saved in ``folder``: errors per strategy and one log per strategy (lowest
+    seed) for the figure."""
+    runs: dict[str, list[RunErrors]] = {}
+    representative: dict[str, tuple[int, dict]] = {}
+    for path in sorted(folder.glob("*.json")):
+        summary = json.loads(path.read_text())
+        with np.load(path.with_suffix(".npz")) as data:
+            log = {k: data[k] for k in data.files}
+        strategy = summary["strategy"]
+        runs.setdefault(strategy, []).append(
+            RunErrors(t=log["t"], errors=pose_errors(log), success=bool(summary["success"])))
+        if strategy not in representative or summary["seed"] < representative[strategy][0]:
+            representative[strategy] = (summary["seed"], log)
+    return runs, {s: log for s, (_, log) in representative.items()}
+
+
+def write_report(out: Path, strategies: list[str], complete: bool) -> dict:
+    runs, representative = load_finished_runs(out / "runs")
+    table = strategy_table({s: runs[s] for s in strategies if s in runs})
+    results = {"complete": complete, **table}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "table.md").write_text(markdown_report(table))
+    if representative:
+        plot_strategies({s: representative[s] for s in strategies if s in representative},
+                        out / "strategies.png")
+    return table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dt2c benchmark", description=__doc__)
+    add_common_arguments(parser)
+    parser.add_argument("--strategies", default="all",
+                        help="'all' or a comma-separated list, e.g. apvs+dt2c,avs+hmc")
+    parser.add_argument("--runs", type=int, default=5, help="runs per strategy (seeds 1..N)")
+    parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
+    parser.add_argument("--out", help="output folder")
+    args = parser.parse_args(argv)
+    if args.runs < 1 or args.jobs < 1:
+        raise ValueError("--runs and --jobs must be at least 1")
+
+    scenario = load_scenario(args.scenario)  # fail here, not in every worker
+    strategies = parse_strategies(args.strategies)
+    out = Path(args.out or f"out/benchmark_{scenario.name}")
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    for stale in (out / "runs").glob("*"):
+        stale.unlink()
+    tasks = [(s, seed) for s in strategies for seed in range(1, args.runs + 1)]
+    scenario_file = str(args.scenario)
+    start = time.perf_counter()
+    complete = False
+    context = multiprocessing.get_context("spawn")  # no forked Drake/VTK state in workers
+    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context) as pool:
+        futures = {pool.submit(run_one, scenario_file, s, seed, args.camera, args.duration):
+                   (s, seed) for s, seed in tasks}
+        try:
+            with tqdm(total=len(futures), desc="runs", unit="run", file=sys.stderr) as bar:
+                for future in concurrent.futures.as_completed(futures):
+                    summary, log = future.result()
+                    _save_run(out / "runs", summary, log)
+                    bar.set_postfix_str(f"{summary['strategy']} seed {summary['seed']}: "
+                                        f"{'ok' if summary['success'] else 'fail'}")
+                    bar.update()
+            complete = True
+        except KeyboardInterrupt:
+            print("interrupted: writing the tables of the finished runs", file=sys.stderr)
+            for future in futures:
+                future.cancel()
+    table = write_report(out, strategies, complete)
+    print((out / "table.md").read_text())
+    print(f"{sum(e['runs'] for e in table.values())} runs in "
+          f"{time.perf_counter() - start:.0f} s with {args.jobs} jobs; wrote {out}/results.json, "
+          "table.md, strategies.png")
+    return 0 if complete else 130
