@@ -26,6 +26,9 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   kappa_minus: [-1.0, -1.0, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -1.0, -1.0, -1.0, -0.5, -0.5, -0.5]
   # Reading: floor of g(e) = M (1 - sigma(||e||)) so that W stays positive definite.
   g_floor: 1.0e-3
+  # Ours: ProxQP settings for both controllers (solver tolerance on the residuals, iteration cap).
+  qp_eps_abs: 1.0e-6
+  qp_max_iter: 200
 
 hmc:                          # the baseline as its public implementation has it
   w_arm: 0.01                 # arm weight

@@ -1,0 +1,147 @@
+"""``dt2c bench controller``: time per whole-body controller step (DT²C and HMC), from Python.
+
+One step is what :class:`~dt2c_drake.wholebody.WholeBodyController` runs every control
+period: kinematics (Jacobian, manipulator Hessian, poses), the weights and the FoV reference,
+W, c and the dampers, and the ProxQP update + warm-started solve (``WholeBodyQp.step``).
+The states come from a kinematic closed loop: the robot (integrating its own commands at the
+paper's QP rate) follows a target that stands still, then drives a circle while turning, seen
+without occlusion with millimetre noise; the reference B_v_E is the AVS law of
+:mod:`dt2c_drake.pbvs` (not timed). Prints median and 99th percentile per step, the split
+(kinematics / build / QP), the QP's median iterations and the resident memory growth over
+the timed run (``/proc/self/statm``).
+"""
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+from pydrake.math import RigidTransform
+from scipy.spatial.transform import Rotation
+
+from dt2c_drake.models import N_BASE, N
+from dt2c_drake.params import paper_params
+from dt2c_drake.pbvs import camera_to_flange_in_base, pbvs_law
+from dt2c_drake.predictor import measured_pose_error
+from dt2c_drake.wholebody import CONTROLLERS, WholeBodyQp, rigid_inverse
+
+# The scenarios' home arm configuration (diagrams/*.yaml): the camera looks along +x of {B}.
+_HOME_ARM = np.array([-0.27, -1.356, 1.402, -0.046, 1.301, 0.0])
+_TARGET_AHEAD_M = 4.5  # initial distance camera -> target
+_HOLD_S = 2.0  # the target stands still first
+_TARGET_SPEED = 0.6  # m/s, then drives a circle
+_TARGET_TURN_RATE = 0.05  # rad/s
+_NOISE_M, _NOISE_RAD = 2e-3, 5e-3  # on the measured X_CT
+_WARMUP_STEPS = 200
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
+    """X_WT at time t: still, then driving a circle with its board facing back at the robot."""
+    X = X_WT0.copy()
+    if t <= _HOLD_S:
+        return X
+    s = t - _HOLD_S
+    r = _TARGET_SPEED / _TARGET_TURN_RATE
+    heading = _TARGET_TURN_RATE * s
+    # Drive along the initial +x_W direction, turning left; the board turns with the vehicle.
+    X[:3, 3] += [r * np.sin(heading), r * (1.0 - np.cos(heading)), 0.0]
+    X[:3, :3] = _rot_z(heading) @ X_WT0[:3, :3]
+    return X
+
+
+def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
+    """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop."""
+    P = paper_params()
+    qp = WholeBodyQp(controller, P)
+    dt = 1.0 / P.experiments.qp_rate_hz
+    X_TCstar = RigidTransform(P.frames.X_TCstar())
+    C_t_E = rigid_inverse(qp.kinematics.X_EC)[:3, 3]
+    q_lower, q_upper = qp.kinematics.q_lower, qp.kinematics.q_upper
+    x_lower, x_upper = qp.policy.x_lower[:N], qp.policy.x_upper[:N]
+    rng = np.random.default_rng(seed)
+    q = np.concatenate([np.zeros(N_BASE), _HOME_ARM])
+    kin = qp.kinematics.compute(q)
+    X_CT0 = np.eye(4)
+    X_CT0[:3, :3] = P.frames.X_TCstar()[:3, :3].T  # board facing the camera
+    X_CT0[:3, 3] = [0.2, 0.1, _TARGET_AHEAD_M]
+    X_WT0 = kin.X_WB @ kin.X_BC @ X_CT0
+    X_WC = kin.X_WB @ kin.X_BC
+    total, qp_us, kin_us, build_us, iterations = (np.empty(steps) for _ in range(5))
+    failures = 0
+    rss_start = 0.0
+    for k in range(-_WARMUP_STEPS, steps):
+        if k == 0:
+            rss_start = _resident_mb()
+        X_CT = rigid_inverse(X_WC) @ _target_path(X_WT0, (k + _WARMUP_STEPS) * dt)
+        X_CT[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, _NOISE_RAD, 3)).as_matrix() @ X_CT[
+            :3, :3]
+        X_CT[:3, 3] += rng.normal(0.0, _NOISE_M, 3)
+        C_t_Cstar, Cstar_R_C = measured_pose_error(RigidTransform(X_CT), X_TCstar)
+        command = pbvs_law(C_t_Cstar, Cstar_R_C)
+        B_v_E = camera_to_flange_in_base(
+            command.C_v_C, command.C_omega_C, kin.X_BC[:3, :3], C_t_E)
+        t0 = time.perf_counter()
+        solution = qp.step(q, B_v_E, X_CT)
+        t1 = time.perf_counter()
+        if k >= 0:
+            total[k] = (t1 - t0) * 1e6
+            qp_us[k], kin_us[k], build_us[k] = (
+                solution.solve_us, solution.kinematics_us, solution.build_us)
+            iterations[k] = solution.iterations
+            failures += not solution.ok
+        qdot = np.clip(solution.qdot, x_lower, x_upper)
+        yaw = q[2]
+        q[:2] += dt * _rot_z(yaw)[:2, :2] @ qdot[:2]  # base-frame rates -> world-frame
+        q[2:] += dt * qdot[2:]
+        np.clip(q, q_lower, q_upper, out=q)
+        kin = qp.kinematics.compute(q)
+        X_WC = kin.X_WB @ kin.X_BC
+    return {
+        "median_us": float(np.median(total)),
+        "p99_us": float(np.percentile(total, 99)),
+        "qp_median_us": float(np.median(qp_us)),
+        "kinematics_median_us": float(np.median(kin_us)),
+        "build_median_us": float(np.median(build_us)),
+        "iterations_median": float(np.median(iterations)),
+        "iterations_max": float(iterations.max()),
+        "failures": float(failures),
+        "rss_growth_mb": _resident_mb() - rss_start,
+        "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dt2c bench controller", description=__doc__.split(
+        "\n")[0])
+    parser.add_argument("--steps", type=int, default=20000, help="timed steps per controller")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error("--steps must be >= 1")
+    results = {}
+    print(f"{args.steps} steps per controller, load average {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} cores (the machine is shared: figures include that load)")
+    for controller in CONTROLLERS:
+        r = results[controller] = run(controller, args.steps)
+        print(f"{controller:5s} median_us {r['median_us']:7.1f}  p99_us {r['p99_us']:7.1f}  "
+              f"qp_median_us {r['qp_median_us']:6.1f}  iterations_median "
+              f"{r['iterations_median']:4.0f}  rss_growth_mb {r['rss_growth_mb']:6.2f}")
+        print(f"      where time goes (medians): kinematics {r['kinematics_median_us']:.1f} us, "
+              f"build {r['build_median_us']:.1f} us, QP update+solve {r['qp_median_us']:.1f} us;"
+              f" max iterations {r['iterations_max']:.0f}, failures {r['failures']:.0f}, "
+              f"final ||C_t_C*|| {r['final_distance_C_Cstar_m']:.3f} m")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0

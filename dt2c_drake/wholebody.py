@@ -1,0 +1,503 @@
+"""Whole-body QP controllers: DT²C (Sec. IV, eqs. 1-7) and the HMC baseline, one ProxQP QP.
+
+Core (numpy): :class:`WholeBodyQp` solves, every control step, on x = [qdot (9), delta (6)]
+
+    min 1/2 x^T W x + c^T x                                                        (1a)
+    s.t. [B_J_E I6] x = B_v_E                                                      (1b), (2)
+         joint-limit velocity dampers on the arm joints                           (1c), (3)
+         x_lower <= x <= x_upper                                                   (1d)
+
+with one ProxQP dense solver set up once and warm-started every step (``update`` + ``solve``).
+W and c come from a :class:`CostPolicy`: :func:`dt2c_policy` (eqs. 4, 5, 7 and the FoV
+reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its public
+code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h J_w^T J_w,
+diag(lambda_delta)), c = [-J_m on the arm, -eps_gain theta_eps on the yaw joint,
+-2 h J_w^T B_omega_E,FOV; 0], with J_w the angular rows of B_J_E and h = 0 for HMC.
+
+qdot is [v_x^B, v_y^B, yaw rate, six arm rates]: the base-frame convention of
+:mod:`dt2c_drake.kinematics`, which is what the plant's ``velocity_command`` takes.
+
+Our readings and choices (paper_parameters.yaml, whole_body_qp.readings):
+- (1c): the base rows of eq. (3) (b = M) are dropped: with the bounds (1d) they never act.
+  Each arm row is NEO's damper toward the nearer limit, active only within rho_i of it
+  (upper: qdot_j <= eta (rho_j - rho_s) / (rho_i - rho_s); lower: -qdot_j <= the same),
+  one ProxQP row l_j <= qdot_j <= u_j; inactive sides are +-M. A damper bound is clipped
+  into the velocity bounds so that the QP stays feasible even beyond a limit.
+- (7b): g(e_p) = max(M (1 - sigma(||e_p||)), g_floor) (the printed M sigma(-||e_p||) is ~0
+  for every e_p); so W is positive definite: lambda_q > 0, lambda_delta > 0, J_w^T J_w >= 0.
+- m_t = sqrt(det(J_T J_T^T)) (the paper prints the exponent -0.5).
+- e_p = p_T - p_C and e_p* = p_C* - p_C, in {B}, from the estimate X_CT and X_TC*.
+- A target never seen: the camera is taken to be at {C*} (X_CT = X_TC*^-1), so e_p* = 0
+  (base weight w_b / mu: the base holds still), ||e_p|| = ||T_t_C*|| < d0 (the commanded
+  rotation is followed) and no FoV reference (B_omega_E,FOV = 0).
+
+Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py):
+- e is the L1 norm of C_p_C*, the translation of the camera-to-goal transform ({C} is the
+  end effector here, {C*} the goal; the public code uses its flange-to-goal transform).
+- c uses the same translational manipulability gradient as DT²C (the paper's comparison;
+  the public example takes the all-axes one).
+- The alignment term is on the yaw joint, c[2] = -k_eps theta_eps (the omni example writes it
+  to index 0, the x joint, a slip carried over from its non-holonomic example).
+- No post-solve rescaling of qdot (the example scales it by 0.7/e or 1.4, which can break the
+  bounds); the velocity bounds are DT²C's kappa, the slack bounds +-slack_bound.
+- Damper rows and inactive bounds as for DT²C (the public code uses +-inf).
+
+LeafSystem: :class:`WholeBodyController`.
+"""
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+import proxsuite
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
+
+from dt2c_drake.kinematics import KinematicsResult, RobotKinematics
+from dt2c_drake.models import N_BASE, N
+from dt2c_drake.params import PaperParams, paper_params
+
+_log = logging.getLogger(__name__)
+
+ControllerName = Literal["dt2c", "hmc"]
+CONTROLLERS: tuple[str, ...] = ("dt2c", "hmc")
+
+N_SLACK = 6
+N_X = N + N_SLACK
+_YAW = 2  # index of the base yaw joint in qdot
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+_INFEASIBLE = proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
+_MAX_ITER = proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
+_COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+_WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+_GIVEN_START = proxsuite.proxqp.InitialGuess.WARM_START
+STATUS_NONFINITE_INPUT = -1  # qp_info status when the solver was not run (non-finite input)
+
+
+def sigmoid(x: float, k_sigma: float, d0: float) -> float:
+    """sigma(x) = 1 / (1 + exp(-k_sigma (x - d0))) (Sec. IV-B), without overflow."""
+    z = k_sigma * (x - d0)
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    e = math.exp(z)
+    return e / (1.0 + e)
+
+
+def fov_angular_velocity(R_BC: np.ndarray, B_e_p: np.ndarray, k_fov: float) -> np.ndarray:
+    """B_omega_E,FOV (3) that turns {C} toward the FoV frame {F} (Sec. IV-C).
+
+    ``R_BC``: the camera orientation in {B}; ``B_e_p`` = B_p_T - B_p_C, the target seen from
+    the camera, in {B}. {F}: z_F = e_p / ||e_p||, x_F = (-z_B) x z_F normalised,
+    y_F = z_F x x_F (its y axis as close as possible to the base's downward direction, like
+    the camera's). With (theta, u) the axis-angle of F_R_C = exp(theta [u]x),
+    C_omega = -k_fov theta u turns {C} toward {F}: u is the same vector in {F} and {C}
+    (F_R_C u = u) and commutes with F_R_C, so d/dt F_R_C = F_R_C [C_omega]x =
+    exp(theta [u]x) [-k_fov theta u]x: the same axis with theta_dot = -k_fov theta.
+    {C} and {E} share the angular velocity: B_omega_E,FOV = B_R_C C_omega_E,FOV.
+    Zero when the target is at the camera or straight above or below it (z_F parallel to
+    z_B: {F} undefined).
+    """
+    zx, zy, zz = B_e_p.tolist()
+    norm_z = math.sqrt(zx * zx + zy * zy + zz * zz)
+    norm_xy = math.hypot(zx, zy)  # ||(-z_B) x e_p|| = ||(e_y, -e_x, 0)||
+    if norm_z < 1e-9 or norm_xy < 1e-9 * norm_z:
+        return np.zeros(3)
+    zx, zy, zz = zx / norm_z, zy / norm_z, zz / norm_z
+    xx, xy = zy * norm_z / norm_xy, -zx * norm_z / norm_xy
+    # y_F = z_F x x_F with x_F = (xx, xy, 0); rows of F_R_B = R_BF^T are x_F, y_F, z_F.
+    R_FB = np.array([[xx, xy, 0.0],
+                     [-zz * xy, zz * xx, zx * xy - zy * xx],
+                     [zx, zy, zz]])
+    angle_axis = RotationMatrix(R_FB @ R_BC).ToAngleAxis()
+    return R_BC @ ((-k_fov * angle_axis.angle()) * angle_axis.axis())
+
+
+@dataclasses.dataclass(slots=True)
+class TrackingErrors:
+    """The errors the weights depend on, from X_CT and X_TC* (Sec. IV-B)."""
+
+    B_e_p: np.ndarray  # p_T - p_C, in {B}
+    B_e_p_star: np.ndarray  # p_C* - p_C, in {B}
+    C_p_Cstar: np.ndarray  # p_C* - p_C, in {C} (the translation of X_CC*)
+
+
+@dataclasses.dataclass(slots=True)
+class CostWeights:
+    """The diagonal weights of W: Lambda_q (9), Lambda_delta (6), and h of W_FOV (7c)."""
+
+    lambda_q: np.ndarray
+    lambda_delta: np.ndarray
+    h: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CostPolicy:
+    """What distinguishes the controllers: the weights, the alignment gain, dampers, bounds."""
+
+    name: str
+    weights: Callable[[TrackingErrors], CostWeights]
+    eps_gain: float  # w_eps (DT²C) or k_eps (HMC): c[yaw] = -eps_gain theta_eps
+    eta: float  # damper gain
+    rho_s: float  # damper: minimum distance to a limit
+    rho_i: float  # damper: influence distance
+    x_lower: np.ndarray  # (15) bounds (1d)
+    x_upper: np.ndarray
+    fov_gain: float  # k_fov (DT²C); 0 for HMC (no FoV reference)
+
+
+def dt2c_policy(params: PaperParams) -> CostPolicy:
+    """DT²C's adaptive weights (7a)-(7c), epsilon and the FoV term (Sec. IV-B, IV-C)."""
+    p = params.whole_body_qp
+    lambda_q = np.full(N, p.w_a)
+    lambda_delta = np.full(N_SLACK, p.M)
+
+    def weights(errors: TrackingErrors) -> CostWeights:
+        e_p_star = math.sqrt(errors.B_e_p_star @ errors.B_e_p_star)
+        e_p = math.sqrt(errors.B_e_p @ errors.B_e_p)
+        lq = lambda_q.copy()
+        lq[:N_BASE] = p.w_b / (e_p_star + p.mu)  # (7a)
+        ld = lambda_delta.copy()
+        # (7b): g = M (1 - sigma(||e_p||)) = M sigma reflected about d0, floored
+        ld[3:] = max(p.M * sigmoid(-e_p, p.k_sigma, -p.d0), p.g_floor)
+        return CostWeights(lq, ld, p.w_fov * sigmoid(e_p, p.k_sigma, p.d0))  # (7c)
+
+    return CostPolicy(
+        name="dt2c", weights=weights, eps_gain=p.w_eps, eta=p.eta, rho_s=p.rho_s,
+        rho_i=p.rho_i, x_lower=np.asarray(p.kappa_minus, dtype=float),
+        x_upper=np.asarray(p.kappa_plus, dtype=float), fov_gain=p.k_fov)
+
+
+def hmc_policy(params: PaperParams) -> CostPolicy:
+    """HMC: Q = blockdiag(w_base/e (base), w_arm (arm), w_slack/e (slack)), e = ||C_p_C*||_1."""
+    p = params.hmc
+    kappa_minus = np.asarray(params.whole_body_qp.kappa_minus, dtype=float)
+    kappa_plus = np.asarray(params.whole_body_qp.kappa_plus, dtype=float)
+    x_lower = np.concatenate([kappa_minus[:N], np.full(N_SLACK, -p.slack_bound)])
+    x_upper = np.concatenate([kappa_plus[:N], np.full(N_SLACK, p.slack_bound)])
+    lambda_q = np.full(N, p.w_arm)
+
+    def weights(errors: TrackingErrors) -> CostWeights:
+        e = max(float(np.abs(errors.C_p_Cstar).sum()), p.e_floor)
+        lq = lambda_q.copy()
+        lq[:N_BASE] = p.w_base / e
+        return CostWeights(lq, np.full(N_SLACK, p.w_slack / e), 0.0)
+
+    return CostPolicy(
+        name="hmc", weights=weights, eps_gain=p.k_eps, eta=p.eta, rho_s=p.rho_s,
+        rho_i=p.rho_i, x_lower=x_lower, x_upper=x_upper, fov_gain=0.0)
+
+
+def make_policy(controller: str, params: PaperParams) -> CostPolicy:
+    """The policy called ``controller`` ("dt2c" or "hmc")."""
+    if controller == "dt2c":
+        return dt2c_policy(params)
+    if controller == "hmc":
+        return hmc_policy(params)
+    raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+
+
+@dataclasses.dataclass
+class QpSolution:
+    """One control step's result. ``x`` = [qdot (9), delta (6)] as the solver returned it
+    (not clipped); ``ok`` False: the solver failed or an input was not finite (then x is 0)."""
+
+    x: np.ndarray
+    ok: bool
+    status: int  # ProxQP's QPSolverOutput value, or STATUS_NONFINITE_INPUT
+    iterations: int
+    solve_us: float  # wall time of ProxQP update (or init) + solve
+    slack_relaxed: bool = False  # infeasible with the slack bounds; solved without them
+    kinematics_us: float = 0.0  # wall time of the kinematics (Jacobian, Hessian, poses)
+    build_us: float = 0.0  # wall time of the errors, weights, FoV reference, W, c, dampers
+    X_WC: np.ndarray | None = None  # the camera pose at this step (None: not computed)
+
+    @property
+    def qdot(self) -> np.ndarray:
+        return self.x[:N]
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.x[N:]
+
+
+def rigid_inverse(X: np.ndarray) -> np.ndarray:
+    """The inverse of a 4x4 rigid transform."""
+    X_inv = np.eye(4)
+    R_T = X[:3, :3].T
+    X_inv[:3, :3] = R_T
+    X_inv[:3, 3] = -R_T @ X[:3, 3]
+    return X_inv
+
+
+class _WarmStartedQp:
+    """One ProxQP dense solver with fixed box bounds: ``init`` at the first solve (and after a
+    failed one), then ``update`` + a solve warm-started from its previous result."""
+
+    def __init__(self, x_lower: np.ndarray, x_upper: np.ndarray, params: PaperParams) -> None:
+        self.x_lower, self.x_upper = x_lower, x_upper
+        self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, N - N_BASE, True)
+        self.qp.settings.eps_abs = params.whole_body_qp.qp_eps_abs
+        self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
+        self.needs_init = True
+
+    def solve(self, problem: tuple[np.ndarray, ...],
+              start: "_WarmStartedQp | None" = None) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+        """Solves ``problem`` = (W, c, G, b, C, damper_lower, damper_upper), warm-started from
+        this solver's previous result, or from the primal and equality-dual solution of
+        ``start`` (another solver of the same dimensions)."""
+        qp = self.qp
+        if self.needs_init:
+            qp.settings.initial_guess = _COLD_START
+            qp.init(*problem, self.x_lower, self.x_upper)
+            qp.solve()
+            # Only now: ProxQP 0.8 crashes warm-starting a first solve (no previous result).
+            qp.settings.initial_guess = _WARM_START
+            self.needs_init = False
+            return qp.results.info.status, int(qp.results.info.iter)
+        W, c, G, b, _, d_lower, d_upper = problem
+        qp.update(H=W, g=c, A=G, b=b, l=d_lower, u=d_upper)
+        if start is None:
+            qp.solve()
+        else:
+            # Inequality duals not given: ProxQP 0.8 crashes on them with box constraints.
+            qp.settings.initial_guess = _GIVEN_START
+            qp.solve(start.qp.results.x, start.qp.results.y, None)
+            qp.settings.initial_guess = _WARM_START
+        return qp.results.info.status, int(qp.results.info.iter)
+
+
+class WholeBodyQp:
+    """The whole-body QP of one controller (``policy``), on ProxQP dense solvers reused
+    every step (``update`` + warm-started ``solve``; see :meth:`solve_built`).
+
+    :meth:`step` = ``kinematics.compute`` + :meth:`build` + :meth:`solve_built`. The arrays
+    of the last step's QP are kept: ``W``, ``c``, ``G``, ``b``, ``damper_lower``,
+    ``damper_upper`` (bounds of the arm rows of (1c)); the box is ``policy.x_lower/upper``.
+    """
+
+    def __init__(self, controller: str = "dt2c", params: PaperParams | None = None) -> None:
+        P = params or paper_params()
+        self.policy = make_policy(controller, P)
+        self.kinematics = RobotKinematics()
+        self._q_lower = self.kinematics.q_lower[N_BASE:]
+        self._q_upper = self.kinematics.q_upper[N_BASE:]
+        self._inactive = P.whole_body_qp.M
+        self._X_TCstar = P.frames.X_TCstar()
+        self._X_CT_fallback = rigid_inverse(self._X_TCstar)  # the camera at {C*}
+        self.W = np.zeros((N_X, N_X))
+        self.c = np.zeros(N_X)
+        self.G = np.zeros((N_SLACK, N_X))
+        self.G[:, N:] = np.eye(N_SLACK)  # (2)
+        self.b = np.zeros(N_SLACK)
+        self._C = np.zeros((N - N_BASE, N_X))  # damper rows act on the arm joints
+        self._C[:, N_BASE:N] = np.eye(N - N_BASE)
+        self.damper_lower = np.zeros(N - N_BASE)
+        self.damper_upper = np.zeros(N - N_BASE)
+        self._diag_q = (np.arange(N), np.arange(N))
+        self._diag_delta = (np.arange(N, N_X), np.arange(N, N_X))
+        self._eps = P.whole_body_qp.qp_eps_abs
+        x_lower_relaxed = self.policy.x_lower.copy()
+        x_upper_relaxed = self.policy.x_upper.copy()
+        x_lower_relaxed[N:] = -P.whole_body_qp.M
+        x_upper_relaxed[N:] = P.whole_body_qp.M
+        self._strict = _WarmStartedQp(self.policy.x_lower, self.policy.x_upper, P)
+        self._relaxed = _WarmStartedQp(x_lower_relaxed, x_upper_relaxed, P)
+        self._last_relaxed = False
+
+    def errors(self, kin: KinematicsResult, X_CT: np.ndarray) -> TrackingErrors:
+        """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*."""
+        R_BC = kin.X_BC[:3, :3]
+        C_p_T = X_CT[:3, 3]
+        C_p_Cstar = C_p_T + X_CT[:3, :3] @ self._X_TCstar[:3, 3]
+        return TrackingErrors(R_BC @ C_p_T, R_BC @ C_p_Cstar, C_p_Cstar)
+
+    def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
+              X_CT: np.ndarray | None) -> CostWeights:
+        """Fills W (4), c (5), G (2), b = B_v_E and the damper bounds (3) for this step.
+        ``X_CT`` None: no target known (see the module docstring)."""
+        pol = self.policy
+        errors = self.errors(kin, self._X_CT_fallback if X_CT is None else X_CT)
+        weights = pol.weights(errors)
+        J = kin.B_J_E
+        J_w = J[3:]
+        W, c = self.W, self.c
+        if weights.h > 0.0:
+            W[:N, :N] = (2.0 * weights.h) * (J_w.T @ J_w)  # 2 J^T W_FOV J (4)
+            if X_CT is None:
+                c[:N] = 0.0
+            else:  # -2 J^T W_FOV v_FOV (5), v_FOV = [0; B_omega_E,FOV]
+                omega_fov = fov_angular_velocity(kin.X_BC[:3, :3], errors.B_e_p, pol.fov_gain)
+                c[:N] = (-2.0 * weights.h) * (J_w.T @ omega_fov)
+        else:
+            W[:N, :N] = 0.0
+            c[:N] = 0.0
+        W[self._diag_q] += weights.lambda_q
+        W[self._diag_delta] = weights.lambda_delta
+        c[N_BASE:N] -= kin.J_m  # J_m-hat = [0; -J_m]
+        c[_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
+        self.G[:, :N] = J
+        self.b[:] = B_v_E
+        self._dampers(q[N_BASE:])
+        return weights
+
+    def _dampers(self, q_a: np.ndarray) -> None:
+        """(3): NEO's velocity dampers, each active only within rho_i of its limit."""
+        pol = self.policy
+        rho_up = self._q_upper - q_a
+        rho_lo = q_a - self._q_lower
+        if min(rho_up.min(), rho_lo.min()) >= pol.rho_i:  # all inactive (the usual case)
+            self.damper_upper.fill(self._inactive)
+            self.damper_lower.fill(-self._inactive)
+            return
+        gain = pol.eta / (pol.rho_i - pol.rho_s)
+        upper = np.where(rho_up < pol.rho_i, gain * (rho_up - pol.rho_s), self._inactive)
+        lower = np.where(rho_lo < pol.rho_i, -gain * (rho_lo - pol.rho_s), -self._inactive)
+        np.maximum(upper, pol.x_lower[N_BASE:N], out=self.damper_upper)
+        np.minimum(lower, pol.x_upper[N_BASE:N], out=self.damper_lower)
+
+    def solve_built(self) -> QpSolution:
+        """Solves the QP last filled by :meth:`build`.
+
+        If ProxQP finds it primally infeasible (a reference B_v_E larger than the bounds on
+        qdot and delta can realise) or reaches its iteration cap, it is solved again with
+        the slack bounds widened to +-M (ours, not the paper's: delta is there "to ensure
+        feasibility"); qdot keeps its bounds, so the command is the nearest realisation of
+        the reference within them.
+        Each variant has its own solver, warm-started from its own last result."""
+        pol = self.policy
+        problem = (self.W, self.c, self.G, self.b, self._C, self.damper_lower, self.damper_upper)
+        t0 = time.perf_counter()
+        # After a relaxed step the strict solver's own last iterate was infeasible; warm-
+        # started from it, ProxQP can miss a new infeasibility: start from the relaxed one.
+        status, iterations = self._strict.solve(
+            problem, self._relaxed if self._last_relaxed else None)
+        solver = self._strict
+        retried = status in (_INFEASIBLE, _MAX_ITER)
+        if retried:
+            solver = self._relaxed
+            status, more = solver.solve(problem)
+            iterations += more
+        self._last_relaxed = retried and status == _SOLVED
+        solve_us = (time.perf_counter() - t0) * 1e6
+        x = solver.qp.results.x.copy()
+        if not (status == _SOLVED and np.isfinite(x).all()):
+            solver.needs_init = True
+            return QpSolution(np.zeros(N_X), False, status.value, iterations, solve_us)
+        # A retry can also follow a false infeasibility report of a warm start; then the
+        # relaxed solution lies within the slack bounds and is the original problem's too.
+        slack_relaxed = retried and bool(
+            ((x[N:] < pol.x_lower[N:] - self._eps) | (x[N:] > pol.x_upper[N:] + self._eps)).any())
+        return QpSolution(x, True, status.value, iterations, solve_us, slack_relaxed)
+
+    def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
+             X_WT: np.ndarray | None = None) -> QpSolution:
+        """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6).
+
+        The target: ``X_CT`` (4x4), its pose measured in {C}; else ``X_WT`` (4x4), a pose
+        held in {W}, seen from the current camera pose; neither: no target known. Never
+        raises on a non-finite input (returns ok False)."""
+        if not (np.isfinite(q).all() and np.isfinite(B_v_E).all()
+                and (X_CT is None or np.isfinite(X_CT).all())
+                and (X_WT is None or np.isfinite(X_WT).all())):
+            return QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
+        t0 = time.perf_counter()
+        kin = self.kinematics.compute(q)
+        t1 = time.perf_counter()
+        X_WC = kin.X_WB @ kin.X_BC
+        if X_CT is None and X_WT is not None:
+            X_CT = rigid_inverse(X_WC) @ X_WT
+        self.build(kin, q, B_v_E, X_CT)
+        t2 = time.perf_counter()
+        solution = self.solve_built()
+        solution.kinematics_us = (t1 - t0) * 1e6
+        solution.build_us = (t2 - t1) * 1e6
+        solution.X_WC = X_WC
+        return solution
+
+
+# Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12)].
+_TARGET_KNOWN, _TARGET_POSE = 0, slice(1, 13)
+
+
+class WholeBodyController(LeafSystem):
+    """DT²C or HMC at ``rate_hz`` as a periodic discrete update (default: the paper's QP rate).
+
+    Inputs: ``robot_state`` (18) = [q, v] (v's base rates are world-frame; only q is used),
+    ``B_v_E`` (6), ``X_CT`` (AbstractValue RigidTransform, the target pose estimate),
+    ``valid`` (1; > 0.5: X_CT is a current estimate).
+    Outputs (state reads): ``velocity_command`` (9) = [v_x^B, v_y^B, yaw rate, arm rates],
+    always within the bounds kappa (clipped after the solve as a guarantee);
+    ``failures`` (1): the number of steps whose solve failed or whose input was not finite
+    (the command is then zero; the first one is logged); ``qp_info`` (3) = [iterations,
+    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input)].
+
+    The last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
+    0, seen from the current camera pose: a stale camera-frame estimate would keep the FoV
+    term turning the camera after the target. A target never seen: see the module docstring.
+    The ProxQP solver's warm start is the one piece of memory outside the context.
+    """
+
+    def __init__(self, controller: str = "dt2c", rate_hz: float | None = None,
+                 params: PaperParams | None = None) -> None:
+        super().__init__()
+        P = params or paper_params()
+        rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
+        if not rate_hz > 0.0:
+            raise ValueError(f"WholeBodyController: rate_hz must be > 0, got {rate_hz}")
+        self._qp = WholeBodyQp(controller, P)
+        self._command_lower = self._qp.policy.x_lower[:N]
+        self._command_upper = self._qp.policy.x_upper[:N]
+        self._logged = False
+        self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
+        self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
+        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+        self._valid = self.DeclareVectorInputPort("valid", 1)
+        self._command = self.DeclareDiscreteState(N)
+        self._failures = self.DeclareDiscreteState(1)
+        self._info = self.DeclareDiscreteState(3)
+        self._target = self.DeclareDiscreteState(13)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
+        self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
+        self.DeclareStateOutputPort("failures", self._failures)
+        self.DeclareStateOutputPort("qp_info", self._info)
+
+    @property
+    def controller(self) -> str:
+        return self._qp.policy.name
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
+        q = self._robot_state.Eval(context)[:N]
+        valid = self._valid.Eval(context)[0] > 0.5
+        memory = discrete_state.get_vector(self._target).get_value()
+        X_CT = X_WT = None
+        if valid:
+            X_CT = self._X_CT.Eval(context).GetAsMatrix4()
+        elif memory[_TARGET_KNOWN] > 0.5:
+            X_WT = np.eye(4)
+            X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+        solution = self._qp.step(q, self._B_v_E.Eval(context), X_CT, X_WT)
+        command = np.clip(solution.qdot, self._command_lower, self._command_upper)
+        discrete_state.get_mutable_vector(self._command).SetFromVector(command)
+        discrete_state.get_mutable_vector(self._info).SetFromVector(
+            [solution.iterations, solution.solve_us, solution.status])
+        if solution.ok:
+            if X_CT is not None:
+                X_WT = solution.X_WC @ X_CT
+                discrete_state.get_mutable_vector(self._target).SetFromVector(
+                    np.concatenate([[1.0], X_WT[:3].ravel()]))
+        else:
+            failures = discrete_state.get_mutable_vector(self._failures)
+            failures.SetAtIndex(0, failures.GetAtIndex(0) + 1.0)
+            if not self._logged:
+                self._logged = True
+                what = ("a non-finite input" if solution.status == STATUS_NONFINITE_INPUT
+                        else f"ProxQP status {solution.status}")
+                _log.warning("WholeBodyController (%s) at t = %.3f s: %s; commanding zero "
+                             "(further failures are counted in the 'failures' output, not "
+                             "logged)", self.controller, context.get_time(), what)
+        return EventStatus.Succeeded()
