@@ -1,0 +1,108 @@
+"""The eye-in-hand colour camera: a D455-like pinhole camera rendered with VTK.
+
+:func:`camera_info` is the one place the intrinsics are computed from a :class:`CameraConfig`;
+the rendered camera, the detector and the projected-camera mode all use it (never retype
+intrinsics). The camera is attached to {C} (``CAMERA_FRAME``): Drake's RgbdSensor sensor frame
+is x right, y down, z forward, the same convention as {C} and as OpenCV.
+
+Only the colour image is used. RgbdSensor's constructor also needs a depth camera; its depth
+ports are left unconnected and are never evaluated, so depth is never rendered. The colour
+port is pulled: only the detector's camera-rate periodic event evaluates it, so the scene is
+rendered once per camera frame (connect nothing else to it).
+"""
+
+import dataclasses
+import math
+
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from dt2c_drake.config import ConfigError
+from dt2c_drake.models import CAMERA_FRAME
+
+RENDERER_NAME = "dt2c_vtk"
+CAMERA_SYSTEM_NAME = "eye_in_hand_camera"
+
+# Drake's VTK renderer images pixel (i, j) along the ray through the OpenCV pixel coordinate
+# (i + 0.5, j + 0.5) of camera_info()'s intrinsics (measured: rendered marker edges sit
+# 0.5 px up-left of their projections, at every distance, both axes; fitted scale 1.000).
+# The rendered-image detector adds this to the detected corners.
+RENDERED_PIXEL_OFFSET_PX = 0.5
+
+
+@dataclasses.dataclass
+class CameraConfig:
+    """Resolution, horizontal field of view, frame rate and clipping of the colour camera.
+
+    The project's values are in ``dt2c_drake/data/vision.yaml`` (``vision_config().camera``
+    in :mod:`dt2c_drake.vision`); the NaN / zero defaults make a missing value fail loudly.
+    """
+
+    width: int = 0
+    height: int = 0
+    fov_x_deg: float = math.nan  # horizontal field of view
+    rate_hz: float = math.nan
+    near_m: float = math.nan
+    far_m: float = math.nan
+
+    def validate(self, source: str = "camera") -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ConfigError(f"{source}: width and height must be positive, got "
+                              f"{self.width} x {self.height}")
+        if not 0.0 < self.fov_x_deg < 180.0:
+            raise ConfigError(f"{source}: fov_x_deg must be in (0, 180), got {self.fov_x_deg}")
+        if not self.rate_hz > 0.0:
+            raise ConfigError(f"{source}: rate_hz must be positive, got {self.rate_hz}")
+        if not 0.0 < self.near_m < self.far_m:
+            raise ConfigError(f"{source}: need 0 < near_m < far_m, got near_m {self.near_m}, "
+                              f"far_m {self.far_m}")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def fov_y_rad(config: CameraConfig) -> float:
+    """The vertical field of view (CameraInfo takes it) of square pixels with ``fov_x_deg``."""
+    return 2.0 * math.atan(math.tan(math.radians(config.fov_x_deg) / 2.0)
+                           * config.height / config.width)
+
+
+def camera_info(config: CameraConfig) -> CameraInfo:
+    """The camera's intrinsics: fx = fy = (width / 2) / tan(fov_x / 2), principal point at
+    ((w - 1) / 2, (h - 1) / 2), no distortion (Drake's CameraInfo convention)."""
+    config.validate()
+    return CameraInfo(config.width, config.height, fov_y_rad(config))
+
+
+def add_eye_in_hand_camera(builder: DiagramBuilder, plant: MultibodyPlant,
+                           scene_graph: SceneGraph, config: CameraConfig) -> RgbdSensor:
+    """Adds the VTK renderer (once per SceneGraph) and the colour camera fixed to {C}, named
+    ``eye_in_hand_camera``; connects its geometry query input. Returns the sensor; its
+    ``color_image`` output (ImageRgba8U) feeds :class:`dt2c_drake.vision.MarkerDetector`."""
+    if not scene_graph.HasRenderer(RENDERER_NAME):
+        # EGL renders headless (no X display); GLX fails here.
+        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(
+            RenderEngineVtkParams(backend="EGL")))
+    frame_C = plant.GetFrameByName(CAMERA_FRAME)
+    core = RenderCameraCore(RENDERER_NAME, camera_info(config),
+                            ClippingRange(config.near_m, config.far_m), RigidTransform())
+    sensor = builder.AddNamedSystem(CAMERA_SYSTEM_NAME, RgbdSensor(
+        plant.GetBodyFrameIdOrThrow(frame_C.body().index()),
+        frame_C.GetFixedPoseInBodyFrame(),
+        ColorRenderCamera(core, show_window=False),
+        DepthRenderCamera(core, DepthRange(config.near_m, config.far_m))))
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    return sensor

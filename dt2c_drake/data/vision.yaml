@@ -1,0 +1,35 @@
+# Vision tuning (dt2c_drake.vision, dt2c_drake.camera): OUR values, not the paper's.
+# The paper (Sec. III) gives the pipeline and one number, "no filtering below 2.5 m", which
+# lives in paper_parameters.yaml (vision.no_filter_below_m). Figures quoted below are from
+# `python -m dt2c_drake.commands.bench_vision` on this machine (see its docstring).
+camera:
+  # D455 colour stream (90 deg horizontal FoV) in its 848 x 480 mode: markers are detected in
+  # every frame at 6 m straight on (>= 2 of 4 at 6 m and 45 deg) and one VTK render costs
+  # about 15 ms; 640 x 400 loses all markers in some frames at 6 m, 1280 x 800 costs ~45 ms.
+  width: 848
+  height: 480
+  fov_x_deg: 90.0
+  rate_hz: 30.0
+  near_m: 0.05
+  far_m: 30.0
+detector:
+  # "board": one solvePnP on all visible corners; "markers": one pose per marker (IPPE
+  # square) fused at {T}. See MarkerPoseEstimator for the measured comparison.
+  method: board
+  # "edges": ArUco's corners refined by fitting lines to the marker's outer edges;
+  # "subpix": OpenCV's cornerSubPix (biased ~0.5 px inwards on the rendered markers).
+  corner_refinement: edges
+  moving_average_window: 3        # frames, per marker (board method: of the board pose)
+  history_timeout_s: 0.2          # older samples leave the moving average / low-pass memory
+  lowpass_far_m: 6.0              # the low-pass gain falls linearly from 1 at 2.5 m ...
+  lowpass_gain_far: 0.3           # ... to this gain (weight of a new sample) at lowpass_far_m
+  ambiguity_ratio: 3.0            # IPPE without a reference pose: 2nd solution's error within
+                                  # of the best one's -> ambiguous, choose by the board normal
+  max_normal_deviation_deg: 30.0  # a marker whose normal is off the board's by more: rejected
+  max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
+  latency_s: 0.0                  # delay from image capture to output (both camera modes)
+projected:
+  pixel_noise_px: 0.3             # corner noise sigma (px)
+  drop_probability: 0.0           # a frame is lost with this probability
+  min_marker_side_px: 8.0         # smaller markers are not seen (the rendered camera's limit)
+  seed: 0

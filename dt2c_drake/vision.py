@@ -1,0 +1,805 @@
+"""The four-ArUco target-pose detector (Sec. III) and the projected-camera mode.
+
+Pipeline (paper, Sec. III): detect the ArUco markers in the colour image, estimate their
+poses, smooth them with a moving average, fuse them into the pose of {T} (the rectangle's
+centre) and low-pass the result with a gain that falls linearly with the distance, with no
+filtering below ``paper_params().vision.no_filter_below_m`` (2.5 m).
+
+Core (plain arrays, no systems): :class:`CornerDetector` (image -> marker corners) and
+:class:`MarkerPoseEstimator` (corners -> filtered X_CT; its memory is an
+:class:`EstimatorState`), :func:`visible_marker_corners` and :func:`target_visibility`
+(ground truth -> what the camera sees).
+Systems: :class:`MarkerDetector` (input ``color_image``) and
+:class:`ProjectedMarkerDetector` (inputs ``X_WC``, ``X_WT``: ground-truth corners through the
+same intrinsics, with noise, dropped frames, latency and FoV clipping). Both have the outputs
+``X_CT``, ``valid``, ``measurement_time``, ``num_markers`` (state reads, camera rate), so a
+scenario switches camera modes with nothing else changed (:func:`add_target_sensing`).
+:class:`TargetVisibility` gives the metrics ``T_in_image`` and ``n_markers_visible``.
+
+Our tunables (not the paper's) are in ``dt2c_drake/data/vision.yaml`` (:func:`vision_config`).
+"""
+
+import collections
+import copy
+import dataclasses
+import functools
+import logging
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import (
+    Context,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+    State,
+)
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U
+from scipy.spatial.transform import Rotation
+
+from dt2c_drake.camera import (
+    RENDERED_PIXEL_OFFSET_PX,
+    CameraConfig,
+    add_eye_in_hand_camera,
+    camera_info,
+)
+from dt2c_drake.config import ConfigError, load_typed
+from dt2c_drake.markers import MarkerLayout, marker_layout
+from dt2c_drake.params import paper_params
+
+_log = logging.getLogger(__name__)
+
+VISION_CONFIG_FILE = Path(__file__).parent / "data" / "vision.yaml"
+CAMERA_MODES = ("rendered", "projected")
+DETECTOR_SYSTEM_NAME = "marker_detector"
+
+_BOARD = -1  # key of the board pose's moving-average window in EstimatorState.windows
+
+
+# --------------------------------------------------------------------------- configuration
+
+@dataclasses.dataclass
+class DetectorConfig:
+    """Our tuning of the detector (values and reasons in ``data/vision.yaml``)."""
+
+    method: str = dataclasses.field(default="", metadata={"choices": ("board", "markers")})
+    corner_refinement: str = dataclasses.field(default="",
+                                               metadata={"choices": ("edges", "subpix")})
+    moving_average_window: int = 0
+    history_timeout_s: float = math.nan
+    lowpass_far_m: float = math.nan
+    lowpass_gain_far: float = math.nan
+    ambiguity_ratio: float = math.nan
+    max_normal_deviation_deg: float = math.nan
+    max_reprojection_error_px: float = math.nan
+    latency_s: float = math.nan
+
+    def validate(self, source: str = "detector") -> None:
+        if self.method not in ("board", "markers"):
+            raise ConfigError(f"{source}: method must be 'board' or 'markers', got "
+                              f"{self.method!r}")
+        if self.corner_refinement not in ("edges", "subpix"):
+            raise ConfigError(f"{source}: corner_refinement must be 'edges' or 'subpix', got "
+                              f"{self.corner_refinement!r}")
+        if self.moving_average_window < 1:
+            raise ConfigError(f"{source}: moving_average_window must be >= 1, got "
+                              f"{self.moving_average_window}")
+        if not 0.0 < self.lowpass_gain_far <= 1.0:
+            raise ConfigError(f"{source}: lowpass_gain_far must be in (0, 1], got "
+                              f"{self.lowpass_gain_far}")
+        if not self.lowpass_far_m > paper_params().vision.no_filter_below_m:
+            raise ConfigError(f"{source}: lowpass_far_m must exceed the paper's "
+                              f"no-filter distance, got {self.lowpass_far_m}")
+        for name in ("history_timeout_s", "ambiguity_ratio", "max_normal_deviation_deg",
+                     "max_reprojection_error_px"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"{source}: {name} must be positive, got "
+                                  f"{getattr(self, name)}")
+        if not self.latency_s >= 0.0:
+            raise ConfigError(f"{source}: latency_s must be >= 0, got {self.latency_s}")
+
+
+@dataclasses.dataclass
+class ProjectedCameraConfig:
+    """The projected-camera mode's imperfections (ours; values in ``data/vision.yaml``)."""
+
+    pixel_noise_px: float = math.nan
+    drop_probability: float = math.nan
+    min_marker_side_px: float = math.nan
+    seed: int = 0
+
+    def validate(self, source: str = "projected") -> None:
+        if not self.pixel_noise_px >= 0.0:
+            raise ConfigError(f"{source}: pixel_noise_px must be >= 0, got "
+                              f"{self.pixel_noise_px}")
+        if not 0.0 <= self.drop_probability < 1.0:
+            raise ConfigError(f"{source}: drop_probability must be in [0, 1), got "
+                              f"{self.drop_probability}")
+        if not self.min_marker_side_px >= 0.0:
+            raise ConfigError(f"{source}: min_marker_side_px must be >= 0, got "
+                              f"{self.min_marker_side_px}")
+
+
+@dataclasses.dataclass
+class VisionConfig:
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+    detector: DetectorConfig = dataclasses.field(default_factory=DetectorConfig)
+    projected: ProjectedCameraConfig = dataclasses.field(default_factory=ProjectedCameraConfig)
+
+    def validate(self, source: str) -> None:
+        self.camera.validate(f"{source}: camera")
+        self.detector.validate(f"{source}: detector")
+        self.projected.validate(f"{source}: projected")
+
+
+def load_vision_config(filename: str | Path = VISION_CONFIG_FILE) -> VisionConfig:
+    config = load_typed(VisionConfig, filename)
+    config.validate(str(filename))
+    return config
+
+
+@functools.cache
+def _default_vision_config() -> VisionConfig:
+    return load_vision_config()
+
+
+def vision_config() -> VisionConfig:
+    """The project's vision tuning (``data/vision.yaml``); a fresh copy on every call."""
+    return copy.deepcopy(_default_vision_config())
+
+
+# --------------------------------------------------------------------------- geometry
+
+def _K(info: CameraInfo) -> np.ndarray:
+    return np.asarray(info.intrinsic_matrix(), dtype=float)
+
+
+def project_points(R_CP: np.ndarray, p_CP: np.ndarray, points_P: np.ndarray,
+                   info: CameraInfo) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (N, 2; OpenCV convention, pixel centres at integers) and depths
+    (N,) of ``points_P`` (N, 3) in a frame P at pose (R_CP, p_CP) in {C}."""
+    p_C = points_P @ R_CP.T + p_CP
+    depth = p_C[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (p_C @ _K(info).T)[:, :2] / depth[:, None]
+    return uv, depth
+
+
+def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
+                           layout: MarkerLayout, min_side_px: float = 0.0
+                           ) -> dict[int, np.ndarray]:
+    """The image corners (4 x 2, OpenCV order) of every marker the camera sees with {T} at
+    (R_CT, p_CT) in {C}: all four corners in front of the camera and inside the image, its
+    face towards the camera, its shortest side at least ``min_side_px``."""
+    seen = {}
+    z_T = R_CT[:, 2]
+    for marker_id in layout.ids:
+        uv, depth = project_points(R_CT, p_CT, layout.corners_T(marker_id), info)
+        p_CM = R_CT @ layout.p_TM(marker_id) + p_CT
+        if np.any(depth <= 0.0) or z_T @ p_CM >= 0.0:  # behind the camera / seen from behind
+            continue
+        inside = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= info.width() - 0.5)
+                  & (uv[:, 1] >= -0.5) & (uv[:, 1] <= info.height() - 0.5))
+        if not inside.all():
+            continue
+        if np.min(np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1)) < min_side_px:
+            continue
+        seen[marker_id] = uv
+    return seen
+
+
+def target_visibility(X_CT: RigidTransform, info: CameraInfo,
+                      layout: MarkerLayout | None = None) -> tuple[bool, int]:
+    """(T_in_image, n_markers_visible) for the true X_CT: whether the origin of {T} projects
+    inside the image in front of the camera, and how many markers are entirely visible."""
+    layout = layout or marker_layout()
+    R_CT, p_CT = X_CT.rotation().matrix(), X_CT.translation()
+    uv, depth = project_points(R_CT, p_CT, np.zeros((1, 3)), info)
+    T_in_image = bool(depth[0] > 0.0 and -0.5 <= uv[0, 0] <= info.width() - 0.5
+                      and -0.5 <= uv[0, 1] <= info.height() - 0.5)
+    return T_in_image, len(visible_marker_corners(R_CT, p_CT, info, layout))
+
+
+# --------------------------------------------------------------------------- corner detection
+
+def _detector_parameters(refinement: str) -> cv2.aruco.DetectorParameters:
+    p = cv2.aruco.DetectorParameters()
+    # Small far markers (about 14 px across at 6 m at 848 px, 10 px wide at 45 degrees):
+    # accept smaller candidates, and read each bit from a finer resampling of its cell
+    # (default 4 px per cell, 0.13 margin); measured at 6 m and 45 degrees, 848 x 480: 2.65
+    # instead of 2.2 markers per frame.
+    p.minMarkerPerimeterRate = 0.02
+    p.perspectiveRemovePixelPerCell = 10
+    p.perspectiveRemoveIgnoredMarginPerCell = 0.2
+    p.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_SUBPIX if refinement == "subpix"
+                                else cv2.aruco.CORNER_REFINE_NONE)
+    return p
+
+
+class CornerDetector:
+    """ArUco marker corners in an image: ``detect(image) -> {id: 4 x 2 corners}``.
+
+    ``corner_refinement`` "edges" refines ArUco's pixel-accurate contour corners by fitting a
+    line to each outer edge of the marker (sub-pixel 50 % crossings of the intensity profile
+    across the edge, from inside the black border to the white surround) and intersecting the
+    lines. On the rendered markers OpenCV's cornerSubPix places the corners about 0.5 px
+    inside the marker at every distance (measured: 0.4-0.8 px), i.e. a 5 % scale (depth) error
+    of a 14 px marker at 6 m; the edge fit leaves 0.0-0.4 px.
+    """
+
+    _SAMPLES_PER_SIDE = 8
+    _PROFILE_STEPS = 17
+    _OUTSIDE_PX = 2.0       # how far the profile reaches outside the marker
+    _INSIDE_CELLS = 0.7     # and inside: within the one-cell-wide black border
+    _MIN_CONTRAST = 40.0    # grey levels between border and surround
+    _MAX_SHIFT_PX = 2.0     # a refined corner further than this from ArUco's: keep ArUco's
+
+    def __init__(self, layout: MarkerLayout, corner_refinement: str = "edges") -> None:
+        self._layout = layout
+        self._ids = set(layout.ids)
+        self._cells = layout.aruco_dictionary().markerSize + 2
+        self._refine_edges = corner_refinement == "edges"
+        self._detector = cv2.aruco.ArucoDetector(layout.aruco_dictionary(),
+                                                 _detector_parameters(corner_refinement))
+
+    def detect(self, image: np.ndarray) -> dict[int, np.ndarray]:
+        """Corners (4 x 2 float, OpenCV order TL, TR, BR, BL) of the layout's markers found
+        in ``image``: grey (H x W) or RGB / RGBA (H x W x 3|4), uint8. Other ids are ignored;
+        a marker id found twice is dropped. Raises ValueError on an unusable image."""
+        gray = _to_gray(image)
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None:
+            return {}
+        found: dict[int, np.ndarray] = {}
+        duplicated = set()
+        for c, marker_id in zip(corners, ids.ravel().tolist(), strict=True):
+            if marker_id not in self._ids:
+                continue
+            if marker_id in found:
+                duplicated.add(marker_id)
+            found[marker_id] = c.reshape(4, 2).astype(float)
+        for marker_id in duplicated:
+            del found[marker_id]
+        if self._refine_edges and found:
+            keys = list(found)
+            refined = self._refine_on_edges(gray, np.stack([found[k] for k in keys]))
+            found = dict(zip(keys, refined, strict=True))
+        return found
+
+    def _refine_on_edges(self, gray: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """C: (M, 4, 2) corners, clockwise on screen (TL, TR, BR, BL). Returns refined C."""
+        A = C                                   # side k runs from corner k ...
+        B = np.roll(C, -1, axis=1)              # ... to corner k + 1
+        length = np.linalg.norm(B - A, axis=2)  # (M, 4)
+        d = (B - A) / length[..., None]
+        n = np.stack([d[..., 1], -d[..., 0]], axis=-1)  # outward normal (image y down)
+        inside = np.minimum(self._OUTSIDE_PX,
+                            self._INSIDE_CELLS * length.min(axis=1) / self._cells)  # (M,)
+        tau = np.linspace(0.0, 1.0, self._PROFILE_STEPS)
+        t = -inside[:, None] + tau[None, :] * (inside[:, None] + self._OUTSIDE_PX)  # (M, T)
+        s = np.linspace(0.15, 0.85, self._SAMPLES_PER_SIDE)
+        P = A[:, :, None, :] + s[None, None, :, None] * (B - A)[:, :, None, :]  # (M,4,S,2)
+        Q = P[:, :, :, None, :] + t[:, None, None, :, None] * n[:, :, None, None, :]
+        prof = cv2.remap(gray.astype(np.float32),
+                         np.ascontiguousarray(Q[..., 0], dtype=np.float32).reshape(-1, 1),
+                         np.ascontiguousarray(Q[..., 1], dtype=np.float32).reshape(-1, 1),
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+                         ).reshape(Q.shape[:-1]).astype(float)          # (M,4,S,T)
+        outer = t > 0.0                                                  # (M, T)
+        lo = np.where(~outer[:, None, None, :], prof, np.inf).min(axis=-1)
+        hi = np.where(outer[:, None, None, :], prof, -np.inf).max(axis=-1)
+        level = 0.5 * (lo + hi)
+        above = prof >= level[..., None]
+        j = np.clip(np.argmax(above, axis=-1), 1, self._PROFILE_STEPS - 1)  # first crossing
+        p0 = np.take_along_axis(prof, (j - 1)[..., None], axis=-1)[..., 0]
+        p1 = np.take_along_axis(prof, j[..., None], axis=-1)[..., 0]
+        frac = np.clip((level - p0) / np.maximum(p1 - p0, 1e-9), 0.0, 1.0)
+        t0 = np.take_along_axis(np.broadcast_to(t[:, None, None, :], prof.shape),
+                                (j - 1)[..., None], axis=-1)[..., 0]
+        dt = (inside + self._OUTSIDE_PX) / (self._PROFILE_STEPS - 1)
+        t_edge = t0 + frac * dt[:, None, None]
+        X = P + t_edge[..., None] * n[:, :, None, :]                    # (M,4,S,2)
+        w = (hi - lo > self._MIN_CONTRAST).astype(float)                 # (M,4,S)
+        # Total-least-squares line per side: centroid and principal direction.
+        count = w.sum(axis=-1)                                           # (M,4)
+        m = (w[..., None] * X).sum(axis=2) / np.maximum(count, 1.0)[..., None]
+        D = X - m[:, :, None, :]
+        sxx = (w * D[..., 0] ** 2).sum(-1)
+        syy = (w * D[..., 1] ** 2).sum(-1)
+        sxy = (w * D[..., 0] * D[..., 1]).sum(-1)
+        angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)            # (M,4,2)
+        # Corner k is where side k - 1 meets side k.
+        m1, u1 = np.roll(m, 1, axis=1), np.roll(u, 1, axis=1)
+        det = u1[..., 0] * (-u[..., 1]) - u1[..., 1] * (-u[..., 0])
+        r = m - m1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (r[..., 0] * (-u[..., 1]) - r[..., 1] * (-u[..., 0])) / det
+            refined = m1 + a[..., None] * u1
+        good = ((count >= 3).all(axis=1) & (np.abs(det) > 0.2).all(axis=1)
+                & (np.linalg.norm(refined - C, axis=2) < self._MAX_SHIFT_PX).all(axis=1))
+        return np.where(good[:, None, None], refined, C)
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise ValueError(f"image: expected uint8 pixels, got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        gray = image
+    elif image.ndim == 3 and image.shape[2] == 4:
+        gray = cv2.cvtColor(image, cv2.COLOR_RGBA2GRAY)
+    elif image.ndim == 3 and image.shape[2] == 3:
+        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    else:
+        raise ValueError(f"image: expected H x W, H x W x 3 or H x W x 4, got shape "
+                         f"{image.shape}")
+    if gray.shape[0] < 8 or gray.shape[1] < 8:
+        raise ValueError(f"image: too small ({gray.shape[1]} x {gray.shape[0]})")
+    return np.ascontiguousarray(gray)
+
+
+# --------------------------------------------------------------------------- pose estimation
+
+@dataclasses.dataclass
+class TargetEstimate:
+    """The filtered pose of {T} in {C} from one frame."""
+
+    R_CT: np.ndarray
+    p_CT: np.ndarray
+    num_markers: int
+    time: float
+
+    def X_CT(self) -> RigidTransform:
+        return RigidTransform(RotationMatrix(self.R_CT), self.p_CT)
+
+
+@dataclasses.dataclass
+class EstimatorState:
+    """The estimator's memory: moving-average windows (per marker id, or ``_BOARD``) of
+    (time, R, p), the low-pass output (time, R_CT, p_CT), and a count of unusable frames."""
+
+    windows: dict[int, collections.deque] = dataclasses.field(default_factory=dict)
+    filtered: tuple[float, np.ndarray, np.ndarray] | None = None
+    bad_frames: int = 0
+
+
+@dataclasses.dataclass
+class _Pose:
+    R: np.ndarray
+    p: np.ndarray
+    error_px: float
+
+
+def _rotation_mean(Rs: list[np.ndarray]) -> np.ndarray:
+    """The chordal L2 mean of rotation matrices (quaternion eigenvector mean, sign free)."""
+    if len(Rs) == 1:
+        return Rs[0]
+    return Rotation.from_matrix(np.stack(Rs)).mean().as_matrix()
+
+
+def _slerp(R0: np.ndarray, R1: np.ndarray, alpha: float) -> np.ndarray:
+    """The rotation alpha of the way from R0 to R1 along the geodesic."""
+    return R0 @ Rotation.from_rotvec(alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()
+                                     ).as_matrix()
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
+
+
+class MarkerPoseEstimator:
+    """Corners (or an image) in, filtered X_CT out; the memory lives in an EstimatorState.
+
+    Per frame:
+    1. pose from the corners (``method``):
+       - "markers": each marker's pose by ``solvePnP`` with ``SOLVEPNP_IPPE_SQUARE``, then a
+         moving average per marker, then the fusion into {T}: R_CT the rotation mean of the
+         markers' R_CM (R_MT = I), p_CT the mean of p_CM_i - R_CT p_TM_i (X_CT = X_CM X_MT
+         with the fused rotation: a single marker's rotation error times its 0.32 m lever arm
+         would otherwise move {T} by centimetres at 6 m).
+       - "board": one ``solvePnP`` (``SOLVEPNP_IPPE``, planar) on all visible corners in
+         {T}, then the moving average of that pose.
+       Flips: IPPE returns the two poses of a plane that explain the corners; a small square
+       far away is explained almost equally well by both (its normal mirrored about the line
+       of sight): one marker at 6 m and 45 degrees with 0.3 px corner noise, the flipped pose
+       fits better in 30 % of the frames, by up to 3x. Both IPPE solutions are polished by
+       Levenberg-Marquardt; those whose RMS reprojection error is within ``ambiguity_ratio``
+       of the best one's (and below ``max_reprojection_error_px``) are candidates. With a
+       reference normal (for a marker, the board's from all visible corners, a 0.74 m
+       baseline instead of 0.2 m; for the board, the previous estimate's) the candidate
+       closest to it is taken, and rejected if still more than ``max_normal_deviation_deg``
+       off (a locked-in wrong estimate thus heals itself: once the data excludes it, frames
+       are rejected until the memory times out). Without a reference the best candidate is
+       taken, except for a single marker whose candidates' normals differ by more than
+       ``max_normal_deviation_deg``: rejected. Measured (projected corners, 0.3 px, 200
+       seeds): one marker at 6 m / 45 deg and at 4.75 m / 30 deg after a 4-marker start, 0
+       flips in 2000 frames each (4 % rejected); the 4-marker start itself never flipped
+       (4.75 and 6 m, 0-45 deg).
+    2. the distance-dependent low-pass (Sec. III): gain (weight of the new pose) 1 up to
+       ``no_filter_below_m`` (the paper's 2.5 m), falling linearly to ``lowpass_gain_far`` at
+       ``lowpass_far_m`` and constant beyond; positions blend linearly, rotations along the
+       geodesic (slerp).
+    A memory older than ``history_timeout_s`` is forgotten (the moving averages and the
+    low-pass restart from the new measurement).
+
+    Default "board", measured with ``dt2c_drake.commands.bench_vision`` (848 x 480, one
+    frame, median): position error 0.06-0.69 % of the distance against 0.09-2.15 % for the
+    fused single markers on rendered images, 0.05-0.37 % against 0.12-1.65 % on projected
+    corners (0.3 px noise); orientation at 45 degrees 0.08-1.21 against 0.21-3.64 deg
+    (rendered), 0.09-0.56 against 0.24-1.43 deg (projected). Straight on at 4.75-6 m one
+    frame's tilt is ill-conditioned for both (a 5 degree tilt moves the corners by about
+    0.3 px): projected, 4-6 deg for the board against 8-10 deg for the markers; the markers'
+    smaller rendered figure there (1-3 deg) is an artefact: the aliased render of a frontal
+    marker is a perfect square, which IPPE maps to exactly frontal.
+    """
+
+    def __init__(self, info: CameraInfo, layout: MarkerLayout | None = None,
+                 config: DetectorConfig | None = None,
+                 no_filter_below_m: float | None = None) -> None:
+        self.info = info
+        self.layout = layout or marker_layout()
+        self.config = config or vision_config().detector
+        self.config.validate()
+        self.no_filter_below_m = (paper_params().vision.no_filter_below_m
+                                  if no_filter_below_m is None else no_filter_below_m)
+        self._K = _K(info)
+        self._corner_detector = CornerDetector(self.layout, self.config.corner_refinement)
+
+    @staticmethod
+    def new_state() -> EstimatorState:
+        return EstimatorState()
+
+    def detect_corners(self, image: np.ndarray, pixel_offset_px: float = 0.0
+                       ) -> dict[int, np.ndarray]:
+        """The layout's marker corners in ``image`` (see CornerDetector.detect), shifted by
+        ``pixel_offset_px`` (the rendered camera's pixel convention, see camera.py). Raises
+        ValueError if the image is unusable or its size is not the camera's."""
+        if np.ndim(image) >= 2 and np.shape(image)[:2] != (self.info.height(),
+                                                           self.info.width()):
+            raise ValueError(f"image: expected {self.info.width()} x {self.info.height()} "
+                             f"(the camera's), got {np.shape(image)[1]} x "
+                             f"{np.shape(image)[0]}")
+        corners = self._corner_detector.detect(image)
+        return {k: c + pixel_offset_px for k, c in corners.items()}
+
+    def update(self, state: EstimatorState, corners: dict[int, np.ndarray], t: float
+               ) -> TargetEstimate | None:
+        """Fuses one frame's corners (id -> 4 x 2, OpenCV order) captured at time ``t``;
+        updates ``state``. Returns None when no marker gives a usable pose."""
+        self._forget_old(state, t)
+        corners = {k: np.asarray(c, dtype=float) for k, c in corners.items()
+                   if k in self.layout.ids and np.all(np.isfinite(c))
+                   and np.shape(c) == (4, 2)}
+        if not corners:
+            return None
+        reference = state.filtered[1][:, 2] if state.filtered is not None else None
+        board = self._solve(np.concatenate([self.layout.corners_T(k) for k in corners]),
+                            np.concatenate(list(corners.values())), cv2.SOLVEPNP_IPPE,
+                            reference)
+        if self.config.method == "board":
+            if board is None:
+                return None
+            R_CT, p_CT = self._push(state, _BOARD, t, board.R, board.p)
+            n_used = len(corners)
+        else:
+            fused = self._fuse_markers(state, corners, t,
+                                       board.R[:, 2] if board is not None else reference)
+            if fused is None:
+                return None
+            R_CT, p_CT, n_used = fused
+        R_CT, p_CT = self._low_pass(state, t, R_CT, p_CT)
+        return TargetEstimate(R_CT=R_CT, p_CT=p_CT, num_markers=n_used, time=t)
+
+    def update_from_image(self, state: EstimatorState, image: np.ndarray, t: float,
+                          pixel_offset_px: float = 0.0) -> TargetEstimate | None:
+        return self.update(state, self.detect_corners(image, pixel_offset_px), t)
+
+    def lowpass_gain(self, distance_m: float) -> float:
+        """Weight of a new pose in the low-pass at this distance (1: no filtering)."""
+        c = self.config
+        x = (distance_m - self.no_filter_below_m) / (c.lowpass_far_m - self.no_filter_below_m)
+        return float(1.0 - (1.0 - c.lowpass_gain_far) * np.clip(x, 0.0, 1.0))
+
+    # ---- internals
+
+    def _solve(self, points_P: np.ndarray, uv: np.ndarray, flag: int,
+               reference_normal: np.ndarray | None) -> _Pose | None:
+        """The pose of frame P (whose points are ``points_P``) from their pixels, the IPPE
+        flip resolved with ``reference_normal`` (see the class docstring)."""
+        points_P, uv = points_P.astype(np.float64), uv.astype(np.float64)
+        try:
+            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(points_P, uv, self._K, None, flags=flag)
+            solutions = sorted((self._refine(points_P, uv, r, t)
+                                for r, t in zip(rvecs, tvecs, strict=True)),
+                               key=lambda s: s.error_px)
+        except cv2.error:
+            return None
+        if not solutions:
+            return None
+        best_error = solutions[0].error_px
+        candidates = [s for s in solutions[:2]
+                      if s.error_px <= min(self.config.max_reprojection_error_px,
+                                           self.config.ambiguity_ratio * best_error + 1e-9)
+                      and s.p[2] > 0.0]
+        if not candidates:
+            return None
+        if reference_normal is not None:
+            best = max(candidates, key=lambda s: float(s.R[:, 2] @ reference_normal))
+            if (_angle_between(best.R[:, 2], reference_normal)
+                    > self.config.max_normal_deviation_deg):
+                return None
+            return best
+        if (len(candidates) > 1 and len(points_P) == 4
+                and _angle_between(candidates[0].R[:, 2], candidates[1].R[:, 2])
+                > self.config.max_normal_deviation_deg):
+            return None  # one marker, a real flip, and nothing to tell the two poses apart
+        return candidates[0]
+
+    def _refine(self, points_P: np.ndarray, uv: np.ndarray, rvec: np.ndarray,
+                tvec: np.ndarray) -> _Pose:
+        """IPPE's solution polished by Levenberg-Marquardt on the reprojection error (IPPE is
+        exact only without noise: on the board at 2.5 m straight on, its orientation error
+        falls from 3.6 to 1.5 degrees median), with its RMS reprojection error (px)."""
+        rvec, tvec = cv2.solvePnPRefineLM(points_P, uv, self._K, None, rvec.copy(),
+                                          tvec.copy())
+        projected = cv2.projectPoints(points_P, rvec, tvec, self._K, None)[0].reshape(-1, 2)
+        error = float(np.sqrt(np.mean(np.sum((projected - uv) ** 2, axis=1))))
+        return _Pose(cv2.Rodrigues(rvec)[0], tvec.ravel(), error)
+
+    def _fuse_markers(self, state: EstimatorState, corners: dict[int, np.ndarray], t: float,
+                      board_normal: np.ndarray | None
+                      ) -> tuple[np.ndarray, np.ndarray, int] | None:
+        smoothed = {}
+        corners_M = self.layout.corners_M()
+        for k, uv in corners.items():
+            pose = self._solve(corners_M, uv, cv2.SOLVEPNP_IPPE_SQUARE, board_normal)
+            if pose is None:
+                continue
+            if (board_normal is not None and _angle_between(pose.R[:, 2], board_normal)
+                    > self.config.max_normal_deviation_deg):
+                continue
+            smoothed[k] = self._push(state, k, t, pose.R, pose.p)
+        if not smoothed:
+            return None
+        R_CT = _rotation_mean([R for R, _ in smoothed.values()])
+        p_CT = np.mean([p - R_CT @ self.layout.p_TM(k) for k, (_, p) in smoothed.items()],
+                       axis=0)
+        return R_CT, p_CT, len(smoothed)
+
+    def _push(self, state: EstimatorState, key: int, t: float, R: np.ndarray, p: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Adds (R, p) to window ``key``; returns the window's mean pose."""
+        window = state.windows.setdefault(
+            key, collections.deque(maxlen=self.config.moving_average_window))
+        window.append((t, R, p))
+        return (_rotation_mean([s[1] for s in window]),
+                np.mean([s[2] for s in window], axis=0))
+
+    def _low_pass(self, state: EstimatorState, t: float, R: np.ndarray, p: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        if state.filtered is not None:
+            _, R_prev, p_prev = state.filtered
+            alpha = self.lowpass_gain(float(np.linalg.norm(p)))
+            R, p = _slerp(R_prev, R, alpha), p_prev + alpha * (p - p_prev)
+        state.filtered = (t, R, p)
+        return R, p
+
+    def _forget_old(self, state: EstimatorState, t: float) -> None:
+        horizon = t - self.config.history_timeout_s
+        for key in list(state.windows):
+            window = state.windows[key]
+            while window and window[0][0] < horizon:
+                window.popleft()
+            if not window:
+                del state.windows[key]
+        if state.filtered is not None and state.filtered[0] < horizon:
+            state.filtered = None
+
+
+# --------------------------------------------------------------------------- systems
+
+@dataclasses.dataclass
+class _Pending:
+    """Frames captured but not yet output (latency): (capture time, corners)."""
+
+    frames: list[tuple[float, dict[int, np.ndarray]]] = dataclasses.field(default_factory=list)
+
+
+class _TargetSensing(LeafSystem):
+    """Shared by both camera modes: the camera-rate periodic event captures a frame's corners
+    (subclass ``_capture``), delays it by ``latency_s`` (released at the first event at or
+    after capture time + latency), runs the estimator and writes the outputs.
+
+    Outputs (state reads): ``X_CT`` (RigidTransform), ``valid`` (1.0 if the last output
+    frame gave a pose, else 0.0), ``measurement_time`` (capture time of the last valid pose;
+    -inf before the first), ``num_markers`` (markers used in the last frame). With no marker
+    in a frame, ``valid`` and ``num_markers`` go to 0 and the last pose and its time are held.
+    A dropped frame (projected mode) changes nothing.
+    """
+
+    def __init__(self, camera: CameraConfig, detector: DetectorConfig,
+                 layout: MarkerLayout | None) -> None:
+        super().__init__()
+        camera.validate()
+        detector.validate()
+        self._info = camera_info(camera)
+        self._period_s = camera.period_s
+        self._latency_s = detector.latency_s
+        self._estimator = MarkerPoseEstimator(self._info, layout, detector)
+        self._estimator_state = self.DeclareAbstractState(
+            AbstractValue.Make(self._estimator.new_state()))
+        self._pending_state = self.DeclareAbstractState(AbstractValue.Make(_Pending()))
+        self._X_CT_state = self.DeclareAbstractState(AbstractValue.Make(RigidTransform()))
+        self._valid_state = self.DeclareDiscreteState([0.0])
+        self._time_state = self.DeclareDiscreteState([-np.inf])
+        self._num_state = self.DeclareDiscreteState([0.0])
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, 0.0, self._update)
+        self.X_CT = self.DeclareStateOutputPort("X_CT", self._X_CT_state)
+        self.valid = self.DeclareStateOutputPort("valid", self._valid_state)
+        self.measurement_time = self.DeclareStateOutputPort("measurement_time",
+                                                            self._time_state)
+        self.num_markers = self.DeclareStateOutputPort("num_markers", self._num_state)
+        self._warned = False
+
+    @property
+    def estimator(self) -> MarkerPoseEstimator:
+        return self._estimator
+
+    @property
+    def camera_info(self) -> CameraInfo:
+        return self._info
+
+    def bad_frame_count(self, context: Context) -> int:
+        """Frames that could not be used (wrong image, non-finite ground truth)."""
+        return context.get_abstract_state(self._estimator_state).get_value().bad_frames
+
+    def _capture(self, context: Context, estimator_state: EstimatorState
+                 ) -> dict[int, np.ndarray] | None:
+        """This frame's corners ({} if none seen), or None if the frame is dropped."""
+        raise NotImplementedError
+
+    def _bad_frame(self, estimator_state: EstimatorState, t: float, why: str) -> None:
+        estimator_state.bad_frames += 1
+        if not self._warned:
+            _log.warning("%s: unusable frame at t=%g (%s); counting them, logging once",
+                         self.get_name(), t, why)
+            self._warned = True
+
+    def _update(self, context: Context, state: State) -> None:
+        t = context.get_time()
+        estimator_state = copy.deepcopy(context.get_abstract_state(
+            self._estimator_state).get_value())
+        pending = copy.deepcopy(context.get_abstract_state(self._pending_state).get_value())
+        corners = self._capture(context, estimator_state)
+        if corners is not None:
+            pending.frames.append((t, corners))
+        ready = [f for f in pending.frames if f[0] + self._latency_s <= t + 1e-9]
+        pending.frames = pending.frames[len(ready):]
+        for t_capture, frame_corners in ready:
+            estimate = self._estimator.update(estimator_state, frame_corners, t_capture)
+            if estimate is None:
+                state.get_mutable_discrete_state(self._valid_state).SetAtIndex(0, 0.0)
+                state.get_mutable_discrete_state(self._num_state).SetAtIndex(0, 0.0)
+            else:
+                state.get_mutable_abstract_state(self._X_CT_state).set_value(
+                    estimate.X_CT())
+                state.get_mutable_discrete_state(self._valid_state).SetAtIndex(0, 1.0)
+                state.get_mutable_discrete_state(self._time_state).SetAtIndex(0, t_capture)
+                state.get_mutable_discrete_state(self._num_state).SetAtIndex(
+                    0, float(estimate.num_markers))
+        state.get_mutable_abstract_state(self._estimator_state).set_value(estimator_state)
+        state.get_mutable_abstract_state(self._pending_state).set_value(pending)
+
+
+class MarkerDetector(_TargetSensing):
+    """The detector on the rendered colour image (input ``color_image``, ImageRgba8U from
+    :func:`dt2c_drake.camera.add_eye_in_hand_camera`), evaluated only in its camera-rate
+    event. An image of the wrong size or unusable pixels counts as a frame with no marker."""
+
+    def __init__(self, camera: CameraConfig, detector: DetectorConfig | None = None,
+                 layout: MarkerLayout | None = None) -> None:
+        super().__init__(camera, detector or vision_config().detector, layout)
+        self.color_image = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
+
+    def _capture(self, context: Context, estimator_state: EstimatorState
+                 ) -> dict[int, np.ndarray]:
+        image = self.color_image.Eval(context)
+        try:
+            return self._estimator.detect_corners(image.data, RENDERED_PIXEL_OFFSET_PX)
+        except (ValueError, cv2.error) as exc:
+            self._bad_frame(estimator_state, context.get_time(), str(exc))
+            return {}
+
+
+class ProjectedMarkerDetector(_TargetSensing):
+    """The same estimator fed with marker corners projected from ground truth (inputs
+    ``X_WC``, ``X_WT``, RigidTransforms) through the camera's intrinsics: a marker is seen
+    only if entirely inside the image, in front of the camera, facing it and at least
+    ``min_marker_side_px`` across; corners get Gaussian noise (``pixel_noise_px``); a frame is
+    dropped with ``drop_probability``. The noise of frame k (k = round(t / period)) is drawn
+    from a generator seeded with (seed, k): reproducible, independent of context copies."""
+
+    def __init__(self, camera: CameraConfig, projected: ProjectedCameraConfig | None = None,
+                 detector: DetectorConfig | None = None,
+                 layout: MarkerLayout | None = None) -> None:
+        super().__init__(camera, detector or vision_config().detector, layout)
+        self._projected = projected or vision_config().projected
+        self._projected.validate()
+        self.X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        self.X_WT = self.DeclareAbstractInputPort("X_WT", AbstractValue.Make(RigidTransform()))
+
+    def _capture(self, context: Context, estimator_state: EstimatorState
+                 ) -> dict[int, np.ndarray] | None:
+        t = context.get_time()
+        cfg = self._projected
+        rng = np.random.default_rng([cfg.seed, round(t / self._period_s)])
+        if rng.random() < cfg.drop_probability:
+            return None
+        X_CT = self.X_WC.Eval(context).inverse() @ self.X_WT.Eval(context)
+        R_CT, p_CT = X_CT.rotation().matrix(), X_CT.translation()
+        if not (np.all(np.isfinite(R_CT)) and np.all(np.isfinite(p_CT))):
+            self._bad_frame(estimator_state, t, "non-finite ground-truth pose")
+            return {}
+        seen = visible_marker_corners(R_CT, p_CT, self._info, self._estimator.layout,
+                                      cfg.min_marker_side_px)
+        return {k: uv + rng.normal(0.0, cfg.pixel_noise_px, uv.shape)
+                for k, uv in sorted(seen.items())}
+
+
+class TargetVisibility(LeafSystem):
+    """Ground-truth visibility for the metrics: inputs ``X_WC``, ``X_WT``; outputs
+    ``T_in_image`` (1: 1.0 / 0.0) and ``n_markers_visible`` (1). Computed when pulled
+    (a few projections): connect it only to loggers running at their own rate."""
+
+    def __init__(self, info: CameraInfo, layout: MarkerLayout | None = None) -> None:
+        super().__init__()
+        self._info = info
+        self._layout = layout or marker_layout()
+        self.X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        self.X_WT = self.DeclareAbstractInputPort("X_WT", AbstractValue.Make(RigidTransform()))
+        self.T_in_image = self.DeclareVectorOutputPort(
+            "T_in_image", 1, lambda c, out: out.SetAtIndex(0, float(self._calc(c)[0])))
+        self.n_markers_visible = self.DeclareVectorOutputPort(
+            "n_markers_visible", 1, lambda c, out: out.SetAtIndex(0, float(self._calc(c)[1])))
+
+    def _calc(self, context: Context) -> tuple[bool, int]:
+        return target_visibility(self.X_WC.Eval(context).inverse() @ self.X_WT.Eval(context),
+                                 self._info, self._layout)
+
+
+def add_target_sensing(builder: DiagramBuilder, mode: str, config: VisionConfig, *,
+                       X_WC: OutputPort, X_WT: OutputPort,
+                       plant: MultibodyPlant | None = None,
+                       scene_graph: SceneGraph | None = None,
+                       layout: MarkerLayout | None = None) -> _TargetSensing:
+    """Adds the target sensing of camera ``mode`` ("rendered": camera + MarkerDetector, needs
+    ``plant`` and ``scene_graph``; "projected": ProjectedMarkerDetector on the ground-truth
+    ports ``X_WC``, ``X_WT``), named ``marker_detector``. Both have the same outputs."""
+    if mode == "rendered":
+        if plant is None or scene_graph is None:
+            raise ValueError("add_target_sensing: the rendered camera needs plant and "
+                             "scene_graph")
+        camera = add_eye_in_hand_camera(builder, plant, scene_graph, config.camera)
+        detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, MarkerDetector(
+            config.camera, config.detector, layout))
+        builder.Connect(camera.color_image_output_port(), detector.color_image)
+    elif mode == "projected":
+        detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, ProjectedMarkerDetector(
+            config.camera, config.projected, config.detector, layout))
+        builder.Connect(X_WC, detector.X_WC)
+        builder.Connect(X_WT, detector.X_WT)
+    else:
+        raise ValueError(f"add_target_sensing: mode must be one of {CAMERA_MODES}, got "
+                         f"{mode!r}")
+    return detector
+
