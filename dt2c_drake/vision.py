@@ -518,8 +518,13 @@ class MarkerPoseEstimator:
         points_P, uv = points_P.astype(np.float64), uv.astype(np.float64)
         try:
             _, rvecs, tvecs, _ = cv2.solvePnPGeneric(points_P, uv, self._K, None, flags=flag)
-            solutions = sorted((self._refine(points_P, uv, r, t)
-                                for r, t in zip(rvecs, tvecs, strict=True)),
+            found = [(r, t) for r, t in zip(rvecs, tvecs, strict=True)
+                     if np.all(np.isfinite(r)) and np.all(np.isfinite(t))]
+            if not found:  # IPPE returns NaN on some exact (noise-free) point sets
+                _, rvecs, tvecs, _ = cv2.solvePnPGeneric(points_P, uv, self._K, None,
+                                                         flags=cv2.SOLVEPNP_SQPNP)
+                found = list(zip(rvecs, tvecs, strict=True))
+            solutions = sorted((self._refine(points_P, uv, r, t) for r, t in found),
                                key=lambda s: s.error_px)
         except cv2.error:
             return None

@@ -1,0 +1,105 @@
+"""The eye-in-hand camera: intrinsics, configuration errors, the rendered frame {C}."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+
+from dt2c_drake.camera import (
+    CameraConfig,
+    add_eye_in_hand_camera,
+    camera_info,
+    fov_y_rad,
+)
+from dt2c_drake.commands.bench_vision import TargetScene
+from dt2c_drake.config import ConfigError
+from dt2c_drake.models import add_robot, add_target
+from dt2c_drake.vision import project_points, vision_config
+
+
+def small_camera() -> CameraConfig:
+    return dataclasses.replace(vision_config().camera, width=320, height=200)
+
+
+def test_intrinsics_follow_the_horizontal_fov():
+    config = CameraConfig(width=848, height=480, fov_x_deg=90.0, rate_hz=30.0, near_m=0.05,
+                          far_m=30.0)
+    K = camera_info(config).intrinsic_matrix()
+    assert K[0, 0] == pytest.approx(424.0)  # (w / 2) / tan(45 deg)
+    assert K[1, 1] == pytest.approx(K[0, 0])
+    assert K[0, 2] == pytest.approx(423.5) and K[1, 2] == pytest.approx(239.5)
+    assert math.degrees(fov_y_rad(config)) == pytest.approx(
+        2 * math.degrees(math.atan(240 / 424)))
+
+
+def test_project_default_is_a_d455_like_colour_camera():
+    camera = vision_config().camera
+    assert camera.fov_x_deg == pytest.approx(90.0)
+    assert camera.rate_hz == pytest.approx(30.0)
+    assert camera.width / camera.height > 1.5
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"width": 0}, "width"),
+    ({"fov_x_deg": 180.0}, "fov_x_deg"),
+    ({"rate_hz": -1.0}, "rate_hz"),
+    ({"near_m": 2.0, "far_m": 1.0}, "near_m"),
+])
+def test_bad_camera_config_is_a_clear_error(change, key):
+    with pytest.raises(ConfigError, match=key):
+        camera_info(dataclasses.replace(vision_config().camera, **change))
+
+
+def test_camera_adds_the_renderer_and_connects_itself():
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
+    add_robot(plant)
+    add_target(plant)
+    plant.Finalize()
+    sensor = add_eye_in_hand_camera(builder, plant, scene_graph, small_camera())
+    assert scene_graph.RendererCount() == 1
+    assert sensor.get_name() == "eye_in_hand_camera"
+    diagram = builder.Build()  # the query input is connected: the image can be evaluated
+    context = diagram.CreateDefaultContext()
+    image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
+    assert (image.width(), image.height()) == (320, 200)
+
+
+@pytest.fixture(scope="module")
+def scene() -> TargetScene:
+    return TargetScene(small_camera())
+
+
+def test_rendered_image_is_rgba_of_the_configured_size(scene):
+    scene.place(2.0)
+    image = scene.render()
+    assert image.shape == (200, 320, 4) and image.dtype == np.uint8
+
+
+def test_camera_frame_is_C_looking_at_the_target(scene):
+    """{T} straight ahead projects onto the white board at the image centre; a marker's
+    centre is dark; the sky to the side is neither."""
+    X_CT = scene.place(1.5)
+    image = scene.render()
+    info = camera_info(small_camera())
+    uv, depth = project_points(X_CT.rotation().matrix(), X_CT.translation(),
+                               np.array([[0.0, 0.0, 0.0], [-0.27, 0.17, 0.0]]), info)
+    assert depth.min() > 0
+    (u_T, v_T), (u_M, v_M) = np.round(uv).astype(int)
+    assert abs(u_T - 159.5) < 5 and abs(v_T - 99.5) < 15  # {T} near the image centre
+    assert image[v_T, u_T, :3].min() > 240                 # white board around {T}
+    # Marker 0 (top left seen from the camera) has a black border: its edge is dark.
+    corner_uv, _ = project_points(X_CT.rotation().matrix(), X_CT.translation(),
+                                  np.array([[-0.27 - 0.09, 0.17 + 0.09, 0.0]]), info)
+    u_b, v_b = np.round(corner_uv[0]).astype(int)
+    assert image[v_b, u_b, :3].max() < 60
+    assert u_M < u_T and v_M < v_T  # x right, y down in the image
+
+
+def test_target_behind_the_camera_is_not_rendered(scene):
+    scene.place(-2.0)
+    image = scene.render()
+    assert image[..., :3].min() > 150  # only background: no black marker pixels
