@@ -63,3 +63,14 @@ def format_summary(summary: dict) -> str:
             f"deg (whole run)\n"
             f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
             f"({summary['sim_s'] / summary['wall_s']:.2f}x real time)")
+
+
+def example_main(scenario: str, strategy: str, argv: list[str]) -> int:
+    """An example script's run: ``dt2c run`` with the example's scenario and strategy, its
+    outputs (and the playback) in ``out/<scenario>_demo/`` unless ``argv`` says otherwise."""
+    argv = list(argv)
+    if "--out" not in argv:
+        argv += ["--out", f"out/{scenario}_demo"]
+    if "--record" not in argv:
+        argv += ["--record", f"{argv[argv.index('--out') + 1]}/playback.html"]
+    return main([scenario, "--strategy", strategy, *argv])
