@@ -14,6 +14,7 @@ from dt2c_drake.config import ConfigError
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("run",): ("run", "one experiment run: summary, time series, plots, playback"),
     ("benchmark",): ("benchmark", "the paper's four-strategy comparison (Table IV)"),
+    ("sweep",): ("sweep", "success rate against the target's peak speed (beyond the paper)"),
     ("diagrams",): ("diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
     ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
     ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),

@@ -95,3 +95,21 @@ class TargetTrajectory:
         acceleration = np.array([*(s_ddot * tangent + kappa * s_dot**2 * normal),
                                  kappa * s_ddot + dkappa_ds * s_dot**2])
         return PlanarState(np.array([p[0], p[1], heading]), velocity, acceleration)
+
+
+def random_path(rng: np.random.Generator, pose0: np.ndarray, length_m: float,
+                num_waypoints: int = 3, max_turn_deg: float = 60.0) -> np.ndarray:
+    """Waypoints of a random smooth path of arc length ``length_m`` (within 1 mm) from
+    ``pose0`` = [x, y, yaw]: equal chords whose heading turns by a uniform random angle in
+    [-max_turn_deg, max_turn_deg] at each waypoint."""
+    pose0 = np.asarray(pose0, dtype=float)
+    turns = np.radians(rng.uniform(-max_turn_deg, max_turn_deg, num_waypoints))
+    headings = pose0[2] + np.cumsum(turns) - turns[0] / 2
+    steps = np.column_stack([np.cos(headings), np.sin(headings)]) * length_m / num_waypoints
+    offsets = np.cumsum(steps, axis=0)
+    for _ in range(5):  # the spline is a little longer than its chords: rescale to length
+        scale = length_m / TargetTrajectory(pose0, pose0[:2] + offsets).length
+        offsets *= scale
+        if abs(scale - 1.0) < 1e-4:
+            break
+    return pose0[:2] + offsets
