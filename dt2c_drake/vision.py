@@ -228,9 +228,11 @@ class CornerDetector:
     ``corner_refinement`` "edges" refines ArUco's pixel-accurate contour corners by fitting a
     line to each outer edge of the marker (sub-pixel 50 % crossings of the intensity profile
     across the edge, from inside the black border to the white surround) and intersecting the
-    lines. On the rendered markers OpenCV's cornerSubPix places the corners about 0.5 px
-    inside the marker at every distance (measured: 0.4-0.8 px), i.e. a 5 % scale (depth) error
-    of a 14 px marker at 6 m; the edge fit leaves 0.0-0.4 px.
+    lines. On the rendered markers OpenCV's cornerSubPix places the corners 0.4-0.8 px inside
+    the marker at every distance, a 5 % scale (depth) error of a 14 px marker at 6 m; the edge
+    fit leaves 0.0-0.4 px. ``bench_vision --corners subpix`` against the default: corner RMS
+    0.44-0.64 px against 0.24-0.59 px, single-marker fusion position errors 0.55-7.4 % of the
+    distance against 0.09-2.2 %, board 0.06-2.4 % against 0.06-1.4 % (medians).
     """
 
     _SAMPLES_PER_SIDE = 8

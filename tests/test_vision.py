@@ -91,6 +91,23 @@ def test_one_to_three_markers_still_give_the_pose(method, ids):
     assert np.allclose(estimate.p_CT, X.translation(), atol=1e-6)
 
 
+@settings(max_examples=60, deadline=None)
+@given(distance=st.floats(0.8, 7.0), yaw=st.floats(-70.0, 70.0), x=st.floats(-1.0, 1.0),
+       y=st.floats(-0.5, 0.5), method=st.sampled_from(["board", "markers"]))
+def test_any_visible_marker_gives_the_exact_pose_from_exact_corners(distance, yaw, x, y,
+                                                                    method):
+    X = X_CT_at(distance, yaw, x * distance, y * distance)
+    corners = corners_of(X)
+    e = estimator(method=method)
+    estimate = e.update(e.new_state(), corners, 0.0)
+    if not corners:
+        assert estimate is None
+        return
+    assert estimate is not None and estimate.num_markers == len(corners)
+    assert np.allclose(estimate.p_CT, X.translation(), atol=1e-5 * distance)
+    assert np.allclose(estimate.R_CT, X.rotation().matrix(), atol=1e-5)
+
+
 def test_no_usable_marker_gives_no_pose():
     e = estimator()
     state = e.new_state()

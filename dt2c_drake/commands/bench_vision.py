@@ -9,6 +9,7 @@ repeats the pose errors on the same kind of poses with ground-truth corners plus
 noise of the projected mode's sigma (many poses, no rendering).
 
     python -m dt2c_drake.commands.bench_vision [--width W --height H] [--frames N]
+        [--corners edges|subpix]
 """
 
 import argparse
@@ -132,6 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=config.camera.width)
     parser.add_argument("--height", type=int, default=config.camera.height)
     parser.add_argument("--frames", type=int, default=8, help="jittered poses per case")
+    parser.add_argument("--corners", choices=("edges", "subpix"),
+                        default=config.detector.corner_refinement, help="corner refinement")
     parser.add_argument("--projected", type=int, default=200,
                         help="poses per case with projected corners")
     parser.add_argument("--seed", type=int, default=0)
@@ -140,7 +143,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     scene = TargetScene(camera)
     estimators = {}
     for method in ("markers", "board"):
-        detector = dataclasses.replace(config.detector, method=method)
+        detector = dataclasses.replace(config.detector, method=method,
+                                       corner_refinement=args.corners)
         estimators[method] = MarkerPoseEstimator(
             scene.camera.default_color_render_camera().core().intrinsics(), marker_layout(),
             detector)
@@ -206,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"p99 {1e3 * np.percentile(render_s, 99):5.1f} ms")
     print(f"detector per frame: median {1e3 * np.median(detect_s):5.1f} ms, "
           f"p99 {1e3 * np.percentile(detect_s, 99):5.1f} ms "
-          f"(method {config.detector.method}, corners {config.detector.corner_refinement})")
+          f"(method {config.detector.method}, corners {args.corners})")
     return 0
 
 

@@ -3,9 +3,13 @@
 # lives in paper_parameters.yaml (vision.no_filter_below_m). Figures quoted below are from
 # `python -m dt2c_drake.commands.bench_vision` on this machine (see its docstring).
 camera:
-  # D455 colour stream (90 deg horizontal FoV) in its 848 x 480 mode: markers are detected in
-  # every frame at 6 m straight on (>= 2 of 4 at 6 m and 45 deg) and one VTK render costs
-  # about 15 ms; 640 x 400 loses all markers in some frames at 6 m, 1280 x 800 costs ~45 ms.
+  # D455 colour stream (90 deg horizontal FoV) in its 848 x 480 mode. Measured: all 4
+  # markers in every frame up to 7 m straight on (14 px markers at 6 m); at 6 m and 45 deg
+  # 2.2-2.8 of 4 on average, none in about 5 % of frames (4.75 m and 45 deg: >= 2 always).
+  # One VTK render: 12-17 ms median on a quiet machine, 20-25 ms with another simulation on
+  # the second core; detection 3-4 ms. 640 x 400 renders in ~9-14 ms but sees 1.4 of 4
+  # markers at 6 m (none in some frames); 1024 x 576 sees 3.8 of 4 at 6 m / 45 deg for
+  # ~30 ms; 1280 x 800 ~45 ms.
   width: 848
   height: 480
   fov_x_deg: 90.0
@@ -23,13 +27,14 @@ detector:
   history_timeout_s: 0.2          # older samples leave the moving average / low-pass memory
   lowpass_far_m: 6.0              # the low-pass gain falls linearly from 1 at 2.5 m ...
   lowpass_gain_far: 0.3           # ... to this gain (weight of a new sample) at lowpass_far_m
-  ambiguity_ratio: 3.0            # IPPE without a reference pose: 2nd solution's error within
-                                  # of the best one's -> ambiguous, choose by the board normal
-  max_normal_deviation_deg: 30.0  # a marker whose normal is off the board's by more: rejected
+  ambiguity_ratio: 3.0            # IPPE: a solution whose reprojection error is within this
+                                  # factor of the best one's is a candidate (flip handling)
+  max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
   max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
   latency_s: 0.0                  # delay from image capture to output (both camera modes)
 projected:
   pixel_noise_px: 0.3             # corner noise sigma (px)
   drop_probability: 0.0           # a frame is lost with this probability
-  min_marker_side_px: 8.0         # smaller markers are not seen (the rendered camera's limit)
+  min_marker_side_px: 10.0        # markers with a shorter side are not seen: the rendered
+                                  # camera finds ~50 % of 10 px markers, all of 12 px ones
   seed: 0
