@@ -59,8 +59,10 @@ class WholeBodyQpParams:
     kappa_plus: list[float] = dataclasses.field(default_factory=_nan_list)
     kappa_minus: list[float] = dataclasses.field(default_factory=_nan_list)
     g_floor: float = _NAN
-    # Ours, not the paper's: ProxQP's absolute tolerance and iteration cap (both controllers).
+    # Ours, not the paper's: ProxQP's absolute tolerance, primal-infeasibility tolerance and
+    # iteration cap (both controllers).
     qp_eps_abs: float = _NAN
+    qp_eps_primal_inf: float = _NAN
     qp_max_iter: int = 0
 
 

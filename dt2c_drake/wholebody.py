@@ -7,7 +7,10 @@ Core (numpy): :class:`WholeBodyQp` solves, every control step, on x = [qdot (9),
          joint-limit velocity dampers on the arm joints                           (1c), (3)
          x_lower <= x <= x_upper                                                   (1d)
 
-with one ProxQP dense solver set up once and warm-started every step (``update`` + ``solve``).
+on a ProxQP dense solver (box constraints for (1d)) set up once and warm-started every step
+(``update`` + ``solve``). A reference the bounds cannot realise makes (1b)-(1d) infeasible
+(e.g. ||B_v_E|| above about 2.2 m/s with DT²C's kappa); that step is then solved on a second
+solver with the slack bounds widened to +-M (ours; :meth:`WholeBodyQp.solve_built`).
 W and c come from a :class:`CostPolicy`: :func:`dt2c_policy` (eqs. 4, 5, 7 and the FoV
 reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its public
 code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h J_w^T J_w,
@@ -29,7 +32,10 @@ Our readings and choices (paper_parameters.yaml, whole_body_qp.readings):
 - e_p = p_T - p_C and e_p* = p_C* - p_C, in {B}, from the estimate X_CT and X_TC*.
 - A target never seen: the camera is taken to be at {C*} (X_CT = X_TC*^-1), so e_p* = 0
   (base weight w_b / mu: the base holds still), ||e_p|| = ||T_t_C*|| < d0 (the commanded
-  rotation is followed) and no FoV reference (B_omega_E,FOV = 0).
+  rotation is followed) and a zero FoV reference (B_omega_E,FOV = 0).
+- ProxQP settings (ours): eps_abs, an iteration cap, and a strict primal-infeasibility
+  tolerance (with ProxQP's default 1e-4, about 1 in 4 warm-started steps it reported
+  infeasible on our closed-loop benchmark were feasible, measured).
 
 Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py):
 - e is the L1 norm of C_p_C*, the translation of the camera-to-goal transform ({C} is the
@@ -139,7 +145,7 @@ class CostWeights:
 class CostPolicy:
     """What distinguishes the controllers: the weights, the alignment gain, dampers, bounds."""
 
-    name: str
+    name: ControllerName
     weights: Callable[[TrackingErrors], CostWeights]
     eps_gain: float  # w_eps (DT²C) or k_eps (HMC): c[yaw] = -eps_gain theta_eps
     eta: float  # damper gain
@@ -192,7 +198,7 @@ def hmc_policy(params: PaperParams) -> CostPolicy:
         rho_i=p.rho_i, x_lower=x_lower, x_upper=x_upper, fov_gain=0.0)
 
 
-def make_policy(controller: str, params: PaperParams) -> CostPolicy:
+def make_policy(controller: ControllerName, params: PaperParams) -> CostPolicy:
     """The policy called ``controller`` ("dt2c" or "hmc")."""
     if controller == "dt2c":
         return dt2c_policy(params)
@@ -242,6 +248,7 @@ class _WarmStartedQp:
         self.x_lower, self.x_upper = x_lower, x_upper
         self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, N - N_BASE, True)
         self.qp.settings.eps_abs = params.whole_body_qp.qp_eps_abs
+        self.qp.settings.eps_primal_inf = params.whole_body_qp.qp_eps_primal_inf
         self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
         self.needs_init = True
 
@@ -280,7 +287,8 @@ class WholeBodyQp:
     ``damper_upper`` (bounds of the arm rows of (1c)); the box is ``policy.x_lower/upper``.
     """
 
-    def __init__(self, controller: str = "dt2c", params: PaperParams | None = None) -> None:
+    def __init__(self, controller: ControllerName = "dt2c",
+                 params: PaperParams | None = None) -> None:
         P = params or paper_params()
         self.policy = make_policy(controller, P)
         self.kinematics = RobotKinematics()
@@ -433,16 +441,18 @@ class WholeBodyController(LeafSystem):
     Outputs (state reads): ``velocity_command`` (9) = [v_x^B, v_y^B, yaw rate, arm rates],
     always within the bounds kappa (clipped after the solve as a guarantee);
     ``failures`` (1): the number of steps whose solve failed or whose input was not finite
-    (the command is then zero; the first one is logged); ``qp_info`` (3) = [iterations,
-    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input)].
+    (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
+    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input),
+    slack_relaxed (1: the reference was out of reach, see ``WholeBodyQp.solve_built``)].
 
     The last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
     0, seen from the current camera pose: a stale camera-frame estimate would keep the FoV
     term turning the camera after the target. A target never seen: see the module docstring.
-    The ProxQP solver's warm start is the one piece of memory outside the context.
+    The ProxQP solvers' warm starts are the one memory outside the context (they change the
+    iterations, not the solution beyond the solver's tolerance).
     """
 
-    def __init__(self, controller: str = "dt2c", rate_hz: float | None = None,
+    def __init__(self, controller: ControllerName = "dt2c", rate_hz: float | None = None,
                  params: PaperParams | None = None) -> None:
         super().__init__()
         P = params or paper_params()
@@ -459,12 +469,12 @@ class WholeBodyController(LeafSystem):
         self._valid = self.DeclareVectorInputPort("valid", 1)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
-        self._info = self.DeclareDiscreteState(3)
+        self._info = self.DeclareDiscreteState(4)
         self._target = self.DeclareDiscreteState(13)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
-        self.DeclareStateOutputPort("failures", self._failures)
-        self.DeclareStateOutputPort("qp_info", self._info)
+        self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
+        self._qp_info = self.DeclareStateOutputPort("qp_info", self._info)
 
     @property
     def controller(self) -> str:
@@ -484,7 +494,7 @@ class WholeBodyController(LeafSystem):
         command = np.clip(solution.qdot, self._command_lower, self._command_upper)
         discrete_state.get_mutable_vector(self._command).SetFromVector(command)
         discrete_state.get_mutable_vector(self._info).SetFromVector(
-            [solution.iterations, solution.solve_us, solution.status])
+            [solution.iterations, solution.solve_us, solution.status, solution.slack_relaxed])
         if solution.ok:
             if X_CT is not None:
                 X_WT = solution.X_WC @ X_CT

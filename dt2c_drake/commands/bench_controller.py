@@ -8,7 +8,9 @@ paper's QP rate) follows a target that stands still, then drives a circle while 
 without occlusion with millimetre noise; the reference B_v_E is the AVS law of
 :mod:`dt2c_drake.pbvs` (not timed). Prints median and 99th percentile per step, the split
 (kinematics / build / QP), the QP's median iterations and the resident memory growth over
-the timed run (``/proc/self/statm``).
+the timed run (``/proc/self/statm``). At the start the AVS reference (about 2.4 m/s at
+4.5 m) is beyond what DT²C's bounds can realise: those steps take a second, relaxed solve
+(``WholeBodyQp.solve_built``), counted in the output.
 """
 
 import argparse
@@ -77,8 +79,9 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
     X_CT0[:3, 3] = [0.2, 0.1, _TARGET_AHEAD_M]
     X_WT0 = kin.X_WB @ kin.X_BC @ X_CT0
     X_WC = kin.X_WB @ kin.X_BC
-    total, qp_us, kin_us, build_us, iterations = (np.empty(steps) for _ in range(5))
-    failures = 0
+    # Filled now, so that their pages are resident before the memory is first read.
+    total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
+    failures = relaxed = 0
     rss_start = 0.0
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
@@ -91,15 +94,17 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         command = pbvs_law(C_t_Cstar, Cstar_R_C)
         B_v_E = camera_to_flange_in_base(
             command.C_v_C, command.C_omega_C, kin.X_BC[:3, :3], C_t_E)
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         solution = qp.step(q, B_v_E, X_CT)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         if k >= 0:
             total[k] = (t1 - t0) * 1e6
+            cpu[k] = (c1 - c0) * 1e6
             qp_us[k], kin_us[k], build_us[k] = (
                 solution.solve_us, solution.kinematics_us, solution.build_us)
             iterations[k] = solution.iterations
             failures += not solution.ok
+            relaxed += solution.slack_relaxed
         qdot = np.clip(solution.qdot, x_lower, x_upper)
         yaw = q[2]
         q[:2] += dt * _rot_z(yaw)[:2, :2] @ qdot[:2]  # base-frame rates -> world-frame
@@ -110,12 +115,14 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
     return {
         "median_us": float(np.median(total)),
         "p99_us": float(np.percentile(total, 99)),
+        "p99_cpu_us": float(np.percentile(cpu, 99)),  # this thread's CPU time: no preemption
         "qp_median_us": float(np.median(qp_us)),
         "kinematics_median_us": float(np.median(kin_us)),
         "build_median_us": float(np.median(build_us)),
         "iterations_median": float(np.median(iterations)),
         "iterations_max": float(iterations.max()),
         "failures": float(failures),
+        "slack_relaxed_steps": float(relaxed),
         "rss_growth_mb": _resident_mb() - rss_start,
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
     }
@@ -139,8 +146,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['iterations_median']:4.0f}  rss_growth_mb {r['rss_growth_mb']:6.2f}")
         print(f"      where time goes (medians): kinematics {r['kinematics_median_us']:.1f} us, "
               f"build {r['build_median_us']:.1f} us, QP update+solve {r['qp_median_us']:.1f} us;"
-              f" max iterations {r['iterations_max']:.0f}, failures {r['failures']:.0f}, "
-              f"final ||C_t_C*|| {r['final_distance_C_Cstar_m']:.3f} m")
+              f" p99 of the thread's CPU time {r['p99_cpu_us']:.1f} us (the wall-clock p99 "
+              f"includes preemption); max iterations {r['iterations_max']:.0f}, failures "
+              f"{r['failures']:.0f}, steps with an unreachable reference (two solves) "
+              f"{r['slack_relaxed_steps']:.0f}, final ||C_t_C*|| "
+              f"{r['final_distance_C_Cstar_m']:.3f} m")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -26,8 +26,11 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   kappa_minus: [-1.0, -1.0, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -0.5, -1.0, -1.0, -1.0, -0.5, -0.5, -0.5]
   # Reading: floor of g(e) = M (1 - sigma(||e||)) so that W stays positive definite.
   g_floor: 1.0e-3
-  # Ours: ProxQP settings for both controllers (solver tolerance on the residuals, iteration cap).
+  # Ours: ProxQP settings for both controllers: tolerance on the residuals; tolerance of the
+  # primal-infeasibility test (ProxQP's default 1e-4 reports feasible warm-started problems
+  # as infeasible, measured); iteration cap.
   qp_eps_abs: 1.0e-6
+  qp_eps_primal_inf: 1.0e-10
   qp_max_iter: 200
 
 hmc:                          # the baseline as its public implementation has it

@@ -1,0 +1,320 @@
+"""Behaviour of the whole-body QP controllers (DT²C, HMC) and of their LeafSystem."""
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from scipy.spatial.transform import Rotation
+
+from dt2c_drake.models import N_BASE, N
+from dt2c_drake.params import PaperParams, paper_params
+from dt2c_drake.wholebody import (
+    CONTROLLERS,
+    STATUS_NONFINITE_INPUT,
+    WholeBodyController,
+    WholeBodyQp,
+    fov_angular_velocity,
+)
+
+P = paper_params()
+HOME_ARM = [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]  # diagrams/*.yaml: camera along +x_B
+# Near a maximum of m_t (reached by ascending J_m from HOME_ARM), so that the manipulability
+# term, which otherwise drives the arm at its bounds, does not mask the weights' effect.
+MAX_M_T_ARM = [-0.27, -0.675, 1.104, -0.406, 1.725, 0.0]
+Q_HOME = np.concatenate([[0.0, 0.0, 0.0], HOME_ARM])
+Q_MAX_M = np.concatenate([[0.0, 0.0, 0.0], MAX_M_T_ARM])
+TOL = 1e-5  # ProxQP's eps_abs is 1e-6
+
+
+@functools.cache
+def qp(controller: str) -> WholeBodyQp:
+    """One QP per controller, shared by the tests (each step warm-starts from the last)."""
+    return WholeBodyQp(controller)
+
+
+def target_in_camera(distance: float, azimuth: float = 0.0, elevation: float = 0.0,
+                     tilt: np.ndarray | None = None) -> np.ndarray:
+    """X_CT: the board ``distance`` away, ``azimuth`` to the right (+x_C) and ``elevation``
+    up (-y_C), facing the camera (R_CT = R_TC*^T), optionally tilted by rotation vector."""
+    X = np.eye(4)
+    X[:3, :3] = P.frames.X_TCstar()[:3, :3].T
+    if tilt is not None:
+        X[:3, :3] = Rotation.from_rotvec(tilt).as_matrix() @ X[:3, :3]
+    X[:3, 3] = distance * np.array([math.sin(azimuth) * math.cos(elevation),
+                                    -math.sin(elevation),
+                                    math.cos(azimuth) * math.cos(elevation)])
+    return X
+
+
+def angular_reference(q: np.ndarray, C_omega: list[float]) -> np.ndarray:
+    """B_v_E with no translation and the camera-frame angular velocity ``C_omega``."""
+    R_BC = qp("dt2c").kinematics.compute(q).X_BC[:3, :3]
+    return np.concatenate([np.zeros(3), R_BC @ np.asarray(C_omega)])
+
+
+def realised(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """B_J_E qdot: the flange twist the joint velocities produce."""
+    return qp("dt2c").kinematics.compute(q).B_J_E @ qdot
+
+
+# --- the FoV reference (Sec. IV-C) ---------------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fov_angular_velocity_turns_the_camera_to_centre_the_target(seed):
+    rng = np.random.default_rng(seed)
+    R_BC = Rotation.from_rotvec([0.0, 0.0, rng.uniform(-3, 3)]).as_matrix() @ np.array(
+        [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looking level, y_C down
+    B_e_p = R_BC @ target_in_camera(rng.uniform(1, 5), rng.uniform(-0.7, 0.7),
+                                    rng.uniform(-0.5, 0.5))[:3, 3]
+    R_BC = R_BC @ Rotation.from_rotvec(rng.uniform(-0.3, 0.3, 3)).as_matrix()  # and rolled
+    k_fov, dt = P.whole_body_qp.k_fov, 0.01
+
+    def off_axis_angle(R: np.ndarray) -> float:
+        return math.acos(np.clip(R[:, 2] @ B_e_p / np.linalg.norm(B_e_p), -1.0, 1.0))
+
+    angles = [off_axis_angle(R_BC)]
+    for _ in range(1000):  # 10 s at k_fov = 0.8: the error decays like exp(-k_fov t)
+        B_omega = fov_angular_velocity(R_BC, B_e_p, k_fov)
+        R_BC = Rotation.from_rotvec(B_omega * dt).as_matrix() @ R_BC
+        angles.append(off_axis_angle(R_BC))
+    assert np.all(np.diff(angles) <= 1e-12)  # turns toward the target all the way
+    assert angles[-1] < 1e-3
+    # ... and {C} ends as {F}: y_C as close to the base's down direction as z_C allows.
+    assert R_BC[:, 0] @ [0.0, 0.0, 1.0] == pytest.approx(0.0, abs=1e-3)  # x_C horizontal
+    assert R_BC[:, 1] @ [0.0, 0.0, -1.0] > 0.0
+    np.testing.assert_allclose(fov_angular_velocity(R_BC, B_e_p, k_fov), 0.0, atol=1e-3)
+
+
+def test_fov_angular_velocity_is_zero_when_undefined():
+    R_BC = np.eye(3)
+    np.testing.assert_array_equal(fov_angular_velocity(R_BC, np.zeros(3), 1.0), np.zeros(3))
+    np.testing.assert_array_equal(fov_angular_velocity(R_BC, np.array([0, 0, 2.0]), 1.0),
+                                  np.zeros(3))  # target straight above the camera
+
+
+# --- invariants of every solution ----------------------------------------------------------
+
+_lower, _upper = qp("dt2c").kinematics.q_lower[N_BASE:], qp("dt2c").kinematics.q_upper[N_BASE:]
+_margin = P.whole_body_qp.rho_s + 0.05  # beyond rho_s a damper forces motion away
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    controller=st.sampled_from(CONTROLLERS),
+    base=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-math.pi, math.pi)),
+    arm_fraction=st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
+    v=st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3),
+    omega=st.lists(st.floats(-0.8, 0.8), min_size=3, max_size=3),
+    target=st.tuples(st.floats(0.3, 6.0), st.floats(-0.6, 0.6), st.floats(-0.5, 0.5)),
+    tilt=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+    known=st.booleans(),
+)
+def test_solutions_satisfy_the_constraints(controller, base, arm_fraction, v, omega, target,
+                                           tilt, known):
+    arm = _lower + _margin + np.asarray(arm_fraction) * (_upper - _lower - 2 * _margin)
+    q = np.concatenate([base, arm])
+    B_v_E = np.concatenate([v, omega])
+    X_CT = target_in_camera(*target, tilt=np.asarray(tilt)) if known else None
+    solver = qp(controller)
+    s = solver.step(q, B_v_E, X_CT)
+    assert s.ok, f"status {s.status}"
+    pol = solver.policy
+    np.testing.assert_allclose(solver.G @ s.x, B_v_E, atol=TOL)  # (1b): J qdot + delta = v
+    assert np.all(s.qdot >= pol.x_lower[:N] - TOL)  # (1d), before any clipping
+    assert np.all(s.qdot <= pol.x_upper[:N] + TOL)
+    if not s.slack_relaxed:
+        assert np.all(s.delta >= pol.x_lower[N:] - TOL)
+        assert np.all(s.delta <= pol.x_upper[N:] + TOL)
+    else:  # only when the reference is out of reach: some delta at or beyond its bound
+        assert np.any((s.delta <= pol.x_lower[N:] + TOL) | (s.delta >= pol.x_upper[N:] - TOL))
+    # (1c): the dampers
+    qdot_a = s.qdot[N_BASE:]
+    gain = pol.eta / (pol.rho_i - pol.rho_s)
+    rho_up, rho_lo = _upper - arm, arm - _lower
+    near_up, near_lo = rho_up < pol.rho_i, rho_lo < pol.rho_i
+    assert np.all(qdot_a[near_up] <= gain * (rho_up[near_up] - pol.rho_s) + TOL)
+    assert np.all(-qdot_a[near_lo] <= gain * (rho_lo[near_lo] - pol.rho_s) + TOL)
+
+
+def test_a_joint_near_its_limit_is_slowed_by_its_damper():
+    q = Q_MAX_M.copy()
+    q[N_BASE + 2] = qp("dt2c").kinematics.q_upper[N_BASE + 2] - 0.2  # elbow 0.2 rad from it
+    wqp = P.whole_body_qp
+    bound = wqp.eta * (0.2 - wqp.rho_s) / (wqp.rho_i - wqp.rho_s)
+    R_BC = qp("dt2c").kinematics.compute(q).X_BC[:3, :3]
+    for sign in (1.0, -1.0):
+        s = qp("dt2c").step(q, np.concatenate([R_BC @ [0, 0, sign * 0.3], np.zeros(3)]),
+                            target_in_camera(2.0))
+        assert s.ok and s.qdot[N_BASE + 2] <= bound + TOL
+
+
+# --- what the weights do -------------------------------------------------------------------
+
+def test_far_the_fov_term_turns_the_camera_and_the_slack_absorbs_the_command():
+    """||e_p|| >> d0: h ~ w_fov, g ~ g_floor: the camera turns toward an off-centre target
+    (here to the right, about +y_C) against a commanded turn to the left."""
+    q = Q_MAX_M
+    command = angular_reference(q, [0.0, -0.3, 0.0])
+    X_CT = target_in_camera(3.0, azimuth=0.3)
+    s = qp("dt2c").step(q, command, X_CT)
+    R_BC = qp("dt2c").kinematics.compute(q).X_BC[:3, :3]
+    C_omega = R_BC.T @ realised(q, s.qdot)[3:]
+    assert C_omega[1] > 0.1  # turns right, toward the target
+    assert np.linalg.norm(s.delta[3:]) > 0.4  # the angular slack took the command
+    np.testing.assert_allclose(s.delta[:3], 0.0, atol=1e-3)  # translation still followed
+    # HMC, without the FoV term, follows the command away from the target.
+    s_hmc = qp("hmc").step(q, command, X_CT)
+    np.testing.assert_allclose(realised(q, s_hmc.qdot)[3:], command[3:], atol=0.02)
+
+
+def test_near_the_commanded_rotation_is_followed():
+    q = Q_MAX_M
+    command = angular_reference(q, [0.0, -0.3, 0.0])
+    s = qp("dt2c").step(q, command, target_in_camera(0.5, azimuth=0.3))
+    np.testing.assert_allclose(s.delta, 0.0, atol=1e-3)
+    np.testing.assert_allclose(realised(q, s.qdot)[3:], command[3:], atol=1e-3)
+
+
+def _base_share(q: np.ndarray, distance: float) -> float:
+    """The base's share of the flange's linear velocity for a 0.2 m/s approach along z_C."""
+    solver = qp("dt2c")
+    kin = solver.kinematics.compute(q)
+    B_v_E = np.concatenate([kin.X_BC[:3, :3] @ [0.0, 0.0, 0.2], np.zeros(3)])
+    s = solver.step(q, B_v_E, target_in_camera(distance))
+    base = np.linalg.norm(kin.B_J_E[:3, :N_BASE] @ s.qdot[:N_BASE])
+    arm = np.linalg.norm(kin.B_J_E[:3, N_BASE:] @ s.qdot[N_BASE:])
+    return base / (base + arm)
+
+
+def test_lambda_q_favours_the_base_when_far_and_the_arm_when_near():
+    assert np.abs(qp("dt2c").kinematics.compute(Q_MAX_M).J_m).max() < 1e-2
+    far, near = _base_share(Q_MAX_M, 5.0), _base_share(Q_MAX_M, 0.8)  # ||e_p*|| 4.3, 0.14 m
+    assert far > 0.6 and near < 0.45
+
+
+def test_with_no_reference_the_arm_climbs_the_manipulability_gradient():
+    for controller in CONTROLLERS:
+        kin = qp(controller).kinematics.compute(Q_HOME)
+        s = qp(controller).step(Q_HOME, np.zeros(6), target_in_camera(1.0))
+        assert s.ok and kin.J_m @ s.qdot[N_BASE:] > 0.0
+        q_next = Q_HOME.copy()
+        q_next[N_BASE:] += 0.01 * s.qdot[N_BASE:]
+        assert qp(controller).kinematics.compute(q_next).m_t > kin.m_t
+
+
+def test_hmc_equals_dt2c_when_fov_is_off_and_the_weights_are_made_equal():
+    q = Q_HOME.copy()
+    q[2] = 0.4
+    B_v_E = np.array([0.3, -0.2, 0.1, 0.05, -0.1, 0.2])
+    X_CT = target_in_camera(2.5, azimuth=0.2, elevation=0.1, tilt=np.array([0.1, 0.2, 0.0]))
+    kin = qp("dt2c").kinematics.compute(q)
+    errors = qp("dt2c").errors(kin, X_CT)
+    wqp, hmc = P.whole_body_qp, P.hmc
+    e_1 = max(np.abs(errors.C_p_Cstar).sum(), hmc.e_floor)
+    e_2 = np.linalg.norm(errors.B_e_p_star)
+    slack = [hmc.slack_bound] * 6
+    P_dt2c = dataclasses.replace(P, whole_body_qp=dataclasses.replace(
+        wqp, w_fov=0.0, d0=1e3, w_eps=hmc.k_eps,  # d0 far: g = M, no adaptive switch
+        kappa_plus=wqp.kappa_plus[:N] + slack,
+        kappa_minus=wqp.kappa_minus[:N] + [-x for x in slack]))
+    P_hmc = dataclasses.replace(P, hmc=dataclasses.replace(
+        hmc, w_arm=wqp.w_a, w_base=wqp.w_b * e_1 / (e_2 + wqp.mu), w_slack=wqp.M * e_1,
+        eta=wqp.eta))
+    s_dt2c = WholeBodyQp("dt2c", P_dt2c).step(q, B_v_E, X_CT)
+    s_hmc = WholeBodyQp("hmc", P_hmc).step(q, B_v_E, X_CT)
+    assert s_dt2c.ok and s_hmc.ok
+    np.testing.assert_allclose(s_hmc.x, s_dt2c.x, atol=1e-5)
+    # ... and with the paper's own weights they differ.
+    assert np.abs(WholeBodyQp("hmc").step(q, B_v_E, X_CT).x - s_dt2c.x).max() > 1e-2
+
+
+def test_a_never_seen_target_holds_the_base_still():
+    s = qp("dt2c").step(Q_HOME, np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1]), None)
+    assert s.ok
+    np.testing.assert_allclose(s.qdot[:N_BASE], 0.0, atol=1e-3)  # w_b / mu on the base
+
+
+def test_non_finite_input_gives_a_failed_zero_solution():
+    s = qp("dt2c").step(Q_HOME, np.array([np.nan, 0, 0, 0, 0, 0]), target_in_camera(1.0))
+    assert not s.ok and s.status == STATUS_NONFINITE_INPUT
+    np.testing.assert_array_equal(s.x, 0.0)
+
+
+def test_an_unreachable_reference_is_met_as_far_as_the_bounds_allow():
+    s = qp("dt2c").step(Q_HOME, np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), target_in_camera(4.5))
+    pol = qp("dt2c").policy
+    assert s.ok and s.slack_relaxed
+    assert s.qdot[0] == pytest.approx(pol.x_upper[0], abs=TOL)  # full speed ahead
+    assert np.all(s.qdot >= pol.x_lower[:N] - TOL) and np.all(s.qdot <= pol.x_upper[:N] + TOL)
+
+
+def test_unknown_controller_is_refused():
+    with pytest.raises(ValueError, match="controller"):
+        WholeBodyQp("mpc")
+
+
+# --- the LeafSystem ------------------------------------------------------------------------
+
+def _controller_context(controller: str, B_v_E: np.ndarray, valid: float = 1.0,
+                        X_CT: np.ndarray | None = None, params: PaperParams | None = None):
+    system = WholeBodyController(controller, params=params)
+    context = system.CreateDefaultContext()
+    system.GetInputPort("robot_state").FixValue(context, np.concatenate([Q_HOME, np.zeros(N)]))
+    system.GetInputPort("B_v_E").FixValue(context, B_v_E)
+    system.GetInputPort("X_CT").FixValue(
+        context, RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))
+    system.GetInputPort("valid").FixValue(context, [valid])
+    return system, context
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_controller_commands_within_bounds(controller):
+    B_v_E = np.array([3.0, 0.5, 0.0, 0.0, 0.0, 0.6])  # beyond what DT²C's bounds reach
+    system, context = _controller_context(controller, B_v_E)
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.02)  # 11 updates at 500 Hz
+    command = system.GetOutputPort("velocity_command").Eval(context)
+    policy = system._qp.policy
+    assert np.all(command >= policy.x_lower[:N]) and np.all(command <= policy.x_upper[:N])
+    assert np.abs(command).max() > 0.1
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0
+    iterations, solve_us, status, slack_relaxed = system.GetOutputPort("qp_info").Eval(context)
+    assert iterations >= 0 and solve_us > 0 and status == 0
+    assert slack_relaxed == (1.0 if controller == "dt2c" else 0.0)  # HMC's slack: +-10
+
+
+def test_nan_input_commands_zero_and_counts_one_failure(caplog):
+    system, context = _controller_context("dt2c", np.array([np.nan, 0, 0, 0, 0, 0]))
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.5 / P.experiments.qp_rate_hz)  # exactly one update, at t = 0
+    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
+    assert system.GetOutputPort("failures").Eval(context)[0] == 1
+    assert system.GetOutputPort("qp_info").Eval(context)[2] == STATUS_NONFINITE_INPUT
+    assert "non-finite" in caplog.text
+    simulator.AdvanceTo(4.5 / P.experiments.qp_rate_hz)
+    assert system.GetOutputPort("failures").Eval(context)[0] == 5
+    assert caplog.text.count("non-finite") == 1  # logged once
+
+
+def test_a_lost_target_is_held_in_the_world_frame():
+    B_v_E = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    system, context = _controller_context("dt2c", B_v_E)
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.01)
+    seen = system.GetOutputPort("velocity_command").Eval(context).copy()
+    system.GetInputPort("X_CT").FixValue(context, RigidTransform())  # stale and meaningless
+    system.GetInputPort("valid").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.02)
+    held = system.GetOutputPort("velocity_command").Eval(context)
+    np.testing.assert_allclose(held, seen, atol=1e-4)  # the robot stood still: same target
+    # Never seen at all: the fallback (camera at {C*}), no failure.
+    system, context = _controller_context("dt2c", B_v_E, valid=0.0)
+    Simulator(system, context).AdvanceTo(0.01)
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0
+    assert np.all(np.isfinite(system.GetOutputPort("velocity_command").Eval(context)))
