@@ -23,10 +23,17 @@ detector:
   # "edges": ArUco's corners refined by fitting lines to the marker's outer edges;
   # "subpix": OpenCV's cornerSubPix (biased ~0.5 px inwards on the rendered markers).
   corner_refinement: edges
-  moving_average_window: 3        # frames, per marker (board method: of the board pose)
+  # Noise against reactivity (Sec. III), measured in the closed loop (dynamic_target, APVS +
+  # DT2C, projected camera, 16 s; errors of X_CT against the truth at the capture time,
+  # median / p95): window 3, far gain 0.3: 1.43 / 3.25 % of the distance and 0.53 / 1.25 deg
+  # below 2.5 m (the filter's lag while the camera moves), 1.15 / 3.86 % and 1.10 / 5.81 deg
+  # beyond; window 2, far gain 0.5: 0.67 / 1.51 %, 0.33 / 1.14 deg; 0.81 / 2.04 %,
+  # 1.03 / 5.21 deg; no filtering at all: 0.07 / 0.26 %, 0.27 / 1.49 deg; 0.26 / 1.43 %,
+  # 1.57 / 7.84 deg.
+  moving_average_window: 2        # frames, per marker (board method: of the board pose)
   history_timeout_s: 0.2          # older samples leave the moving average / low-pass memory
   lowpass_far_m: 6.0              # the low-pass gain falls linearly from 1 at 2.5 m ...
-  lowpass_gain_far: 0.3           # ... to this gain (weight of a new sample) at lowpass_far_m
+  lowpass_gain_far: 0.5           # ... to this gain (weight of a new sample) at lowpass_far_m
   ambiguity_ratio: 3.0            # IPPE: a solution whose reprojection error is within this
                                   # factor of the best one's is a candidate (flip handling)
   max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
