@@ -657,14 +657,6 @@ class _TargetSensing(LeafSystem):
         self.num_markers = self.DeclareStateOutputPort("num_markers", self._num_state)
         self._warned = False
 
-    @property
-    def estimator(self) -> MarkerPoseEstimator:
-        return self._estimator
-
-    @property
-    def camera_info(self) -> CameraInfo:
-        return self._info
-
     def bad_frame_count(self, context: Context) -> int:
         """Frames that could not be used (wrong image, non-finite ground truth)."""
         return context.get_abstract_state(self._estimator_state).get_value().bad_frames

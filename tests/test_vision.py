@@ -255,9 +255,8 @@ def scene() -> TargetScene:
 def test_rendered_pose_accuracy(scene, distance, angle, n_min, pos_pct, rot_deg):
     X = scene.place(distance, angle, 0.03 * distance)
     e = estimator()
-    corners = e.detect_corners(scene.render(), RENDERED_PIXEL_OFFSET_PX)
-    assert len(corners) >= n_min
-    estimate = e.update(e.new_state(), corners, 0.0)
+    estimate = e.update_from_image(e.new_state(), scene.render(), 0.0, RENDERED_PIXEL_OFFSET_PX)
+    assert estimate.num_markers >= n_min
     position, orientation = pose_errors(X, estimate.R_CT, estimate.p_CT)
     assert position < pos_pct and orientation < rot_deg
 
