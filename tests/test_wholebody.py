@@ -124,6 +124,7 @@ def test_solutions_satisfy_the_constraints(controller, base, arm_fraction, v, om
     solver = qp(controller)
     s = solver.step(q, B_v_E, X_CT)
     assert s.ok, f"status {s.status}"
+    assert np.linalg.eigvalsh(solver.W).min() > 0.0  # W positive definite (4), (7)
     pol = solver.policy
     np.testing.assert_allclose(solver.G @ s.x, B_v_E, atol=TOL)  # (1b): J qdot + delta = v
     assert np.all(s.qdot >= pol.x_lower[:N] - TOL)  # (1d), before any clipping
@@ -318,3 +319,50 @@ def test_a_lost_target_is_held_in_the_world_frame():
     Simulator(system, context).AdvanceTo(0.01)
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
     assert np.all(np.isfinite(system.GetOutputPort("velocity_command").Eval(context)))
+
+
+def test_on_the_station_the_flange_moves_as_referenced():
+    """End to end with the velocity-controlled plant: the command's convention
+    ([v_x^B, v_y^B, yaw rate, arm rates]) is the plant's, so B_v_E is realised."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import (
+        ConstantValueSource,
+        ConstantVectorSource,
+        LogVectorOutput,
+    )
+
+    from dt2c_drake.plant import add_station
+    from dt2c_drake.scenario import load_scenario
+
+    builder = DiagramBuilder()
+    station = add_station(builder, load_scenario("static_target"))
+    controller = builder.AddSystem(WholeBodyController("dt2c"))
+    B_v_E = np.array([0.2, 0.1, 0.0, 0.0, 0.0, 0.1])
+    sources = {
+        "B_v_E": ConstantVectorSource(B_v_E),
+        "X_CT": ConstantValueSource(AbstractValue.Make(RigidTransform(target_in_camera(
+            np.linalg.norm(P.frames.T_t_Cstar))))),  # near: the command is followed
+        "valid": ConstantVectorSource([1.0]),
+    }
+    for name, source in sources.items():
+        builder.Connect(builder.AddSystem(source).get_output_port(),
+                        controller.GetInputPort(name))
+    builder.Connect(station.robot_state, controller.GetInputPort("robot_state"))
+    builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
+    logger = LogVectorOutput(station.robot_state, builder, 0.05)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(1.5)
+    q = logger.FindLog(simulator.get_context()).data()[:N]
+    kinematics = qp("dt2c").kinematics
+    a, b = kinematics.compute(q[:, -3]), kinematics.compute(q[:, -1])  # 0.1 s apart
+    X_WE_a, X_WE_b = a.X_WB @ a.X_BE, b.X_WB @ b.X_BE
+    R_WB = Rotation.from_matrix(a.X_WB[:3, :3]) * Rotation.from_rotvec([0, 0, 0.005])  # mid
+    v_B = R_WB.inv().apply(X_WE_b[:3, 3] - X_WE_a[:3, 3]) / 0.1
+    w_W = Rotation.from_matrix(X_WE_b[:3, :3] @ X_WE_a[:3, :3].T).as_rotvec() / 0.1
+    # The station's drives lag the command by a few per cent; the direction is the test.
+    V, V_ref = np.concatenate([v_B, w_W]), B_v_E  # rotation about z: same in {W} and {B}
+    assert V @ V_ref / (np.linalg.norm(V) * np.linalg.norm(V_ref)) > 0.999
+    assert np.linalg.norm(V) == pytest.approx(np.linalg.norm(V_ref), rel=0.1)
+    assert controller.GetOutputPort("failures").Eval(
+        controller.GetMyContextFromRoot(simulator.get_context()))[0] == 0

@@ -82,10 +82,12 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
     # Filled now, so that their pages are resident before the memory is first read.
     total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
     failures = relaxed = 0
-    rss_start = 0.0
+    rss_start = rss_half = 0.0
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
             rss_start = _resident_mb()
+        elif k == steps // 2:
+            rss_half = _resident_mb()
         X_CT = rigid_inverse(X_WC) @ _target_path(X_WT0, (k + _WARMUP_STEPS) * dt)
         X_CT[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, _NOISE_RAD, 3)).as_matrix() @ X_CT[
             :3, :3]
@@ -124,6 +126,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         "failures": float(failures),
         "slack_relaxed_steps": float(relaxed),
         "rss_growth_mb": _resident_mb() - rss_start,
+        "rss_growth_second_half_mb": _resident_mb() - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
     }
 
@@ -143,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         r = results[controller] = run(controller, args.steps)
         print(f"{controller:5s} median_us {r['median_us']:7.1f}  p99_us {r['p99_us']:7.1f}  "
               f"qp_median_us {r['qp_median_us']:6.1f}  iterations_median "
-              f"{r['iterations_median']:4.0f}  rss_growth_mb {r['rss_growth_mb']:6.2f}")
+              f"{r['iterations_median']:4.0f}  rss_growth_mb {r['rss_growth_mb']:6.2f} "
+              f"(second half of the run: {r['rss_growth_second_half_mb']:.2f})")
         print(f"      where time goes (medians): kinematics {r['kinematics_median_us']:.1f} us, "
               f"build {r['build_median_us']:.1f} us, QP update+solve {r['qp_median_us']:.1f} us;"
               f" p99 of the thread's CPU time {r['p99_cpu_us']:.1f} us (the wall-clock p99 "
