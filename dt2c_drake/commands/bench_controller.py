@@ -114,6 +114,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         np.clip(q, q_lower, q_upper, out=q)
         kin = qp.kinematics.compute(q)
         X_WC = kin.X_WB @ kin.X_BC
+    rss_end = _resident_mb()  # before the statistics below allocate
     return {
         "median_us": float(np.median(total)),
         "p99_us": float(np.percentile(total, 99)),
@@ -125,8 +126,8 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         "iterations_max": float(iterations.max()),
         "failures": float(failures),
         "slack_relaxed_steps": float(relaxed),
-        "rss_growth_mb": _resident_mb() - rss_start,
-        "rss_growth_second_half_mb": _resident_mb() - rss_half,  # 0: no growth per step
+        "rss_growth_mb": rss_end - rss_start,
+        "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
     }
 
