@@ -76,6 +76,7 @@ class DetectorConfig:
     lowpass_far_m: float = math.nan
     lowpass_gain_far: float = math.nan
     ambiguity_ratio: float = math.nan
+    acquisition_ratio: float = math.nan
     max_normal_deviation_deg: float = math.nan
     max_reprojection_error_px: float = math.nan
     latency_s: float = math.nan
@@ -96,7 +97,8 @@ class DetectorConfig:
         if not self.lowpass_far_m > paper_params().vision.no_filter_below_m:
             raise ConfigError(f"{source}: lowpass_far_m must exceed the paper's "
                               f"no-filter distance, got {self.lowpass_far_m}")
-        for name in ("history_timeout_s", "ambiguity_ratio", "max_normal_deviation_deg",
+        for name in ("history_timeout_s", "ambiguity_ratio", "acquisition_ratio",
+                     "max_normal_deviation_deg",
                      "max_reprojection_error_px"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"{source}: {name} must be positive, got "
@@ -420,12 +422,15 @@ class MarkerPoseEstimator:
        baseline instead of 0.2 m; for the board, the previous estimate's) the candidate
        closest to it is taken, and rejected if still more than ``max_normal_deviation_deg``
        off (a locked-in wrong estimate thus heals itself: once the data excludes it, frames
-       are rejected until the memory times out). Without a reference the best candidate is
-       taken, except for a single marker whose candidates' normals differ by more than
-       ``max_normal_deviation_deg``: rejected. Measured (projected corners, 0.3 px, 200
-       seeds): one marker at 6 m / 45 deg and at 4.75 m / 30 deg after a 4-marker start, 0
-       flips in 2000 frames each (4 % rejected); the 4-marker start itself never flipped
-       (4.75 and 6 m, 0-45 deg).
+       are rejected until the memory times out). Without a reference (the first frame, or
+       after a gap) the best candidate is taken, unless the two candidates' normals differ
+       by more than ``max_normal_deviation_deg`` and either only one marker is seen or the
+       worse one fits less than ``acquisition_ratio`` times worse: then the frame is
+       rejected. Measured (projected corners, 0.3 px, 200 seeds each): one marker at 6 m /
+       45 deg and at 4.75 m / 30 deg after a 4-marker start, 0 flips in 2000 frames each
+       (4 % rejected); first frames at 4.75 and 6 m, 0 / 20 / 45 deg: 4 markers, 3, or 2
+       side by side 86-100 % accepted, none off by more than 20 deg; 2 one above the other
+       6-97 % accepted, 0-4.5 % off; one marker 9-69 % accepted, 2.5-8.5 % off.
     2. the distance-dependent low-pass (Sec. III): gain (weight of the new pose) 1 up to
        ``no_filter_below_m`` (the paper's 2.5 m), falling linearly to ``lowpass_gain_far`` at
        ``lowpass_far_m`` and constant beyond; positions blend linearly, rotations along the
@@ -434,14 +439,14 @@ class MarkerPoseEstimator:
     low-pass restart from the new measurement).
 
     Default "board", measured with ``dt2c_drake.commands.bench_vision`` (848 x 480, one
-    frame, median): position error 0.06-0.69 % of the distance against 0.09-2.15 % for the
-    fused single markers on rendered images, 0.05-0.37 % against 0.12-1.65 % on projected
-    corners (0.3 px noise); orientation at 45 degrees 0.08-1.21 against 0.21-3.64 deg
-    (rendered), 0.09-0.56 against 0.24-1.43 deg (projected). Straight on at 4.75-6 m one
-    frame's tilt is ill-conditioned for both (a 5 degree tilt moves the corners by about
-    0.3 px): projected, 4-6 deg for the board against 8-10 deg for the markers; the markers'
-    smaller rendered figure there (1-3 deg) is an artefact: the aliased render of a frontal
-    marker is a perfect square, which IPPE maps to exactly frontal.
+    frame, medians per case): position error 0.06-1.02 % of the distance against 0.09-1.34 %
+    for the fused single markers on rendered images, 0.05-0.57 % against 0.12-1.65 % on
+    projected corners (0.3 px noise); orientation at 45 degrees 0.08-1.04 against
+    0.21-3.28 deg (rendered), 0.09-1.59 against 0.24-2.00 deg (projected). Straight on at
+    4.75-6 m one frame's tilt is ill-conditioned for both (a 5 degree tilt moves the corners
+    by about 0.3 px): projected, 4-6 deg for the board against 8-10 deg for the markers; the
+    markers' smaller rendered figure there (1-3 deg) is an artefact: the aliased render of a
+    frontal marker is a perfect square, which IPPE maps to exactly frontal.
     """
 
     def __init__(self, info: CameraInfo, layout: MarkerLayout | None = None,
@@ -545,10 +550,12 @@ class MarkerPoseEstimator:
                     > self.config.max_normal_deviation_deg):
                 return None
             return best
-        if (len(candidates) > 1 and len(points_P) == 4
+        if (len(candidates) > 1
                 and _angle_between(candidates[0].R[:, 2], candidates[1].R[:, 2])
-                > self.config.max_normal_deviation_deg):
-            return None  # one marker, a real flip, and nothing to tell the two poses apart
+                > self.config.max_normal_deviation_deg
+                and (len(points_P) == 4 or candidates[1].error_px
+                     < self.config.acquisition_ratio * candidates[0].error_px)):
+            return None  # a real flip, and nothing to tell the two poses apart
         return candidates[0]
 
     def _refine(self, points_P: np.ndarray, uv: np.ndarray, rvec: np.ndarray,

@@ -2,9 +2,10 @@
 and the projected-camera mode.
 
 Thresholds on rendered images come from ``dt2c_drake.commands.bench_vision`` (848 x 480,
-whole-board method, one frame): worst of 8 jittered poses 0.23 % / 0.3 deg at 1 m, 0.12 % /
-0.5 deg at 2.5 m and 45 deg, 0.45 % / 3.9 deg at 4.75 m and 45 deg, 1.6 % / 11.6 deg at 6 m
-straight on (where one frame's tilt is ill-conditioned); the limits below leave about 2x.
+whole-board method, one frame): worst over the bench runs made (8 and 12 jittered poses)
+0.23 % / 0.3 deg at 1 m, 0.12 % / 0.5 deg at 2.5 m and 45 deg, 0.45 % / 3.9 deg at 4.75 m
+and 45 deg, 1.6 % / 11.6 deg at 6 m straight on (where one frame's tilt is ill-conditioned);
+the limits below leave about 2x.
 """
 
 import dataclasses

@@ -36,6 +36,9 @@ detector:
   lowpass_gain_far: 0.5           # ... to this gain (weight of a new sample) at lowpass_far_m
   ambiguity_ratio: 3.0            # IPPE: a solution whose reprojection error is within this
                                   # factor of the best one's is a candidate (flip handling)
+  acquisition_ratio: 1.5          # without a reference pose, flipped candidates (normals more
+                                  # than max_normal_deviation_deg apart) of two or more markers
+                                  # are told apart only beyond this error ratio (one marker: never)
   max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
   max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
   latency_s: 0.0                  # delay from image capture to output (both camera modes)
