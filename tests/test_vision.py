@@ -265,8 +265,8 @@ def test_rendered_pose_accuracy(scene, distance, angle, n_min, pos_pct, rot_deg)
 def test_rendered_corners_match_their_projection(scene):
     """Edge-refined corners plus the rendered pixel offset are unbiased over sub-pixel
     phases (mean < 0.1 px; without the offset it would be 0.5 px) and within a pixel's
-    quantisation of the true projections (RMS < 0.45 px; one image alone can be 0.2 px off
-    on average: straight edges are quantised alike along their length)."""
+    quantisation of the true projections (RMS per coordinate < 0.45 px; one image alone can
+    be 0.2 px off on average: straight edges are quantised alike along their length)."""
     errors = []
     for k in range(6):
         X = scene.place(1.5 + 0.2 * k, 30.0 * (k % 2), 0.013 * k)

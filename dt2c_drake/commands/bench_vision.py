@@ -1,7 +1,7 @@
 """Benchmark of the rendered camera and the marker detector (``dt2c bench vision``).
 
 Renders the target straight on and at 45 degrees at 1, 2.5, 4.75 and 6 m (a few jittered
-poses each), and prints per case: markers found, the detected corners' RMS error against
+poses each), and prints per case: markers found, the detected corners' RMS distance to
 their ground-truth projections (px), position error (% of the distance) and orientation
 error (deg) of one frame's pose for both fusion methods (single markers fused at {T}; whole
 board in one solvePnP), the median render and detector times per frame. A second table
@@ -182,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for (distance, angle), case in cases.items():
         e = np.concatenate(case.corner_errors)
         print(f"{distance:6.2f} {angle:5.0f} | {min(case.markers):3d}-{max(case.markers)} "
-              f"avg {np.mean(case.markers):3.1f} {np.sqrt(np.mean(e ** 2)):9.2f} | "
+              f"avg {np.mean(case.markers):3.1f} {np.sqrt(np.mean(np.sum(e ** 2, axis=1))):9.2f} | "
               f"{case.pose_cells(args.frames)}")
     sigma = config.projected.pixel_noise_px
     print(f"projected corners, Gaussian noise sigma {sigma:g} px; {args.projected} poses "
