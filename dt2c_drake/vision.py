@@ -232,9 +232,10 @@ class CornerDetector:
     across the edge, from inside the black border to the white surround) and intersecting the
     lines. On the rendered markers OpenCV's cornerSubPix places the corners 0.4-0.8 px inside
     the marker at every distance, a 5 % scale (depth) error of a 14 px marker at 6 m; the edge
-    fit leaves 0.0-0.4 px. ``bench_vision --corners subpix`` against the default: corner RMS
-    0.44-0.64 px against 0.24-0.59 px, single-marker fusion position errors 0.55-7.4 % of the
-    distance against 0.09-2.2 %, board 0.06-2.4 % against 0.06-1.4 % (medians).
+    fit leaves 0.0-0.4 px. ``bench_vision --corners subpix`` against the default: corners' RMS
+    distance to their projections 0.62-0.90 px against 0.34-0.84 px, single-marker fusion
+    position errors 0.55-7.3 % of the distance against 0.09-1.34 %, board 0.06-1.9 % against
+    0.06-1.0 % (medians per case).
     """
 
     _SAMPLES_PER_SIDE = 8
