@@ -16,6 +16,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("benchmark",): ("benchmark", "the paper's four-strategy comparison (Table IV)"),
     ("sweep",): ("sweep", "success rate against the target's peak speed (beyond the paper)"),
     ("diagrams",): ("diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
+    ("bench", "controller"): ("bench_controller", "time per DT2C / HMC controller step"),
+    ("bench", "vision"): ("bench_vision", "detector accuracy, detector and render time"),
     ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
     ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),
 }

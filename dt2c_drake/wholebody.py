@@ -9,8 +9,9 @@ Core (numpy): :class:`WholeBodyQp` solves, every control step, on x = [qdot (9),
 
 on a ProxQP dense solver (box constraints for (1d)) set up once and warm-started every step
 (``update`` + ``solve``). A reference the bounds cannot realise makes (1b)-(1d) infeasible
-(e.g. ||B_v_E|| above about 2.2 m/s with DT²C's kappa); that step is then solved on a second
-solver with the slack bounds widened to +-M (ours; :meth:`WholeBodyQp.solve_built`).
+(e.g. ||B_v_E|| above about 2.2 m/s with DT²C's kappa): the reference is first scaled down,
+its direction kept, into what the slack bounds alone could realise (ours;
+:meth:`WholeBodyQp.reachable_reference`), so the QP always has a solution.
 W and c come from a :class:`CostPolicy`: :func:`dt2c_policy` (eqs. 4, 5, 7 and the FoV
 reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its public
 code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h J_w^T J_w,
@@ -77,11 +78,8 @@ N_SLACK = 6
 N_X = N + N_SLACK
 _YAW = 2  # index of the base yaw joint in qdot
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-_INFEASIBLE = proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
-_MAX_ITER = proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
 _COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 _WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-_GIVEN_START = proxsuite.proxqp.InitialGuess.WARM_START
 STATUS_NONFINITE_INPUT = -1  # qp_info status when the solver was not run (non-finite input)
 
 
@@ -217,7 +215,7 @@ class QpSolution:
     status: int  # ProxQP's QPSolverOutput value, or STATUS_NONFINITE_INPUT
     iterations: int
     solve_us: float  # wall time of ProxQP update (or init) + solve
-    slack_relaxed: bool = False  # infeasible with the slack bounds; solved without them
+    reference_scale: float = 1.0  # the factor B_v_E was scaled by to be reachable (<= 1)
     kinematics_us: float = 0.0  # wall time of the kinematics (Jacobian, Hessian, poses)
     build_us: float = 0.0  # wall time of the errors, weights, FoV reference, W, c, dampers
     X_WC: np.ndarray | None = None  # the camera pose at this step (None: not computed)
@@ -252,11 +250,9 @@ class _WarmStartedQp:
         self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
         self.needs_init = True
 
-    def solve(self, problem: tuple[np.ndarray, ...],
-              start: "_WarmStartedQp | None" = None) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+    def solve(self, problem: tuple[np.ndarray, ...]) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """Solves ``problem`` = (W, c, G, b, C, damper_lower, damper_upper), warm-started from
-        this solver's previous result, or from the primal and equality-dual solution of
-        ``start`` (another solver of the same dimensions)."""
+        this solver's previous result."""
         qp = self.qp
         if self.needs_init:
             qp.settings.initial_guess = _COLD_START
@@ -268,13 +264,7 @@ class _WarmStartedQp:
             return qp.results.info.status, int(qp.results.info.iter)
         W, c, G, b, _, d_lower, d_upper = problem
         qp.update(H=W, g=c, A=G, b=b, l=d_lower, u=d_upper)
-        if start is None:
-            qp.solve()
-        else:
-            # Inequality duals not given: ProxQP 0.8 crashes on them with box constraints.
-            qp.settings.initial_guess = _GIVEN_START
-            qp.solve(start.qp.results.x, start.qp.results.y, None)
-            qp.settings.initial_guess = _WARM_START
+        qp.solve()
         return qp.results.info.status, int(qp.results.info.iter)
 
 
@@ -309,13 +299,8 @@ class WholeBodyQp:
         self._diag_q = (np.arange(N), np.arange(N))
         self._diag_delta = (np.arange(N, N_X), np.arange(N, N_X))
         self._eps = P.whole_body_qp.qp_eps_abs
-        x_lower_relaxed = self.policy.x_lower.copy()
-        x_upper_relaxed = self.policy.x_upper.copy()
-        x_lower_relaxed[N:] = -P.whole_body_qp.M
-        x_upper_relaxed[N:] = P.whole_body_qp.M
-        self._strict = _WarmStartedQp(self.policy.x_lower, self.policy.x_upper, P)
-        self._relaxed = _WarmStartedQp(x_lower_relaxed, x_upper_relaxed, P)
-        self._last_relaxed = False
+        self._solver = _WarmStartedQp(self.policy.x_lower, self.policy.x_upper, P)
+        self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
 
     def errors(self, kin: KinematicsResult, X_CT: np.ndarray) -> TrackingErrors:
         """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*."""
@@ -369,38 +354,38 @@ class WholeBodyQp:
         np.minimum(lower, pol.x_upper[N_BASE:N], out=self.damper_lower)
 
     def solve_built(self) -> QpSolution:
-        """Solves the QP last filled by :meth:`build`.
-
-        If ProxQP finds it primally infeasible (a reference B_v_E larger than the bounds on
-        qdot and delta can realise) or reaches its iteration cap, it is solved again with
-        the slack bounds widened to +-M (ours, not the paper's: delta is there "to ensure
-        feasibility"); qdot keeps its bounds, so the command is the nearest realisation of
-        the reference within them.
-        Each variant has its own solver, warm-started from its own last result."""
-        pol = self.policy
+        """Solves the QP last filled by :meth:`build`, warm-started from the last step; if
+        that does not converge (a reference far from the last one can exhaust the iteration
+        cap), once more from a cold start."""
         problem = (self.W, self.c, self.G, self.b, self._C, self.damper_lower, self.damper_upper)
         t0 = time.perf_counter()
-        # After a relaxed step the strict solver's own last iterate was infeasible; warm-
-        # started from it, ProxQP can miss a new infeasibility: start from the relaxed one.
-        status, iterations = self._strict.solve(
-            problem, self._relaxed if self._last_relaxed else None)
-        solver = self._strict
-        retried = status in (_INFEASIBLE, _MAX_ITER)
-        if retried:
-            solver = self._relaxed
-            status, more = solver.solve(problem)
+        status, iterations = self._solver.solve(problem)
+        if status != _SOLVED:
+            self._solver.needs_init = True
+            status, more = self._solver.solve(problem)
             iterations += more
-        self._last_relaxed = retried and status == _SOLVED
         solve_us = (time.perf_counter() - t0) * 1e6
-        x = solver.qp.results.x.copy()
+        x = self._solver.qp.results.x.copy()
         if not (status == _SOLVED and np.isfinite(x).all()):
-            solver.needs_init = True
+            self._solver.needs_init = True
             return QpSolution(np.zeros(N_X), False, status.value, iterations, solve_us)
-        # A retry can also follow a false infeasibility report of a warm start; then the
-        # relaxed solution lies within the slack bounds and is the original problem's too.
-        slack_relaxed = retried and bool(
-            ((x[N:] < pol.x_lower[N:] - self._eps) | (x[N:] > pol.x_upper[N:] + self._eps)).any())
-        return QpSolution(x, True, status.value, iterations, solve_us, slack_relaxed)
+        return QpSolution(x, True, status.value, iterations, solve_us)
+
+    def reachable_reference(self, B_v_E: np.ndarray) -> tuple[np.ndarray, float]:
+        """B_v_E scaled down (its direction kept) until the slack alone could realise it,
+        and the factor (ours, not the paper's).
+
+        (1b)-(1d) have no solution when the reference exceeds what the bounded qdot and
+        delta can deliver: AVS asks for about 2.5 m/s at 4.75 m (k_l's hyperbolic piece,
+        Table II) where DT²C's bounds give about 2.2 m/s. Scaled so that |B_v_E_i| <= the
+        slack bound of row i, the QP is always feasible (qdot = 0, delta = B_v_E) and its
+        optimum drives the base at its bound toward the target while the arm stays free for
+        the orientation terms, instead of spending every joint on the unreachable speed."""
+        ratio = np.abs(B_v_E) / self._slack_bound
+        worst = float(ratio.max())
+        if worst <= 1.0:
+            return B_v_E, 1.0
+        return B_v_E / worst, 1.0 / worst
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
              X_WT: np.ndarray | None = None) -> QpSolution:
@@ -419,9 +404,11 @@ class WholeBodyQp:
         X_WC = kin.X_WB @ kin.X_BC
         if X_CT is None and X_WT is not None:
             X_CT = rigid_inverse(X_WC) @ X_WT
+        B_v_E, scale = self.reachable_reference(B_v_E)
         self.build(kin, q, B_v_E, X_CT)
         t2 = time.perf_counter()
         solution = self.solve_built()
+        solution.reference_scale = scale
         solution.kinematics_us = (t1 - t0) * 1e6
         solution.build_us = (t2 - t1) * 1e6
         solution.X_WC = X_WC
@@ -443,7 +430,8 @@ class WholeBodyController(LeafSystem):
     ``failures`` (1): the number of steps whose solve failed or whose input was not finite
     (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
     solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input),
-    slack_relaxed (1: the reference was out of reach, see ``WholeBodyQp.solve_built``)].
+    reference scale (1: B_v_E as given; < 1: scaled to be reachable, see
+    ``WholeBodyQp.reachable_reference``)].
 
     The last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
     0, seen from the current camera pose: a stale camera-frame estimate would keep the FoV
@@ -494,7 +482,7 @@ class WholeBodyController(LeafSystem):
         command = np.clip(solution.qdot, self._command_lower, self._command_upper)
         discrete_state.get_mutable_vector(self._command).SetFromVector(command)
         discrete_state.get_mutable_vector(self._info).SetFromVector(
-            [solution.iterations, solution.solve_us, solution.status, solution.slack_relaxed])
+            [solution.iterations, solution.solve_us, solution.status, solution.reference_scale])
         if solution.ok:
             if X_CT is not None:
                 X_WT = solution.X_WC @ X_CT

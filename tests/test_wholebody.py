@@ -126,14 +126,13 @@ def test_solutions_satisfy_the_constraints(controller, base, arm_fraction, v, om
     assert s.ok, f"status {s.status}"
     assert np.linalg.eigvalsh(solver.W).min() > 0.0  # W positive definite (4), (7)
     pol = solver.policy
-    np.testing.assert_allclose(solver.G @ s.x, B_v_E, atol=TOL)  # (1b): J qdot + delta = v
+    # (1b): J qdot + delta = v, for the reference scaled (direction kept) to be reachable
+    assert 0.0 < s.reference_scale <= 1.0
+    np.testing.assert_allclose(solver.G @ s.x, s.reference_scale * B_v_E, atol=TOL)
     assert np.all(s.qdot >= pol.x_lower[:N] - TOL)  # (1d), before any clipping
     assert np.all(s.qdot <= pol.x_upper[:N] + TOL)
-    if not s.slack_relaxed:
-        assert np.all(s.delta >= pol.x_lower[N:] - TOL)
-        assert np.all(s.delta <= pol.x_upper[N:] + TOL)
-    else:  # only when the reference is out of reach: some delta at or beyond its bound
-        assert np.any((s.delta <= pol.x_lower[N:] + TOL) | (s.delta >= pol.x_upper[N:] - TOL))
+    assert np.all(s.delta >= pol.x_lower[N:] - TOL)
+    assert np.all(s.delta <= pol.x_upper[N:] + TOL)
     # (1c): the dampers
     qdot_a = s.qdot[N_BASE:]
     gain = pol.eta / (pol.rho_i - pol.rho_s)
@@ -247,11 +246,14 @@ def test_non_finite_input_gives_a_failed_zero_solution():
     np.testing.assert_array_equal(s.x, 0.0)
 
 
-def test_an_unreachable_reference_is_met_as_far_as_the_bounds_allow():
-    s = qp("dt2c").step(Q_HOME, np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), target_in_camera(4.5))
+def test_an_unreachable_reference_is_scaled_and_met_as_far_as_the_bounds_allow():
+    B_v_E = np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.3])
+    s = qp("dt2c").step(Q_HOME, B_v_E, target_in_camera(4.5))
     pol = qp("dt2c").policy
-    assert s.ok and s.slack_relaxed
-    assert s.qdot[0] == pytest.approx(pol.x_upper[0], abs=TOL)  # full speed ahead
+    assert s.ok and s.reference_scale == pytest.approx(pol.x_upper[N] / 3.0)  # direction kept
+    np.testing.assert_allclose(qp("dt2c").b, s.reference_scale * B_v_E)
+    assert s.qdot[0] > 0.5 * pol.x_upper[0]  # the base drives ahead ...
+    np.testing.assert_allclose(s.delta[:3], 0.0, atol=1e-3)  # ... and the robot realises it
     assert np.all(s.qdot >= pol.x_lower[:N] - TOL) and np.all(s.qdot <= pol.x_upper[:N] + TOL)
 
 
@@ -285,9 +287,9 @@ def test_controller_commands_within_bounds(controller):
     assert np.all(command >= policy.x_lower[:N]) and np.all(command <= policy.x_upper[:N])
     assert np.abs(command).max() > 0.1
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
-    iterations, solve_us, status, slack_relaxed = system.GetOutputPort("qp_info").Eval(context)
+    iterations, solve_us, status, scale = system.GetOutputPort("qp_info").Eval(context)
     assert iterations >= 0 and solve_us > 0 and status == 0
-    assert slack_relaxed == (1.0 if controller == "dt2c" else 0.0)  # HMC's slack: +-10
+    assert scale == (pytest.approx(1.0 / 3.0) if controller == "dt2c" else 1.0)  # HMC: +-10
 
 
 def test_nan_input_commands_zero_and_counts_one_failure(caplog):

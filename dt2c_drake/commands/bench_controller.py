@@ -9,8 +9,8 @@ without occlusion with millimetre noise; the reference B_v_E is the AVS law of
 :mod:`dt2c_drake.pbvs` (not timed). Prints median and 99th percentile per step, the split
 (kinematics / build / QP), the QP's median iterations and the resident memory growth over
 the timed run (``/proc/self/statm``). At the start the AVS reference (about 2.4 m/s at
-4.5 m) is beyond what DT²C's bounds can realise: those steps take a second, relaxed solve
-(``WholeBodyQp.solve_built``), counted in the output.
+4.5 m) is beyond what DT²C's bounds can realise: those steps scale it down
+(``WholeBodyQp.reachable_reference``), counted in the output.
 """
 
 import argparse
@@ -81,7 +81,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
     X_WC = kin.X_WB @ kin.X_BC
     # Filled now, so that their pages are resident before the memory is first read.
     total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
-    failures = relaxed = 0
+    failures = scaled = 0
     rss_start = rss_half = 0.0
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
@@ -106,7 +106,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
                 solution.solve_us, solution.kinematics_us, solution.build_us)
             iterations[k] = solution.iterations
             failures += not solution.ok
-            relaxed += solution.slack_relaxed
+            scaled += solution.reference_scale < 1.0
         qdot = np.clip(solution.qdot, x_lower, x_upper)
         yaw = q[2]
         q[:2] += dt * _rot_z(yaw)[:2, :2] @ qdot[:2]  # base-frame rates -> world-frame
@@ -125,7 +125,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         "iterations_median": float(np.median(iterations)),
         "iterations_max": float(iterations.max()),
         "failures": float(failures),
-        "slack_relaxed_steps": float(relaxed),
+        "scaled_reference_steps": float(scaled),
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
@@ -153,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
               f"build {r['build_median_us']:.1f} us, QP update+solve {r['qp_median_us']:.1f} us;"
               f" p99 of the thread's CPU time {r['p99_cpu_us']:.1f} us (the wall-clock p99 "
               f"includes preemption); max iterations {r['iterations_max']:.0f}, failures "
-              f"{r['failures']:.0f}, steps with an unreachable reference (two solves) "
-              f"{r['slack_relaxed_steps']:.0f}, final ||C_t_C*|| "
+              f"{r['failures']:.0f}, steps with an unreachable (scaled) reference "
+              f"{r['scaled_reference_steps']:.0f}, final ||C_t_C*|| "
               f"{r['final_distance_C_Cstar_m']:.3f} m")
     if args.json:
         with open(args.json, "w") as f:
