@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import (
@@ -33,6 +33,8 @@ from pydrake.systems.framework import (
     LeafSystem,
     OutputPort,
 )
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from dt2c_drake.models import (
     ARM_JOINTS,
@@ -46,6 +48,9 @@ from dt2c_drake.models import (
 )
 from dt2c_drake.scenario import Scenario
 from dt2c_drake.trajectory import TargetTrajectory
+
+# Sampling of the target's trajectory for its driver's spline.
+_TARGET_SAMPLE_S = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,21 +87,22 @@ def base_command_to_joint_rates(command: np.ndarray, yaw: float) -> np.ndarray:
 
 
 class VelocityCommandInterface(LeafSystem):
-    """Turns ``velocity_command`` into the robot actuators' desired state, every plant step.
+    """Turns ``velocity_command`` into the robot actuators' desired state, every
+    ``period`` (the control period: the command changes no faster).
 
     Discrete state: the desired state [q_des (9), v_des (9)] of the robot's PD actuators
     (actuator order = joint order). v_des is the command mapped to joint rates at the
     measured yaw; q_des integrates it (used by the joints whose kp > 0: the arm).
     """
 
-    def __init__(self, time_step: float, q0: np.ndarray) -> None:
+    def __init__(self, period: float, q0: np.ndarray) -> None:
         super().__init__()
-        self._dt = time_step
+        self._dt = period
         self._q0 = np.asarray(q0, dtype=float).copy()
         self.velocity_command = self.DeclareVectorInputPort("velocity_command", N)
         self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
         state = self.DeclareDiscreteState(np.concatenate([self._q0, np.zeros(N)]))
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.desired_state = self.DeclareStateOutputPort("desired_state", state)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
@@ -110,30 +116,20 @@ class VelocityCommandInterface(LeafSystem):
         discrete_state.set_value(np.concatenate([q_des, qdot]))
 
 
-class TargetDriver(LeafSystem):
-    """The target vehicle's desired state [pose, rates] from its trajectory.
-
-    The plant's step from t to t + dt applies its PD toward the desired state at the end of
-    the step, and reads this system's state as it was before the event at t (both update at
-    the same events). So the initial state holds the sample at dt and the event at t stores
-    the sample at t + 2 dt: the plant always steers toward where the target must be next.
-    (An M a_des feedforward was measured too: max error 0.33 mm with or without it.)
-    """
-
-    def __init__(self, trajectory: TargetTrajectory, time_step: float) -> None:
-        super().__init__()
-        self._trajectory = trajectory
-        self._dt = time_step
-        state = self.DeclareDiscreteState(self._desired(time_step))
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
-        self.desired_state = self.DeclareStateOutputPort("desired_state", state)
-
-    def _desired(self, t: float) -> np.ndarray:
-        sample = self._trajectory.state(t)
-        return np.concatenate([sample.pose, sample.velocity])
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(self._desired(context.get_time() + 2 * self._dt))
+def target_driver(trajectory: TargetTrajectory, time_step: float, duration_s: float
+                  ) -> TrajectorySource:
+    """The target vehicle's desired state [pose, rates] as a C++ ``TrajectorySource``: a
+    cubic Hermite spline through the trajectory's poses and rates every 10 ms (exact to the
+    sampling), shifted one plant step ahead: the plant's step from t to t + dt applies its PD
+    toward the desired state at the end of the step, so the source at t holds the sample at
+    t + dt. (A Python driver cost 8 us + a callback per step; an M a_des feedforward was
+    measured too: max error 0.33 mm with or without it.)"""
+    times = np.arange(0.0, duration_s + _TARGET_SAMPLE_S + 1e-9, _TARGET_SAMPLE_S)
+    samples = [trajectory.state(t + time_step) for t in times]
+    spline = PiecewisePolynomial.CubicHermite(
+        times, np.column_stack([s.pose for s in samples]),
+        np.column_stack([s.velocity for s in samples]))
+    return TrajectorySource(spline, output_derivative_order=1)
 
 
 class GroundTruth(LeafSystem):
@@ -185,7 +181,7 @@ class Station:
     robot: ModelInstanceIndex
     target: ModelInstanceIndex
     velocity_interface: VelocityCommandInterface
-    target_driver: TargetDriver
+    target_driver: TrajectorySource
     ground_truth: GroundTruth
     velocity_command: InputPort
     robot_state: OutputPort
@@ -219,20 +215,21 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
                       kp=(gains.target_kp_linear, gains.target_kp_linear, gains.target_kp_yaw),
                       kd=(gains.target_kd_linear, gains.target_kd_linear, gains.target_kd_yaw))
     plant.Finalize()
-    _filter_robot_self_collisions(plant, scene_graph, robot)
+    _filter_collisions(plant, scene_graph, robot, target, scenario.robot_target_contact)
 
     q0 = robot_initial_positions(scenario)
     trajectory = scenario.target.trajectory()
     plant.SetDefaultPositions(robot, q0)
     plant.SetDefaultPositions(target, trajectory.state(0.0).pose)
 
-    dt = scenario.plant_time_step_s
-    interface = builder.AddNamedSystem("velocity_interface", VelocityCommandInterface(dt, q0))
-    driver = builder.AddNamedSystem("target_driver", TargetDriver(trajectory, dt))
+    interface = builder.AddNamedSystem(
+        "velocity_interface", VelocityCommandInterface(1.0 / scenario.control_rate_hz, q0))
+    driver = builder.AddNamedSystem("target_driver", target_driver(
+        trajectory, scenario.plant_time_step_s, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
     builder.Connect(plant.get_state_output_port(robot), interface.robot_state)
     builder.Connect(interface.desired_state, plant.get_desired_state_input_port(robot))
-    builder.Connect(driver.desired_state, plant.get_desired_state_input_port(target))
+    builder.Connect(driver.get_output_port(), plant.get_desired_state_input_port(target))
     builder.Connect(plant.get_body_poses_output_port(), truth.body_poses)
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     truth.body_spatial_velocities)
@@ -251,11 +248,19 @@ def _set_pd_gains(plant: MultibodyPlant, instance: ModelInstanceIndex,
         actuator.set_controller_gains(PdControllerGains(p=p, d=d))
 
 
-def _filter_robot_self_collisions(plant: MultibodyPlant, scene_graph: SceneGraph,
-                                  robot: ModelInstanceIndex) -> None:
+def _filter_collisions(plant: MultibodyPlant, scene_graph: SceneGraph,
+                       robot: ModelInstanceIndex, target: ModelInstanceIndex,
+                       robot_target_contact: bool) -> None:
     """The paper's controller has no self-collision avoidance (its future work): the robot's
-    links may not push each other in simulation either."""
-    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot)]
-    geometries = plant.CollectRegisteredGeometries(bodies)
-    scene_graph.collision_filter_manager().Apply(
-        CollisionFilterDeclaration().ExcludeWithin(geometries))
+    links may not push each other in simulation either. Robot-target contact is simulated
+    only if asked: it never happens in the paper's experiments, and checking it costs about
+    70 us of a plant step's 100 (measured)."""
+    def geometries(instance: ModelInstanceIndex) -> GeometrySet:
+        return plant.CollectRegisteredGeometries(
+            [plant.get_body(i) for i in plant.GetBodyIndices(instance)])
+
+    manager = scene_graph.collision_filter_manager()
+    manager.Apply(CollisionFilterDeclaration().ExcludeWithin(geometries(robot)))
+    if not robot_target_contact:
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(geometries(robot),
+                                                                  geometries(target)))

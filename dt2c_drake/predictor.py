@@ -24,9 +24,20 @@ _DIM_X = 9  # xi, eq. (9): [x xd xdd y yd ydd z zd zdd] of C_t_C*
 _DIM_Z = 3  # m = C_t_C*, eq. (10b)
 _POS = slice(0, _DIM_X, 3)  # x, y, z entries of xi
 _VEL = slice(1, _DIM_X, 3)  # their rates
+_ACC = slice(2, _DIM_X, 3)  # their accelerations
 # Entries of A holding T (position <- velocity, velocity <- acceleration) and T^2 / 2.
 _ROW_T, _COL_T = np.array([0, 1, 3, 4, 6, 7]), np.array([1, 2, 4, 5, 7, 8])
 _ROW_T2, _COL_T2 = np.array([0, 3, 6]), np.array([2, 5, 8])
+
+
+# Indices in ConstantAccelerationPredictor.to_vector() of t_last and the initialized flag.
+_T_LAST_INDEX, _INITIALIZED = _DIM_X + _DIM_X * _DIM_X, _DIM_X + _DIM_X * _DIM_X + 1
+
+
+def extrapolate(xi: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(position, velocity) of A(T) xi (eq. 11) per axis: p + v T + a T^2 / 2, v + a T."""
+    p, v, a = xi[_POS], xi[_VEL], xi[_ACC]
+    return p + v * T + (0.5 * T * T) * a, v + a * T
 
 
 def transition_matrix(T: float) -> np.ndarray:
@@ -141,9 +152,16 @@ class ConstantAccelerationPredictor:
         """
         if not self.initialized:
             raise RuntimeError("ConstantAccelerationPredictor.predict_to before any measurement")
-        dt = min(t - self.t_last, self._params.reset_timeout_s)
-        xi = transition_matrix(dt) @ self._kf.x[:, 0]
-        return xi[_POS].copy(), xi[_VEL].copy()
+        return extrapolate(self._kf.x[:, 0], min(t - self.t_last, self._params.reset_timeout_s))
+
+    @staticmethod
+    def predict_from_vector(vector: np.ndarray, t: float, horizon_cap_s: float
+                            ) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`predict_to` on a :meth:`to_vector` state without loading it (the control-rate
+        path: no filter object is touched); None if the filter is not initialized."""
+        if not vector[_INITIALIZED] > 0.5:
+            return None
+        return extrapolate(vector[:_DIM_X], min(t - vector[_T_LAST_INDEX], horizon_cap_s))
 
     def to_vector(self) -> np.ndarray:
         """[xi (9), P (81, row-major), t_last, initialized, 3 counters]."""
@@ -224,12 +242,13 @@ class TargetPredictor(LeafSystem):
         return core
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        core = self._core
-        core.load_vector(context.get_discrete_state(self._filter_state).get_value())
+        vector = context.get_discrete_state(self._filter_state).get_value()
         t_meas = self._measurement_time.Eval(context)[0]
         last_seen = context.get_discrete_state(self._last_seen_state).get_value()[0]
         is_new = not (t_meas == last_seen or (np.isnan(t_meas) and np.isnan(last_seen)))
-        if is_new and self._valid.Eval(context)[0] > 0.5:
+        if is_new and self._valid.Eval(context)[0] > 0.5:  # camera rate: run the filter
+            core = self._core
+            core.load_vector(vector)
             discrete_state.set_value(self._last_seen_state, [t_meas])
             rejected_nan = core.num_rejected_nan
             m, _ = measured_pose_error(self._X_CT.Eval(context), self._X_TCstar)
@@ -237,9 +256,12 @@ class TargetPredictor(LeafSystem):
             if core.num_rejected_nan > rejected_nan and not self._warned_nan:
                 _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
                 self._warned_nan = True
-            discrete_state.set_value(self._filter_state, core.to_vector())
-        if not core.initialized:
+            vector = core.to_vector()
+            discrete_state.set_value(self._filter_state, vector)
+        prediction = ConstantAccelerationPredictor.predict_from_vector(
+            vector, context.get_time(), self._params.reset_timeout_s)
+        if prediction is None:
             return
-        C_t_Cstar_kf, C_v_Cstar_kf = core.predict_to(context.get_time())
+        C_t_Cstar_kf, C_v_Cstar_kf = prediction
         discrete_state.set_value(self._C_t_Cstar_kf_state, C_t_Cstar_kf)
         discrete_state.set_value(self._C_v_Cstar_kf_state, C_v_Cstar_kf)

@@ -9,6 +9,8 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``seed`` [0]: seeds image noise and the initial-pose perturbation of a run.
 - ``duration_s`` [30]: simulated time of the run.
 - ``plant_time_step_s`` [0.001]: discrete MultibodyPlant (SAP) step.
+- ``robot_target_contact`` [false]: simulate contact between the robot and the target (the
+  robot's self-contact never is: the controller, like the paper's, does not avoid it).
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS, predictor and QP.
 - ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
@@ -26,7 +28,6 @@ and the key. Schema (every key optional; defaults in brackets):
 """
 
 import dataclasses
-import math
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,9 @@ class Scenario:
     seed: int = 0
     duration_s: float = 30.0
     plant_time_step_s: float = 1e-3
-    control_rate_hz: float = math.nan
+    robot_target_contact: bool = False
+    control_rate_hz: float = dataclasses.field(
+        default_factory=lambda: paper_params().experiments.qp_rate_hz)
     strategy: StrategyConfig = dataclasses.field(default_factory=StrategyConfig)
     robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
     target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
@@ -144,8 +147,6 @@ def load_scenario(filename: str | Path) -> Scenario:
     if not path.exists() and not path.suffix and (DIAGRAMS_DIR / f"{path}.yaml").exists():
         path = DIAGRAMS_DIR / f"{path}.yaml"  # ``dynamic_target`` names the shipped file
     scenario = load_typed(Scenario, path, defaults=Scenario())
-    if math.isnan(scenario.control_rate_hz):
-        scenario.control_rate_hz = paper_params().experiments.qp_rate_hz
     if not scenario.name:
         scenario.name = path.stem
     scenario.validate(str(path))
