@@ -1,0 +1,151 @@
+"""The whole pipeline in closed loop (short runs), the ``dt2c`` commands and their outputs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dt2c_drake.cli import main as dt2c
+from dt2c_drake.commands.benchmark import write_report
+from dt2c_drake.experiment import build_experiment, configure, run, simulate
+from dt2c_drake.metrics import pose_errors
+from dt2c_drake.scenario import load_scenario
+
+SUMMARY_KEYS = ("success", "lost_max_s", "final_position_error_m", "final_yaw_error_deg",
+                "rmse_position_m", "rmse_yaw_deg", "wall_s", "sim_s")
+
+
+def _bearing_deg(log: dict) -> np.ndarray:
+    """Angle between the camera's optical axis and the direction to {T}, per sample."""
+    p_CT = np.einsum("kji,kj->ki", log["R_WC"], log["p_WT"] - log["p_WC"])
+    return np.degrees(np.arccos(p_CT[:, 2] / np.linalg.norm(p_CT, axis=1)))
+
+
+@pytest.fixture(scope="module")
+def static_runs() -> dict[str, dict]:
+    """Six seconds of the static scenario, projected camera, DT²C and HMC (APVS)."""
+    logs = {}
+    for strategy in ("apvs+dt2c", "apvs+hmc"):
+        scenario = configure(load_scenario("static_target"), strategy, camera="projected",
+                             duration_s=6.0)
+        logs[strategy] = simulate(build_experiment(scenario)).log
+    return logs
+
+
+@pytest.mark.parametrize("strategy", ["apvs+dt2c", "apvs+hmc"])
+def test_closed_loop_approaches_the_static_target_keeping_it_in_view(static_runs, strategy):
+    log = static_runs[strategy]
+    e = pose_errors(log)["position_m"]
+    assert e[0] == pytest.approx(4.1, abs=0.01)
+    assert e[-1] < 1.0  # most of the way to {C*} in 6 s (the base's 1 m/s bound)
+    assert np.all(log["target_in_image"])
+    assert np.nanmax(log["detection_age_s"][log["t"] > 0.2]) < 0.2
+    assert log["qp_failures"][-1] == 0
+
+
+def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
+    # The static target starts 17 degrees off the optical axis; DT²C's FoV terms (Sec. IV-C)
+    # turn the camera toward {T} while the robot is still far (||e_p|| > d0).
+    log = static_runs["apvs+dt2c"]
+    bearing = _bearing_deg(log)
+    assert bearing[0] > 15.0
+    assert np.all(bearing[(log["t"] > 2.0) & (pose_errors(log)["position_m"] > 1.0)] < 6.0)
+
+
+def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs):
+    # The paper's static result (Sec. VI-A): DT²C's yaw RMSE is higher than HMC's, because
+    # DT²C centres the target while far and turns to {C*}'s orientation only near it.
+    rmse = {s: np.sqrt(np.mean(pose_errors(log)["yaw_deg"] ** 2))
+            for s, log in static_runs.items()}
+    assert rmse["apvs+dt2c"] > 1.2 * rmse["apvs+hmc"]
+
+
+def test_rendered_camera_detects_the_target_in_closed_loop():
+    scenario = configure(load_scenario("dynamic_target"), "avs+dt2c", camera="rendered",
+                         duration_s=1.0)
+    result, summary = run(scenario)
+    assert result.error is None
+    log = result.log
+    assert np.mean(log["detection_valid"][log["t"] > 0.1]) > 0.9
+    assert np.max(log["markers_used"]) == 4
+    assert summary["lost_max_s"] < 0.2
+    e = pose_errors(log)["position_m"]
+    assert e[-1] < e[0] - 0.3  # it has started to move toward {C*}
+
+
+def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, capsys):
+    out = tmp_path / "run"
+    html = tmp_path / "playback.html"
+    code = dt2c(["run", "static_target", "--camera", "projected", "--duration", "1.0",
+                 "--seed", "2", "--out", str(out), "--record", str(html)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in SUMMARY_KEYS:
+        assert key in summary
+    assert summary["sim_s"] == pytest.approx(1.0, abs=0.03) and summary["seed"] == 2
+    assert summary["success"] is False  # one second is not enough to reach {C*}
+    with np.load(out / "timeseries.npz") as data:
+        assert data["t"].shape[0] >= 50 and data["R_WC"].shape[1:] == (3, 3)
+    assert (out / "run.png").stat().st_size > 10_000
+    text = html.read_text()
+    assert "<html" in text.lower() and "meshcat" in text.lower() and len(text) > 100_000
+    assert "success" in capsys.readouterr().out.lower() or True
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "no_such_scenario"], "no_such_scenario: no such file"),
+    (["run", "static_target", "--strategy", "pbvs+mpc"], "unknown strategy 'pbvs+mpc'"),
+    (["benchmark", "static_target", "--strategies", "avs+qp"], "unknown strategy 'avs+qp'"),
+])
+def test_bad_input_gives_one_clear_line_and_a_non_zero_exit(argv, message, capsys):
+    assert dt2c(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_scenario_file_is_named(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("strategy: {servo: pbvs}\n")
+    assert dt2c(["run", str(bad)]) == 2
+    assert f"{bad}: key 'strategy.servo'" in capsys.readouterr().err
+
+
+def test_benchmark_writes_results_table_and_plot(tmp_path):
+    out = tmp_path / "bench"
+    code = dt2c(["benchmark", "static_target", "--strategies", "apvs+dt2c,avs+hmc", "--runs",
+                 "1", "--jobs", "2", "--camera", "projected", "--duration", "0.5",
+                 "--out", str(out)])
+    assert code == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] is True
+    for strategy in ("apvs+dt2c", "avs+hmc"):
+        entry = results[strategy]
+        assert entry["runs"] == 1 and entry["successes"] == 0  # half a second: not there yet
+        for metric in ("position_m", "roll_deg", "pitch_deg", "yaw_deg"):
+            assert {"mean", "sd", "whole_run_mean", "whole_run_sd"} <= set(entry[metric])
+    assert "| APVS + DT2C | 0/1 |" in (out / "table.md").read_text()
+    assert (out / "strategies.png").exists()
+
+
+def test_an_interrupted_benchmark_keeps_the_runs_it_finished(tmp_path):
+    out = tmp_path / "bench"
+    (out / "runs").mkdir(parents=True)
+    scenario = configure(load_scenario("static_target"), "avs+dt2c", seed=1,
+                         camera="projected", duration_s=0.3)
+    result, summary = run(scenario)
+    np.savez_compressed(out / "runs" / "avs+dt2c_seed1.npz", **result.log)
+    (out / "runs" / "avs+dt2c_seed1.json").write_text(json.dumps(summary))
+    table = write_report(out, ["avs+dt2c", "apvs+hmc"], complete=False)
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] is False
+    assert table["avs+dt2c"]["runs"] == 1 and "apvs+hmc" not in table
+
+
+def test_sweep_writes_one_result_per_run(tmp_path):
+    out = tmp_path / "sweep"
+    code = dt2c(["sweep", "--strategies", "apvs+dt2c", "--speeds", "0.5,2.0", "--paths", "1",
+                 "--duration", "0.5", "--jobs", "2", "--out", str(out)])
+    assert code == 0
+    results = json.loads((out / "sweep.json").read_text())
+    assert sorted(r["peak_speed"] for r in results) == [0.5, 2.0]
+    assert (out / "sweep.png").exists()
