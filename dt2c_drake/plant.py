@@ -98,22 +98,22 @@ class VelocityCommandInterface(LeafSystem):
     def __init__(self, period: float, q0: np.ndarray) -> None:
         super().__init__()
         self._dt = period
-        self._q0 = np.asarray(q0, dtype=float).copy()
         self.velocity_command = self.DeclareVectorInputPort("velocity_command", N)
         self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
-        state = self.DeclareDiscreteState(np.concatenate([self._q0, np.zeros(N)]))
+        state = self.DeclareDiscreteState(np.concatenate([np.asarray(q0, dtype=float),
+                                                          np.zeros(N)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.desired_state = self.DeclareStateOutputPort("desired_state", state)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        command = self.velocity_command.Eval(context)
-        x = self.robot_state.Eval(context)
-        previous = context.get_discrete_state_vector().get_value()
-        qdot = base_command_to_joint_rates(command, x[2])
-        if not np.all(np.isfinite(qdot)):
-            qdot = np.zeros(N)  # a bad command stops the robot rather than poisoning q_des
-        q_des = previous[:N] + self._dt * qdot
-        discrete_state.set_value(np.concatenate([q_des, qdot]))
+        # discrete_state arrives holding the current state: update it in place.
+        desired = discrete_state.get_mutable_vector().get_mutable_value()
+        qdot = base_command_to_joint_rates(self.velocity_command.Eval(context),
+                                           self.robot_state.Eval(context)[2])
+        if not np.isfinite(qdot).all():
+            qdot[:] = 0.0  # a bad command stops the robot rather than poisoning q_des
+        desired[N:] = qdot
+        desired[:N] += self._dt * qdot
 
 
 def target_driver(trajectory: TargetTrajectory, time_step: float, duration_s: float
