@@ -13,13 +13,22 @@ everything the whole-body QP needs, on one context of the robot kinematics plant
 - ``m_t = sqrt(det(J_T J_T^T))``: the arm's translational manipulability (Yoshikawa; the
   paper prints the exponent -0.5, our reading is +0.5), J_T the linear rows of the arm
   columns of ``B_J_E``; ``J_m`` (6): its gradient w.r.t. q_a through the manipulator Hessian
-  (Haviland & Corke), so that m_t_dot = J_m . qdot_a.
+  (Haviland & Corke), so that m_t_dot = J_m . qdot_a (:func:`translational_manipulability`,
+  which contracts the Hessian of :func:`translational_hessian` without forming it).
 - ``theta_eps = atan2(y, x)`` of B_p_E, the base-to-end-effector angle of the term epsilon.
+
+Also small float helpers for the control-rate stages: :func:`axis_angle` (the axis-angle of
+a rotation matrix), :func:`mat_vec`, :func:`all_finite`.
+
+Speed: this runs at the control rate between plant steps that evict the caches, where every
+numpy or pydrake call costs a few microseconds; the small fixed-size algebra is therefore
+done on Python floats (``tolist()`` once), with numpy arrays only where they are handed on.
 """
 
 import dataclasses
 import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -29,7 +38,6 @@ from dt2c_drake.models import (
     CAMERA_FRAME,
     FLANGE_FRAME,
     N_BASE,
-    N,
     joint_position_limits,
     make_robot_kinematics_plant,
 )
@@ -37,18 +45,91 @@ from dt2c_drake.models import (
 # Below this m_t the arm is treated as singular: J_m = 0 (sqrt(det) has no finite gradient there).
 _SINGULAR_M_T = 1e-9
 
+Vec3 = tuple[float, float, float]
 
-@dataclasses.dataclass
+
+def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
+    """(theta, u) with R = exp(theta [u]x), theta in [0, pi], u a unit vector (floats).
+
+    ``R``: a rotation matrix as 3 rows (nested lists from ``tolist()`` are the fast input).
+    By way of the unit quaternion (w, v), computed from its largest component first
+    (Shepperd's method), so that nothing cancels near theta = 0 or theta = pi; then
+    theta = 2 atan2(||v||, |w|), u = sign(w) v / ||v||. At theta = 0, u = (1, 0, 0). The
+    same convention as Eigen's (and pydrake's) ``AngleAxis``.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R
+    trace = m00 + m11 + m22
+    if trace > 0.0:
+        s = math.sqrt(trace + 1.0)
+        w = 0.5 * s
+        s = 0.5 / s
+        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
+    elif m00 >= m11 and m00 >= m22:
+        s = math.sqrt(m00 - m11 - m22 + 1.0)
+        x = 0.5 * s
+        s = 0.5 / s
+        w, y, z = (m21 - m12) * s, (m10 + m01) * s, (m20 + m02) * s
+    elif m11 >= m22:
+        s = math.sqrt(m11 - m22 - m00 + 1.0)
+        y = 0.5 * s
+        s = 0.5 / s
+        w, z, x = (m02 - m20) * s, (m21 + m12) * s, (m01 + m10) * s
+    else:
+        s = math.sqrt(m22 - m00 - m11 + 1.0)
+        z = 0.5 * s
+        s = 0.5 / s
+        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
+    n = math.sqrt(x * x + y * y + z * z)
+    if n == 0.0:
+        return 0.0, (1.0, 0.0, 0.0)
+    theta = 2.0 * math.atan2(n, abs(w))
+    if w < 0.0:
+        n = -n
+    return theta, (x / n, y / n, z / n)
+
+
+Rows3 = tuple[Vec3, Vec3, Vec3]
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """No NaN or inf in ``x`` (a finite sum settles it in one call; else the exact test)."""
+    return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
+
+
+def mat_vec(R: Sequence[Sequence[float]], v: Sequence[float]) -> Vec3:
+    """R v for a 3x3 ``R`` given as rows and a 3-vector, in floats."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    x, y, z = v
+    return (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z)
+
+
+@dataclasses.dataclass(slots=True)
 class KinematicsResult:
-    """The kinematic quantities at one q (see the module docstring)."""
+    """The kinematic quantities at one q (see the module docstring).
+
+    ``X_BE`` and ``X_WB`` are computed when read (from X_BC, X_WC and the constant X_CE):
+    the controller needs only X_BC and X_WC."""
 
     B_J_E: np.ndarray
-    X_WB: np.ndarray
-    X_BE: np.ndarray
+    X_WC: np.ndarray  # the camera pose in {W} (4 x 4)
     X_BC: np.ndarray
+    R_BC: Rows3  # the rotation of X_BC as rows of floats
     m_t: float
     J_m: np.ndarray
     theta_eps: float
+    X_CE: np.ndarray  # constant: {E} in {C}
+
+    @property
+    def X_BE(self) -> np.ndarray:
+        return self.X_BC @ self.X_CE
+
+    @property
+    def X_WB(self) -> np.ndarray:
+        X_CB = np.eye(4)
+        R_CB = self.X_BC[:3, :3].T
+        X_CB[:3, :3] = R_CB
+        X_CB[:3, 3] = -R_CB @ self.X_BC[:3, 3]
+        return self.X_WC @ X_CB
 
 
 @functools.cache
@@ -93,6 +174,59 @@ def manipulability_and_gradient(Jv: np.ndarray, H: np.ndarray) -> tuple[float, n
     return m, H.reshape(n, 3 * n) @ (adj @ Jv).ravel() / m
 
 
+def translational_manipulability(J: np.ndarray | Sequence[Sequence[float]]
+                                 ) -> tuple[float, np.ndarray]:
+    """m = sqrt(det(A)), A = Jv Jv^T, and its gradient J_m (n) of a revolute chain, in O(n).
+
+    ``J`` (6 x n): the chain's geometric Jacobian [Jv; w] as for
+    :func:`translational_hessian`. The same values as
+    ``manipulability_and_gradient(J[:3], translational_hessian(J))`` without forming H:
+    with M = adj(A) Jv / m and column i of H[j] equal to w_min(i,j) x Jv_max(i,j), the
+    scalar triple product splits J_m[j] = sum_i M_i . H[j][:, i] into two running sums,
+        J_m[j] = Jv_j . sum_{i<=j} (M_i x w_i) + w_j . sum_{i>j} (Jv_i x M_i).
+    At a singularity (m below 1e-9) the gradient is zeros. Python floats throughout (for a
+    6-joint arm cheaper than numpy's per-call cost).
+    """
+    v0, v1, v2, w0, w1, w2 = J.tolist() if isinstance(J, np.ndarray) else J
+    n = len(v0)
+    a = b = c = d = e = f = 0.0
+    for x, y, z in zip(v0, v1, v2, strict=True):
+        a += x * x
+        b += x * y
+        c += x * z
+        d += y * y
+        e += y * z
+        f += z * z
+    adj_00, adj_01, adj_02 = d * f - e * e, c * e - b * f, b * e - c * d
+    adj_11, adj_12, adj_22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * adj_00 + b * adj_01 + c * adj_02
+    m = math.sqrt(det) if det > 0.0 else 0.0
+    if m < _SINGULAR_M_T:
+        return m, np.zeros(n)
+    J_m = [0.0] * n
+    JvxM = []  # Jv_i x M_i
+    s0 = s1 = s2 = 0.0  # sum_{i<=j} M_i x w_i
+    for i in range(n):
+        x, y, z = v0[i], v1[i], v2[i]
+        M0 = (adj_00 * x + adj_01 * y + adj_02 * z) / m
+        M1 = (adj_01 * x + adj_11 * y + adj_12 * z) / m
+        M2 = (adj_02 * x + adj_12 * y + adj_22 * z) / m
+        p, q, r = w0[i], w1[i], w2[i]
+        s0 += M1 * r - M2 * q
+        s1 += M2 * p - M0 * r
+        s2 += M0 * q - M1 * p
+        J_m[i] = x * s0 + y * s1 + z * s2
+        JvxM.append((y * M2 - z * M1, z * M0 - x * M2, x * M1 - y * M0))
+    s0 = s1 = s2 = 0.0  # sum_{i>j} Jv_i x M_i
+    for j in range(n - 1, -1, -1):
+        J_m[j] += w0[j] * s0 + w1[j] * s1 + w2[j] * s2
+        g0, g1, g2 = JvxM[j]
+        s0 += g0
+        s1 += g1
+        s2 += g2
+    return m, np.array(J_m)
+
+
 class RobotKinematics:
     """Kinematics of the robot on one reused context of the robot kinematics plant.
 
@@ -106,34 +240,38 @@ class RobotKinematics:
         self._frame_W = self.plant.world_frame()
         self._frame_B = self.plant.GetFrameByName(BASE_FRAME, robot)
         self._frame_E = self.plant.GetFrameByName(FLANGE_FRAME, robot)
-        frame_C = self.plant.GetFrameByName(CAMERA_FRAME, robot)
+        self._frame_C = self.plant.GetFrameByName(CAMERA_FRAME, robot)
         # {C} is fixed to {E}: X_EC is a constant of the model.
-        self.X_EC = self.plant.CalcRelativeTransform(
-            self._context, self._frame_E, frame_C).GetAsMatrix4()
+        X_EC = self.plant.CalcRelativeTransform(self._context, self._frame_E, self._frame_C)
+        self.X_EC = X_EC.GetAsMatrix4()
+        self._X_CE = X_EC.inverse().GetAsMatrix4()
+        self._C_p_E = tuple(self._X_CE[:3, 3].tolist())
         self._p_EoEo = np.zeros(3)
-        self._B_J_E = np.zeros((6, N))
-        # Constant base columns in {B}: x and y axes (linear); yaw axis z (angular).
-        self._B_J_E[0, 0] = self._B_J_E[1, 1] = self._B_J_E[5, 2] = 1.0
+        # Constant base columns in {B}: x and y axes (linear); yaw axis z (angular); the
+        # linear yaw entries z x p_BE (rows 0, 1 of column 2) are set per call.
+        self._base_columns = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 0.0),
+                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
 
     def compute(self, q: np.ndarray) -> KinematicsResult:
         """All quantities at the robot positions ``q`` (9)."""
-        self.plant.SetPositions(self._context, q)
+        plant, context = self.plant, self._context
+        plant.SetPositions(context, q)
         # Drake's rows are [angular; linear]; measured in {B} (the arm columns), expressed in {B}.
-        J_drake = self.plant.CalcJacobianSpatialVelocity(
-            self._context, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo,
-            self._frame_B, self._frame_B)[:, N_BASE:]
-        X_BE = self.plant.CalcRelativeTransform(
-            self._context, self._frame_B, self._frame_E).GetAsMatrix4()
-        X_WB = self.plant.CalcRelativeTransform(
-            self._context, self._frame_W, self._frame_B).GetAsMatrix4()
-        J = self._B_J_E.copy()
-        J[:3, N_BASE:] = J_drake[3:]
-        J[3:, N_BASE:] = J_drake[:3]
-        p_BE = X_BE[:3, 3]
-        J[0, 2] = -p_BE[1]  # z x p_BE
-        J[1, 2] = p_BE[0]
-        J_arm = J[:, N_BASE:]
-        m_t, J_m = manipulability_and_gradient(J_arm[:3], translational_hessian(J_arm))
+        w0, w1, w2, v0, v1, v2 = plant.CalcJacobianSpatialVelocity(
+            context, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo,
+            self._frame_B, self._frame_B).tolist()
+        X_BC = plant.CalcRelativeTransform(context, self._frame_B, self._frame_C).GetAsMatrix4()
+        X_WC = plant.CalcRelativeTransform(context, self._frame_W, self._frame_C).GetAsMatrix4()
+        (r00, r01, r02, x_BC), (r10, r11, r12, y_BC), (r20, r21, r22, _), _ = X_BC.tolist()
+        R_BC = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+        x_CE, y_CE, z_CE = self._C_p_E
+        x_BE = x_BC + (r00 * x_CE + r01 * y_CE + r02 * z_CE)  # B_p_E = B_p_C + R_BC C_p_E
+        y_BE = y_BC + (r10 * x_CE + r11 * y_CE + r12 * z_CE)
+        rows = [list(base) + row[N_BASE:] for base, row in zip(
+            self._base_columns, (v0, v1, v2, w0, w1, w2), strict=True)]
+        rows[0][2] = -y_BE  # z x p_BE
+        rows[1][2] = x_BE
+        m_t, J_m = translational_manipulability([row[N_BASE:] for row in rows])
         return KinematicsResult(
-            B_J_E=J, X_WB=X_WB, X_BE=X_BE, X_BC=X_BE @ self.X_EC, m_t=m_t, J_m=J_m,
-            theta_eps=math.atan2(p_BE[1], p_BE[0]))
+            B_J_E=np.array(rows), X_WC=X_WC, X_BC=X_BC, R_BC=R_BC, m_t=m_t, J_m=J_m,
+            theta_eps=math.atan2(y_BE, x_BE), X_CE=self._X_CE)

@@ -11,10 +11,10 @@ k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no feedforward.
 
 import dataclasses
 import logging
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
@@ -22,9 +22,10 @@ from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake import gains
+from dt2c_drake.kinematics import Rows3, Vec3, all_finite, axis_angle, mat_vec
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import PbvsParams, paper_params
-from dt2c_drake.predictor import measured_pose_error
+from dt2c_drake.predictor import measured_pose_error_rows
 
 _log = logging.getLogger(__name__)
 
@@ -70,26 +71,38 @@ def pbvs_law(
     """
     if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
         raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
-    p = params or paper_params().pbvs
-    C_t_Cstar = np.asarray(C_t_Cstar, dtype=float).reshape(3)
-    axis_angle = AngleAxis(np.asarray(Cstar_R_C, dtype=float))  # Eigen's: theta in [0, pi]
-    theta = axis_angle.angle()
-    t = np.linalg.norm(C_t_Cstar)
-    k_l = float(gains.k_l(t, p.k_l))
-    k_o = float(gains.k_o(theta, p.k_o))
-    C_v_C = k_l * C_t_Cstar  # (14a), feedback part
+    C_v_C, C_omega_C, k_l, k_fl, k_o = _pbvs_law(
+        _vec3(C_t_Cstar), np.asarray(Cstar_R_C, dtype=float).tolist(),
+        None if C_v_Cstar_kf is None else _vec3(C_v_Cstar_kf),
+        None if C_v_C_hat is None else _vec3(C_v_C_hat), params or paper_params().pbvs)
+    return PbvsCommand(C_v_C=np.array(C_v_C), C_omega_C=np.array(C_omega_C), k_l=k_l,
+                       k_fl=k_fl, k_o=k_o)
+
+
+def _vec3(v: ArrayLike) -> Vec3:
+    x, y, z = np.asarray(v, dtype=float).reshape(3).tolist()
+    return x, y, z
+
+
+def _pbvs_law(C_t_Cstar: Vec3, Cstar_R_C: Rows3, C_v_Cstar_kf: Vec3 | None,
+              C_v_C_hat: Vec3 | None, p: PbvsParams) -> tuple[Vec3, Vec3, float, float, float]:
+    """:func:`pbvs_law` on floats: (C_v_C, C_omega_C, k_l, k_fl, k_o)."""
+    tx, ty, tz = C_t_Cstar
+    theta, (ux, uy, uz) = axis_angle(Cstar_R_C)  # Eigen's convention: theta in [0, pi]
+    t = math.sqrt(tx * tx + ty * ty + tz * tz)
+    k_l = gains.k_l(t, p.k_l)
+    k_o = gains.k_o(theta, p.k_o)
+    vx, vy, vz = k_l * tx, k_l * ty, k_l * tz  # (14a), feedback part
     k_fl = 0.0
-    if C_v_Cstar_kf is not None:
+    if C_v_Cstar_kf is not None and C_v_C_hat is not None:
         # C_v_C*,KF is the rate of C_t_C* seen from the moving camera, so adding the camera's
         # own velocity gives (up to the omega x C_t_C* term, which the paper omits) the
         # velocity of {C*} itself: the feedforward of a moving target.
-        C_v_Cstar_FF = np.asarray(C_v_Cstar_kf, dtype=float).reshape(3) + np.asarray(
-            C_v_C_hat, dtype=float
-        ).reshape(3)
-        k_fl = float(gains.k_fl(t, np.linalg.norm(C_v_Cstar_FF), p.k_fl))
-        C_v_C = C_v_C + k_fl * C_v_Cstar_FF  # (14a), feedforward part
-    C_omega_C = -k_o * theta * axis_angle.axis()  # (14b)
-    return PbvsCommand(C_v_C=C_v_C, C_omega_C=C_omega_C, k_l=k_l, k_fl=k_fl, k_o=k_o)
+        fx, fy, fz = (a + b for a, b in zip(C_v_Cstar_kf, C_v_C_hat, strict=True))
+        k_fl = gains.k_fl(t, math.sqrt(fx * fx + fy * fy + fz * fz), p.k_fl)
+        vx, vy, vz = vx + k_fl * fx, vy + k_fl * fy, vz + k_fl * fz  # (14a), feedforward
+    w = -k_o * theta  # (14b)
+    return (vx, vy, vz), (w * ux, w * uy, w * uz), k_l, k_fl, k_o
 
 
 def camera_to_flange_in_base(
@@ -104,20 +117,19 @@ def camera_to_flange_in_base(
         B_v_E = B_R_C C_v_C + B_omega_E x (B_R_C C_t_E).
     (The paper prints "B_omega_E C_t_E": the cross product, with C_t_E rotated into {B}.)
     """
-    B_R_C = np.asarray(B_R_C, dtype=float)
-    B_omega_E = B_R_C @ np.asarray(C_omega_C, dtype=float)
-    B_p_CE = B_R_C @ np.asarray(C_t_E, dtype=float)
-    B_V_E = np.empty(6)
-    B_V_E[:3] = B_R_C @ np.asarray(C_v_C, dtype=float) + _cross(B_omega_E, B_p_CE)
-    B_V_E[3:] = B_omega_E
-    return B_V_E
+    return np.array(_camera_to_flange_in_base(
+        _vec3(C_v_C), _vec3(C_omega_C), np.asarray(B_R_C, dtype=float).tolist(),
+        _vec3(C_t_E)))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors (np.cross costs ~10 us per call, this ~1 us)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+def _camera_to_flange_in_base(C_v_C: Vec3, C_omega_C: Vec3, B_R_C: Rows3, C_t_E: Vec3
+                              ) -> list[float]:
+    """:func:`camera_to_flange_in_base` on floats."""
+    wx, wy, wz = mat_vec(B_R_C, C_omega_C)
+    px, py, pz = mat_vec(B_R_C, C_t_E)
+    vx, vy, vz = mat_vec(B_R_C, C_v_C)
+    return [vx + (wy * pz - wz * py), vy + (wz * px - wx * pz), vz + (wx * py - wy * px),
+            wx, wy, wz]
 
 
 class CameraKinematics:
@@ -145,14 +157,22 @@ class CameraKinematics:
         x = np.asarray(robot_state, dtype=float)
         if x.shape != (self.num_states,):
             raise ValueError(f"robot_state must have {self.num_states} entries, got {x.shape}")
-        self._plant.SetPositionsAndVelocities(self._context, self._robot, x)
-        B_R_C = self._plant.CalcRelativeRotationMatrix(self._context, self._B, self._C).matrix()
+        B_R_C, C_v_C_hat = self._calc(x)
+        return np.array(B_R_C), np.array(C_v_C_hat)
+
+    def _calc(self, robot_state: np.ndarray) -> tuple[Rows3, Vec3]:
+        """:meth:`calc` on a float array of the right size, as rows and a tuple of floats."""
+        self._plant.SetPositionsAndVelocities(self._context, self._robot, robot_state)
+        B_R_C = self._plant.CalcRelativeRotationMatrix(
+            self._context, self._B, self._C).matrix().tolist()
         V_WC_C = self._C.CalcSpatialVelocity(self._context, self._world, self._C)  # J v
-        return B_R_C, V_WC_C.translational().copy()
+        return B_R_C, V_WC_C.translational().tolist()
 
 
 # Layout of the "memory" discrete state group of AdaptivePbvs.
-_T_LAST, _T_MEAS, _R_MEAS, _NUM_REJECTED = 0, slice(1, 4), slice(4, 13), 13
+# _MEASUREMENT: [C_t_C* (3), C*_R_C (9, row-major)].
+_T_LAST, _MEASUREMENT, _NUM_REJECTED = 0, slice(1, 13), 13
+_ZEROS_6, _ZEROS_3 = [0.0] * 6, [0.0] * 3
 
 
 class AdaptivePbvs(LeafSystem):
@@ -164,7 +184,9 @@ class AdaptivePbvs(LeafSystem):
     k_o] used for it.
 
     Every control period it remembers the latest valid measurement (C_t_C*, C*_R_C and its
-    measurement_time). The target is lost, and both outputs are zero, if no valid
+    measurement_time; a measurement is identified by its time, as in
+    :class:`~dt2c_drake.predictor.TargetPredictor`: X_CT is read only when the time is new
+    or the last one was rejected). The target is lost, and both outputs are zero, if no valid
     measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
     feedforward from C_v_C*,KF and C_v_C_hat; the rotation is the measured one in both modes
@@ -198,7 +220,8 @@ class AdaptivePbvs(LeafSystem):
         if not self._lost_timeout_s > 0.0:
             raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
         self._kinematics = CameraKinematics(plant, robot)
-        self._X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+        self._C_t_E = _vec3(self._kinematics.C_t_E)
+        self._X_TCstar = paper_params().frames.X_TCstar().tolist()
 
         self._robot_state = self.DeclareVectorInputPort("robot_state", self._kinematics.num_states)
         self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
@@ -231,48 +254,51 @@ class AdaptivePbvs(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         t = context.get_time()
-        memory = context.get_discrete_state(self._memory).get_value().copy()
+        # The update starts from the context's values: change the memory in place.
+        memory = discrete_state.get_mutable_value(self._memory)
         if self._valid.Eval(context)[0] > 0.5:
             t_meas = self._measurement_time.Eval(context)[0]
-            C_t_Cstar, Cstar_R_C = measured_pose_error(self._X_CT.Eval(context), self._X_TCstar)
-            if (
-                np.isfinite(t_meas)
-                and np.all(np.isfinite(C_t_Cstar))
-                and np.all(np.isfinite(Cstar_R_C))
-            ):
-                memory[_T_LAST] = t_meas
-                memory[_T_MEAS] = C_t_Cstar
-                memory[_R_MEAS] = Cstar_R_C.ravel()
-            else:
-                self._reject(memory, "measurement", t)
-        B_V_E, used_gains = np.zeros(6), np.zeros(3)
+            if t_meas != memory[_T_LAST]:  # a new measurement (or NaN)
+                C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+                    self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
+                values = [*C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
+                if _finite([t_meas, *values]):
+                    memory[_T_LAST] = t_meas
+                    memory[_MEASUREMENT] = values
+                else:
+                    self._reject(memory, "measurement", t)
+        B_V_E, used_gains = _ZEROS_6, _ZEROS_3
         if t - memory[_T_LAST] <= self._lost_timeout_s:  # False when NaN: never seen
             command = self._command(context, memory, t)
             if command is not None:
                 B_V_E, used_gains = command
-        discrete_state.set_value(self._memory, memory)
         discrete_state.set_value(self._B_v_E_state, B_V_E)
         discrete_state.set_value(self._gains_state, used_gains)
 
     def _command(
         self, context: Context, memory: np.ndarray, t: float
-    ) -> tuple[np.ndarray, np.ndarray] | None:
+    ) -> tuple[list[float], list[float]] | None:
         robot_state = self._robot_state.Eval(context)
-        if not np.all(np.isfinite(robot_state)):
+        if not all_finite(robot_state):
             self._reject(memory, "robot_state", t)
             return None
-        B_R_C, C_v_C_hat = self._kinematics.calc(robot_state)
-        Cstar_R_C = memory[_R_MEAS].reshape(3, 3)
+        B_R_C, C_v_C_hat = self._kinematics._calc(robot_state)
+        m = memory[_MEASUREMENT].tolist()
+        C_t_Cstar, Cstar_R_C = m[:3], (m[3:6], m[6:9], m[9:])
         if self._mode == "avs":
-            command = pbvs_law(memory[_T_MEAS], Cstar_R_C, params=self._params)
+            command = _pbvs_law(C_t_Cstar, Cstar_R_C, None, None, self._params)
         else:
-            C_t_Cstar_kf = self._C_t_Cstar_kf.Eval(context)
-            C_v_Cstar_kf = self._C_v_Cstar_kf.Eval(context)
-            if not (np.all(np.isfinite(C_t_Cstar_kf)) and np.all(np.isfinite(C_v_Cstar_kf))):
+            kf = [*self._C_t_Cstar_kf.Eval(context).tolist(),
+                  *self._C_v_Cstar_kf.Eval(context).tolist()]
+            if not _finite(kf):
                 self._reject(memory, "Kalman prediction", t)
                 return None
-            command = pbvs_law(C_t_Cstar_kf, Cstar_R_C, C_v_Cstar_kf, C_v_C_hat, self._params)
-        B_V_E = camera_to_flange_in_base(
-            command.C_v_C, command.C_omega_C, B_R_C, self._kinematics.C_t_E
-        )
-        return B_V_E, np.array([command.k_l, command.k_fl, command.k_o])
+            command = _pbvs_law(kf[:3], Cstar_R_C, kf[3:], C_v_C_hat, self._params)
+        C_v_C, C_omega_C, k_l, k_fl, k_o = command
+        return (_camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, self._C_t_E),
+                [k_l, k_fl, k_o])
+
+
+def _finite(values: list[float]) -> bool:
+    """No NaN or inf among ``values`` (floats)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))

@@ -7,6 +7,7 @@ System: :class:`TargetPredictor`, a thin LeafSystem that runs the core at the co
 """
 
 import logging
+from collections.abc import Sequence
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -16,6 +17,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
+from dt2c_drake.kinematics import Rows3, Vec3, mat_vec
 from dt2c_drake.params import KalmanParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -197,8 +199,27 @@ def measured_pose_error(
     X_CT: RigidTransform, X_TCstar: RigidTransform
 ) -> tuple[np.ndarray, np.ndarray]:
     """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m."""
-    X_CCstar = X_CT @ X_TCstar
-    return X_CCstar.translation().copy(), X_CCstar.rotation().matrix().T.copy()
+    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+        X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4().tolist())
+    return np.array(C_t_Cstar), np.array(Cstar_R_C)
+
+
+def measured_pose_error_rows(
+    X_CT: Sequence[Sequence[float]], X_TCstar: Sequence[Sequence[float]]
+) -> tuple[Vec3, Rows3]:
+    """:func:`measured_pose_error` on floats: ``X_CT``, ``X_TCstar`` as rows of their 4x4
+    (or 3x4) matrices (``tolist()``); (C_t_C*, C*_R_C as rows)."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z) = X_CT[:3]
+    R_TCstar = [row[:3] for row in X_TCstar[:3]]
+    t_x, t_y, t_z = (row[3] for row in X_TCstar[:3])
+    # X_CC* = X_CT X_TC*: p = p_CT + R_CT p_TC*, R = R_CT R_TC*; C*_R_C = R^T has the rows
+    # R_TC*^T (row k of R_CT), i.e. R_CC*'s columns.
+    C_t_Cstar = (x + (a * t_x + b * t_y + c * t_z), y + (d * t_x + e * t_y + f * t_z),
+                 z + (g * t_x + h * t_y + i * t_z))
+    R_CCstar_rows = [mat_vec(zip(*R_TCstar, strict=True), row)  # row k of R_CT R_TC*
+                     for row in ((a, b, c), (d, e, f), (g, h, i))]
+    c0, c1, c2 = zip(*R_CCstar_rows, strict=True)
+    return C_t_Cstar, (c0, c1, c2)
 
 
 class TargetPredictor(LeafSystem):

@@ -62,10 +62,18 @@ from typing import Literal
 import numpy as np
 import proxsuite
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
-from dt2c_drake.kinematics import KinematicsResult, RobotKinematics
+from dt2c_drake.kinematics import (
+    KinematicsResult,
+    RobotKinematics,
+    Rows3,
+    Vec3,
+    all_finite,
+    axis_angle,
+    mat_vec,
+)
 from dt2c_drake.models import N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
 
@@ -106,36 +114,46 @@ def fov_angular_velocity(R_BC: np.ndarray, B_e_p: np.ndarray, k_fov: float) -> n
     Zero when the target is at the camera or straight above or below it (z_F parallel to
     z_B: {F} undefined).
     """
-    zx, zy, zz = B_e_p.tolist()
+    return np.array(_fov_angular_velocity(
+        np.asarray(R_BC, dtype=float).tolist(), np.asarray(B_e_p, dtype=float).tolist(), k_fov))
+
+
+def _fov_angular_velocity(R_BC: Rows3, B_e_p: Vec3, k_fov: float) -> Vec3:
+    """:func:`fov_angular_velocity` on floats (``R_BC`` as rows)."""
+    zx, zy, zz = B_e_p
     norm_z = math.sqrt(zx * zx + zy * zy + zz * zz)
     norm_xy = math.hypot(zx, zy)  # ||(-z_B) x e_p|| = ||(e_y, -e_x, 0)||
     if norm_z < 1e-9 or norm_xy < 1e-9 * norm_z:
-        return np.zeros(3)
+        return (0.0, 0.0, 0.0)
     zx, zy, zz = zx / norm_z, zy / norm_z, zz / norm_z
     xx, xy = zy * norm_z / norm_xy, -zx * norm_z / norm_xy
-    # y_F = z_F x x_F with x_F = (xx, xy, 0); rows of F_R_B = R_BF^T are x_F, y_F, z_F.
-    R_FB = np.array([[xx, xy, 0.0],
-                     [-zz * xy, zz * xx, zx * xy - zy * xx],
-                     [zx, zy, zz]])
-    angle_axis = RotationMatrix(R_FB @ R_BC).ToAngleAxis()
-    return R_BC @ ((-k_fov * angle_axis.angle()) * angle_axis.axis())
+    # y_F = z_F x x_F with x_F = (xx, xy, 0); rows of F_R_B = R_BF^T are x_F, y_F, z_F;
+    # F_R_C = F_R_B B_R_C, column by column.
+    R_FB = ((xx, xy, 0.0), (-zz * xy, zz * xx, zx * xy - zy * xx), (zx, zy, zz))
+    columns_FC = [mat_vec(R_FB, column) for column in zip(*R_BC, strict=True)]
+    theta, (ux, uy, uz) = axis_angle(tuple(zip(*columns_FC, strict=True)))
+    gain = -k_fov * theta
+    return mat_vec(R_BC, (gain * ux, gain * uy, gain * uz))
 
 
 @dataclasses.dataclass(slots=True)
 class TrackingErrors:
     """The errors the weights depend on, from X_CT and X_TC* (Sec. IV-B)."""
 
-    B_e_p: np.ndarray  # p_T - p_C, in {B}
-    B_e_p_star: np.ndarray  # p_C* - p_C, in {B}
-    C_p_Cstar: np.ndarray  # p_C* - p_C, in {C} (the translation of X_CC*)
+    B_e_p: Vec3  # p_T - p_C, in {B}
+    B_e_p_star: Vec3  # p_C* - p_C, in {B}
+    C_p_Cstar: Vec3  # p_C* - p_C, in {C} (the translation of X_CC*)
 
 
 @dataclasses.dataclass(slots=True)
 class CostWeights:
-    """The diagonal weights of W: Lambda_q (9), Lambda_delta (6), and h of W_FOV (7c)."""
+    """The diagonal weights of W and h of W_FOV (7c): Lambda_q = diag(base (3 entries),
+    arm (6)), Lambda_delta = diag(delta_linear (3), delta_angular (3))."""
 
-    lambda_q: np.ndarray
-    lambda_delta: np.ndarray
+    base: float
+    arm: float
+    delta_linear: float
+    delta_angular: float
     h: float
 
 
@@ -157,18 +175,19 @@ class CostPolicy:
 def dt2c_policy(params: PaperParams) -> CostPolicy:
     """DT²C's adaptive weights (7a)-(7c), epsilon and the FoV term (Sec. IV-B, IV-C)."""
     p = params.whole_body_qp
-    lambda_q = np.full(N, p.w_a)
-    lambda_delta = np.full(N_SLACK, p.M)
 
     def weights(errors: TrackingErrors) -> CostWeights:
-        e_p_star = math.sqrt(errors.B_e_p_star @ errors.B_e_p_star)
-        e_p = math.sqrt(errors.B_e_p @ errors.B_e_p)
-        lq = lambda_q.copy()
-        lq[:N_BASE] = p.w_b / (e_p_star + p.mu)  # (7a)
-        ld = lambda_delta.copy()
-        # (7b): g = M (1 - sigma(||e_p||)) = M sigma reflected about d0, floored
-        ld[3:] = max(p.M * sigmoid(-e_p, p.k_sigma, -p.d0), p.g_floor)
-        return CostWeights(lq, ld, p.w_fov * sigmoid(e_p, p.k_sigma, p.d0))  # (7c)
+        x, y, z = errors.B_e_p_star
+        e_p_star = math.sqrt(x * x + y * y + z * z)
+        x, y, z = errors.B_e_p
+        e_p = math.sqrt(x * x + y * y + z * z)
+        return CostWeights(
+            base=p.w_b / (e_p_star + p.mu),  # (7a)
+            arm=p.w_a,
+            delta_linear=p.M,
+            # (7b): g = M (1 - sigma(||e_p||)) = M sigma reflected about d0, floored
+            delta_angular=max(p.M * sigmoid(-e_p, p.k_sigma, -p.d0), p.g_floor),
+            h=p.w_fov * sigmoid(e_p, p.k_sigma, p.d0))  # (7c)
 
     return CostPolicy(
         name="dt2c", weights=weights, eps_gain=p.w_eps, eta=p.eta, rho_s=p.rho_s,
@@ -183,13 +202,12 @@ def hmc_policy(params: PaperParams) -> CostPolicy:
     kappa_plus = np.asarray(params.whole_body_qp.kappa_plus, dtype=float)
     x_lower = np.concatenate([kappa_minus[:N], np.full(N_SLACK, -p.slack_bound)])
     x_upper = np.concatenate([kappa_plus[:N], np.full(N_SLACK, p.slack_bound)])
-    lambda_q = np.full(N, p.w_arm)
 
     def weights(errors: TrackingErrors) -> CostWeights:
-        e = max(float(np.abs(errors.C_p_Cstar).sum()), p.e_floor)
-        lq = lambda_q.copy()
-        lq[:N_BASE] = p.w_base / e
-        return CostWeights(lq, np.full(N_SLACK, p.w_slack / e), 0.0)
+        x, y, z = errors.C_p_Cstar
+        e = max(abs(x) + abs(y) + abs(z), p.e_floor)
+        return CostWeights(base=p.w_base / e, arm=p.w_arm, delta_linear=p.w_slack / e,
+                           delta_angular=p.w_slack / e, h=0.0)
 
     return CostPolicy(
         name="hmc", weights=weights, eps_gain=p.k_eps, eta=p.eta, rho_s=p.rho_s,
@@ -205,7 +223,7 @@ def make_policy(controller: ControllerName, params: PaperParams) -> CostPolicy:
     raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class QpSolution:
     """One control step's result. ``x`` = [qdot (9), delta (6)] as the solver returned it
     (not clipped); ``ok`` False: the solver failed or an input was not finite (then x is 0)."""
@@ -250,9 +268,11 @@ class _WarmStartedQp:
         self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
         self.needs_init = True
 
-    def solve(self, problem: tuple[np.ndarray, ...]) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+    def solve(self, problem: tuple[np.ndarray, ...], dampers_changed: bool
+              ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """Solves ``problem`` = (W, c, G, b, C, damper_lower, damper_upper), warm-started from
-        this solver's previous result."""
+        this solver's previous result. C never changes; the damper bounds are handed to the
+        solver only if ``dampers_changed`` (since the last solve)."""
         qp = self.qp
         if self.needs_init:
             qp.settings.initial_guess = _COLD_START
@@ -261,11 +281,15 @@ class _WarmStartedQp:
             # Only now: ProxQP 0.8 crashes warm-starting a first solve (no previous result).
             qp.settings.initial_guess = _WARM_START
             self.needs_init = False
-            return qp.results.info.status, int(qp.results.info.iter)
-        W, c, G, b, _, d_lower, d_upper = problem
-        qp.update(H=W, g=c, A=G, b=b, l=d_lower, u=d_upper)
-        qp.solve()
-        return qp.results.info.status, int(qp.results.info.iter)
+        else:
+            W, c, G, b, _, d_lower, d_upper = problem
+            if dampers_changed:
+                qp.update(H=W, g=c, A=G, b=b, l=d_lower, u=d_upper)
+            else:
+                qp.update(H=W, g=c, A=G, b=b)
+            qp.solve()
+        info = qp.results.info
+        return info.status, info.iter
 
 
 class WholeBodyQp:
@@ -288,26 +312,36 @@ class WholeBodyQp:
         self._X_TCstar = P.frames.X_TCstar()
         self._X_CT_fallback = rigid_inverse(self._X_TCstar)  # the camera at {C*}
         self.W = np.zeros((N_X, N_X))
+        # Views into W: its q block, and the parts of its diagonal the weights set.
+        self._W_q = self.W[:N, :N]
+        diagonal = self.W.reshape(-1)[:: N_X + 1]
+        self._W_diag_q, self._W_diag_delta = diagonal[:N], diagonal[N:]
+        self._J_w_T_J_w = np.zeros((N, N))
         self.c = np.zeros(N_X)
+        self._c_q = self.c[:N]
         self.G = np.zeros((N_SLACK, N_X))
         self.G[:, N:] = np.eye(N_SLACK)  # (2)
         self.b = np.zeros(N_SLACK)
         self._C = np.zeros((N - N_BASE, N_X))  # damper rows act on the arm joints
         self._C[:, N_BASE:N] = np.eye(N - N_BASE)
-        self.damper_lower = np.zeros(N - N_BASE)
-        self.damper_upper = np.zeros(N - N_BASE)
-        self._diag_q = (np.arange(N), np.arange(N))
-        self._diag_delta = (np.arange(N, N_X), np.arange(N, N_X))
-        self._eps = P.whole_body_qp.qp_eps_abs
+        self.damper_lower = np.full(N - N_BASE, -self._inactive)
+        self.damper_upper = np.full(N - N_BASE, self._inactive)
+        self._dampers_active = False  # the bounds above are all inactive
+        self._dampers_changed = True  # since the last solve
+        self._q_lower_list = self._q_lower.tolist()
+        self._q_upper_list = self._q_upper.tolist()
         self._solver = _WarmStartedQp(self.policy.x_lower, self.policy.x_upper, P)
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
+        self._slack_bound_list = self._slack_bound.tolist()
+        self._T_p_Cstar = tuple(self._X_TCstar[:3, 3].tolist())
 
     def errors(self, kin: KinematicsResult, X_CT: np.ndarray) -> TrackingErrors:
         """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*."""
-        R_BC = kin.X_BC[:3, :3]
-        C_p_T = X_CT[:3, 3]
-        C_p_Cstar = C_p_T + X_CT[:3, :3] @ self._X_TCstar[:3, 3]
-        return TrackingErrors(R_BC @ C_p_T, R_BC @ C_p_Cstar, C_p_Cstar)
+        (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z), _ = X_CT.tolist()
+        C_p_T = (x, y, z)
+        T_p_Cstar = mat_vec(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), self._T_p_Cstar)
+        C_p_Cstar = (x + T_p_Cstar[0], y + T_p_Cstar[1], z + T_p_Cstar[2])
+        return TrackingErrors(mat_vec(kin.R_BC, C_p_T), mat_vec(kin.R_BC, C_p_Cstar), C_p_Cstar)
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
               X_CT: np.ndarray | None) -> CostWeights:
@@ -318,40 +352,51 @@ class WholeBodyQp:
         weights = pol.weights(errors)
         J = kin.B_J_E
         J_w = J[3:]
-        W, c = self.W, self.c
+        c_q = self._c_q
         if weights.h > 0.0:
-            W[:N, :N] = (2.0 * weights.h) * (J_w.T @ J_w)  # 2 J^T W_FOV J (4)
+            np.matmul(J_w.T, J_w, out=self._J_w_T_J_w)
+            np.multiply(self._J_w_T_J_w, 2.0 * weights.h, out=self._W_q)  # 2 J^T W_FOV J (4)
             if X_CT is None:
-                c[:N] = 0.0
+                c_q.fill(0.0)
             else:  # -2 J^T W_FOV v_FOV (5), v_FOV = [0; B_omega_E,FOV]
-                omega_fov = fov_angular_velocity(kin.X_BC[:3, :3], errors.B_e_p, pol.fov_gain)
-                c[:N] = (-2.0 * weights.h) * (J_w.T @ omega_fov)
+                omega_fov = _fov_angular_velocity(kin.R_BC, errors.B_e_p, pol.fov_gain)
+                np.matmul(omega_fov, J_w, out=c_q)
+                c_q *= -2.0 * weights.h
         else:
-            W[:N, :N] = 0.0
-            c[:N] = 0.0
-        W[self._diag_q] += weights.lambda_q
-        W[self._diag_delta] = weights.lambda_delta
-        c[N_BASE:N] -= kin.J_m  # J_m-hat = [0; -J_m]
-        c[_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
+            self._W_q.fill(0.0)
+            c_q.fill(0.0)
+        base, arm = weights.base, weights.arm
+        self._W_diag_q += (base, base, base, arm, arm, arm, arm, arm, arm)
+        linear, angular = weights.delta_linear, weights.delta_angular
+        self._W_diag_delta[:] = (linear, linear, linear, angular, angular, angular)
+        c_q[N_BASE:] -= kin.J_m  # J_m-hat = [0; -J_m]
+        c_q[_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
         self.G[:, :N] = J
         self.b[:] = B_v_E
-        self._dampers(q[N_BASE:])
+        self._dampers(q[N_BASE:].tolist())
         return weights
 
-    def _dampers(self, q_a: np.ndarray) -> None:
+    def _dampers(self, q_a: list[float]) -> None:
         """(3): NEO's velocity dampers, each active only within rho_i of its limit."""
         pol = self.policy
+        rho_i = pol.rho_i
+        if all(upper - x >= rho_i and x - lower >= rho_i for x, lower, upper in zip(
+                q_a, self._q_lower_list, self._q_upper_list, strict=True)):
+            # all inactive (the usual case): the bounds are already +-M unless just released
+            if self._dampers_active:
+                self.damper_upper.fill(self._inactive)
+                self.damper_lower.fill(-self._inactive)
+                self._dampers_active = False
+                self._dampers_changed = True
+            return
         rho_up = self._q_upper - q_a
         rho_lo = q_a - self._q_lower
-        if min(rho_up.min(), rho_lo.min()) >= pol.rho_i:  # all inactive (the usual case)
-            self.damper_upper.fill(self._inactive)
-            self.damper_lower.fill(-self._inactive)
-            return
-        gain = pol.eta / (pol.rho_i - pol.rho_s)
-        upper = np.where(rho_up < pol.rho_i, gain * (rho_up - pol.rho_s), self._inactive)
-        lower = np.where(rho_lo < pol.rho_i, -gain * (rho_lo - pol.rho_s), -self._inactive)
+        gain = pol.eta / (rho_i - pol.rho_s)
+        upper = np.where(rho_up < rho_i, gain * (rho_up - pol.rho_s), self._inactive)
+        lower = np.where(rho_lo < rho_i, -gain * (rho_lo - pol.rho_s), -self._inactive)
         np.maximum(upper, pol.x_lower[N_BASE:N], out=self.damper_upper)
         np.minimum(lower, pol.x_upper[N_BASE:N], out=self.damper_lower)
+        self._dampers_active = self._dampers_changed = True
 
     def solve_built(self) -> QpSolution:
         """Solves the QP last filled by :meth:`build`, warm-started from the last step; if
@@ -359,14 +404,15 @@ class WholeBodyQp:
         cap), once more from a cold start."""
         problem = (self.W, self.c, self.G, self.b, self._C, self.damper_lower, self.damper_upper)
         t0 = time.perf_counter()
-        status, iterations = self._solver.solve(problem)
+        status, iterations = self._solver.solve(problem, self._dampers_changed)
+        self._dampers_changed = False
         if status != _SOLVED:
             self._solver.needs_init = True
-            status, more = self._solver.solve(problem)
+            status, more = self._solver.solve(problem, True)
             iterations += more
         solve_us = (time.perf_counter() - t0) * 1e6
         x = self._solver.qp.results.x.copy()
-        if not (status == _SOLVED and np.isfinite(x).all()):
+        if not (status == _SOLVED and all_finite(x)):
             self._solver.needs_init = True
             return QpSolution(np.zeros(N_X), False, status.value, iterations, solve_us)
         return QpSolution(x, True, status.value, iterations, solve_us)
@@ -381,8 +427,8 @@ class WholeBodyQp:
         slack bound of row i, the QP is always feasible (qdot = 0, delta = B_v_E) and its
         optimum drives the base at its bound toward the target while the arm stays free for
         the orientation terms, instead of spending every joint on the unreachable speed."""
-        ratio = np.abs(B_v_E) / self._slack_bound
-        worst = float(ratio.max())
+        worst = max(abs(v) / bound for v, bound in zip(
+            B_v_E.tolist(), self._slack_bound_list, strict=True))
         if worst <= 1.0:
             return B_v_E, 1.0
         return B_v_E / worst, 1.0 / worst
@@ -394,14 +440,14 @@ class WholeBodyQp:
         The target: ``X_CT`` (4x4), its pose measured in {C}; else ``X_WT`` (4x4), a pose
         held in {W}, seen from the current camera pose; neither: no target known. Never
         raises on a non-finite input (returns ok False)."""
-        if not (np.isfinite(q).all() and np.isfinite(B_v_E).all()
-                and (X_CT is None or np.isfinite(X_CT).all())
-                and (X_WT is None or np.isfinite(X_WT).all())):
+        if not (all_finite(q) and all_finite(B_v_E)
+                and (X_CT is None or all_finite(X_CT))
+                and (X_WT is None or all_finite(X_WT))):
             return QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         t0 = time.perf_counter()
         kin = self.kinematics.compute(q)
         t1 = time.perf_counter()
-        X_WC = kin.X_WB @ kin.X_BC
+        X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:
             X_CT = rigid_inverse(X_WC) @ X_WT
         B_v_E, scale = self.reachable_reference(B_v_E)
@@ -459,6 +505,9 @@ class WholeBodyController(LeafSystem):
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState(4)
         self._target = self.DeclareDiscreteState(13)
+        self._target_memory = np.zeros(13)  # a known target's value of that group
+        self._target_memory[_TARGET_KNOWN] = 1.0
+        self._X_WT_rows = self._target_memory[_TARGET_POSE].reshape(3, 4)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
         self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
@@ -479,15 +528,14 @@ class WholeBodyController(LeafSystem):
             X_WT = np.eye(4)
             X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
         solution = self._qp.step(q, self._B_v_E.Eval(context), X_CT, X_WT)
-        command = np.clip(solution.qdot, self._command_lower, self._command_upper)
-        discrete_state.get_mutable_vector(self._command).SetFromVector(command)
-        discrete_state.get_mutable_vector(self._info).SetFromVector(
-            [solution.iterations, solution.solve_us, solution.status, solution.reference_scale])
+        discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
+            np.maximum(solution.qdot, self._command_lower), self._command_upper))
+        discrete_state.set_value(self._info, [
+            solution.iterations, solution.solve_us, solution.status, solution.reference_scale])
         if solution.ok:
             if X_CT is not None:
-                X_WT = solution.X_WC @ X_CT
-                discrete_state.get_mutable_vector(self._target).SetFromVector(
-                    np.concatenate([[1.0], X_WT[:3].ravel()]))
+                np.matmul(solution.X_WC[:3], X_CT, out=self._X_WT_rows)  # X_WT[:3]
+                discrete_state.set_value(self._target, self._target_memory)
         else:
             failures = discrete_state.get_mutable_vector(self._failures)
             failures.SetAtIndex(0, failures.GetAtIndex(0) + 1.0)

@@ -130,3 +130,19 @@ def test_plot_gains_command_writes_a_png(tmp_path) -> None:
     out = tmp_path / "fig2" / "gains.png"
     assert plot_gains.main(["--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@given(distances, speeds, angles)
+def test_scalars_give_floats_equal_to_the_array_path(t: float, v: float, theta: float) -> None:
+    """One formula for both: a float in gives a float out, bit for bit the array's entry."""
+    for value, array in ((gains.k_l(t), gains.k_l(np.array([t]))),
+                         (gains.k_fl(t, v), gains.k_fl(np.array([t]), np.array([v]))),
+                         (gains.k_o(theta), gains.k_o(np.array([theta]))),
+                         (gains.gamma_1(t), gains.gamma_1(np.array([t])))):
+        assert type(value) is float and array.dtype == float and value == array[0]
+
+
+def test_nan_in_gives_nan_out() -> None:
+    assert np.isnan(gains.k_l(np.nan)) and np.isnan(gains.k_o(np.nan))
+    assert np.isnan(gains.k_fl(np.nan, 0.5)) and np.isnan(gains.k_fl(0.5, np.nan))
+    assert np.isnan(gains.k_l(np.array([0.5, np.nan]))[1])

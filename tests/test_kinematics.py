@@ -4,12 +4,20 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
+from scipy.spatial.transform import Rotation
 
 from dt2c_drake.kinematics import (
     RobotKinematics,
+    all_finite,
+    axis_angle,
     manipulability_and_gradient,
+    mat_vec,
     translational_hessian,
+    translational_manipulability,
 )
 from dt2c_drake.models import (
     BASE_FRAME,
@@ -135,3 +143,69 @@ def test_singular_chain_gives_zero_gradient():
     m_t, J_m = manipulability_and_gradient(J[:3], translational_hessian(J))
     assert m_t == 0.0
     np.testing.assert_array_equal(J_m, np.zeros(3))
+
+
+# --- the float helpers ---------------------------------------------------------------------
+
+rotation_vectors = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+    lambda v: np.linalg.norm(v) > 1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(axis=rotation_vectors, angle=st.floats(0.0, math.pi),
+       scale=st.sampled_from([1.0, 1e-9, 0.0]), near_pi=st.booleans())
+def test_axis_angle_matches_eigen_angle_axis(axis, angle, scale, near_pi):
+    """theta in [0, pi] and theta u as Eigen's AngleAxis, also at and near 0 and pi."""
+    angle = math.pi - 1e-9 * angle if near_pi else angle * scale
+    R = Rotation.from_rotvec(angle * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
+    expected = AngleAxis(R)
+    theta, u = axis_angle(R.tolist())
+    assert 0.0 <= theta <= math.pi
+    assert theta == pytest.approx(expected.angle(), abs=1e-12)
+    assert np.linalg.norm(u) == pytest.approx(1.0)
+    np.testing.assert_allclose(theta * np.array(u), expected.angle() * expected.axis(),
+                               atol=1e-12)
+    assert axis_angle(R)[0] == theta  # numpy rows work too
+
+
+def test_axis_angle_of_the_identity_is_zero_about_x():
+    assert axis_angle(np.eye(3).tolist()) == (0.0, (1.0, 0.0, 0.0))
+
+
+def test_mat_vec_and_all_finite():
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    v = np.array([1.0, -2.0, 0.5])
+    np.testing.assert_allclose(mat_vec(R.tolist(), v.tolist()), R @ v, atol=1e-15)
+    assert all_finite(np.arange(9.0)) and all_finite(np.array([1e308, 1e308]))  # overflowing sum
+    for bad in (np.nan, np.inf, -np.inf):
+        assert not all_finite(np.array([0.0, bad, 1.0]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(3, 7))
+def test_translational_manipulability_matches_the_hessian_contraction(seed, n):
+    """The O(n) form equals manipulability_and_gradient on the full manipulator Hessian."""
+    J = np.random.default_rng(seed).normal(size=(6, n))  # rank 3: m > 0
+    m, J_m = manipulability_and_gradient(J[:3], translational_hessian(J))
+    m_fast, J_m_fast = translational_manipulability(J)
+    assert m_fast == pytest.approx(m, rel=1e-9)  # det(A) by cofactors: ill-conditioned
+    np.testing.assert_allclose(J_m_fast, J_m, rtol=1e-6, atol=1e-9 * np.abs(J_m).max())
+    np.testing.assert_allclose(translational_manipulability(J.tolist())[1], J_m_fast)
+
+
+def test_translational_manipulability_of_a_singular_chain_is_zero():
+    J = np.zeros((6, 3))
+    J[0] = [1.0, 0.5, 0.2]
+    J[1] = [0.3, 0.1, 0.7]
+    J[5] = 1.0
+    m_t, J_m = translational_manipulability(J)
+    assert m_t == 0.0
+    np.testing.assert_array_equal(J_m, np.zeros(3))
+
+
+def test_results_are_independent_arrays_and_X_BE_X_WB_are_the_poses(kinematics, fk):
+    a, b = kinematics.compute(QS[1]), kinematics.compute(QS[2])
+    assert not np.shares_memory(a.B_J_E, b.B_J_E) and not np.shares_memory(a.J_m, b.J_m)
+    np.testing.assert_allclose(a.X_WC, fk.X(QS[1], fk.W, fk.C), atol=1e-12)
+    np.testing.assert_allclose(a.X_WB @ a.X_BE, fk.X(QS[1], fk.W, fk.E), atol=1e-12)
+    np.testing.assert_allclose(a.R_BC, a.X_BC[:3, :3], atol=0.0)

@@ -12,6 +12,7 @@ from dt2c_drake.predictor import (
     ConstantAccelerationPredictor,
     TargetPredictor,
     measured_pose_error,
+    measured_pose_error_rows,
     process_noise,
     transition_matrix,
 )
@@ -205,6 +206,16 @@ def test_measured_pose_error_composes_X_CT_and_X_TCstar() -> None:
     )
     np.testing.assert_allclose(m, C_t_Cstar, atol=1e-12)
     np.testing.assert_allclose(Cstar_R_C, R.ToRotationMatrix().matrix().T, atol=1e-12)
+
+
+def test_measured_pose_error_rows_is_the_rigid_transform_product() -> None:
+    X_CT = _X_CT_for(np.array([0.3, 0.2, -1.1]), RollPitchYaw(-0.4, 0.2, 1.3))
+    X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+        X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4()[:3].tolist())
+    X_CCstar = X_CT @ X_TCstar
+    np.testing.assert_allclose(C_t_Cstar, X_CCstar.translation(), atol=1e-15)
+    np.testing.assert_allclose(Cstar_R_C, X_CCstar.rotation().matrix().T, atol=1e-15)
 
 
 def test_system_outputs_zero_until_a_valid_measurement() -> None:
