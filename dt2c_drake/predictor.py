@@ -1,8 +1,8 @@
 """Constant-acceleration Kalman predictor of {C*} seen from the camera (Sec. V, eqs. 9-13).
 
-Core: :class:`ConstantAccelerationPredictor` (numpy + filterpy), fed with the measurement
-``m = C_t_C*`` (the translation of ``X_CC* = X_CT X_TC*``) at the vision's irregular times and
-queried at any time for ``(C_t_C*,KF, C_v_C*,KF)``.
+Core: :class:`ConstantAccelerationPredictor` (numpy + filterpy's KalmanFilter), fed with the
+measurement ``m = C_t_C*`` (the translation of ``X_CC* = X_CT X_TC*``) at the vision's
+irregular times and queried at any time for ``(C_t_C*,KF, C_v_C*,KF)``.
 System: :class:`TargetPredictor`, a thin LeafSystem that runs the core at the control rate.
 """
 
@@ -10,7 +10,6 @@ import logging
 from collections.abc import Sequence
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike
 from pydrake.common.value import AbstractValue
@@ -30,6 +29,9 @@ _ACC = slice(2, _DIM_X, 3)  # their accelerations
 # Entries of A holding T (position <- velocity, velocity <- acceleration) and T^2 / 2.
 _ROW_T, _COL_T = np.array([0, 1, 3, 4, 6, 7]), np.array([1, 2, 4, 5, 7, 8])
 _ROW_T2, _COL_T2 = np.array([0, 3, 6]), np.array([2, 5, 8])
+# Indices (axis, row, column) of the three 3x3 diagonal blocks of a 9x9 matrix.
+_BLOCK_ROWS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, :, None]
+_BLOCK_COLS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, None, :]
 
 
 # Indices in ConstantAccelerationPredictor.to_vector() of t_last and the initialized flag.
@@ -38,8 +40,16 @@ _T_LAST_INDEX, _INITIALIZED = _DIM_X + _DIM_X * _DIM_X, _DIM_X + _DIM_X * _DIM_X
 
 def extrapolate(xi: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
     """(position, velocity) of A(T) xi (eq. 11) per axis: p + v T + a T^2 / 2, v + a T."""
+    p, v = _extrapolate(xi.tolist(), T)
+    return np.array(p), np.array(v)
+
+
+def _extrapolate(xi: list[float], T: float) -> tuple[list[float], list[float]]:
+    """:func:`extrapolate` on floats."""
+    half_T2 = 0.5 * T * T
     p, v, a = xi[_POS], xi[_VEL], xi[_ACC]
-    return p + v * T + (0.5 * T * T) * a, v + a * T
+    return ([p_i + v_i * T + half_T2 * a_i for p_i, v_i, a_i in zip(p, v, a, strict=True)],
+            [v_i + a_i * T for v_i, a_i in zip(v, a, strict=True)])
 
 
 def transition_matrix(T: float) -> np.ndarray:
@@ -53,13 +63,15 @@ def transition_matrix(T: float) -> np.ndarray:
 def process_noise(T: float, zeta: np.ndarray) -> np.ndarray:
     """Q = diag(Q_x, Q_y, Q_z), Q_i = zeta_i^2 [[T^5/20, T^4/8, T^3/6], ...] (eq. 12).
 
-    filterpy's continuous white-noise (jerk) discretisation is exactly the matrix of eq. (12).
+    The continuous white-noise (jerk) discretisation, written out as filterpy's
+    ``Q_continuous_white_noise(3, T, zeta_i^2)`` forms it (the same matrix, bit for bit, in a
+    twentieth of the time).
     """
+    M = np.array([[T**5 / 20.0, T**4 / 8.0, T**3 / 6.0],
+                  [T**4 / 8.0, T**3 / 3.0, T**2 / 2.0],
+                  [T**3 / 6.0, T**2 / 2.0, T]])
     Q = np.zeros((_DIM_X, _DIM_X))
-    for i, zeta_i in enumerate(zeta):
-        Q[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = Q_continuous_white_noise(
-            dim=3, dt=T, spectral_density=zeta_i**2
-        )
+    Q[_BLOCK_ROWS, _BLOCK_COLS] = M * (np.asarray(zeta, dtype=float) ** 2)[:, None, None]
     return Q
 
 
@@ -158,12 +170,14 @@ class ConstantAccelerationPredictor:
 
     @staticmethod
     def predict_from_vector(vector: np.ndarray, t: float, horizon_cap_s: float
-                            ) -> tuple[np.ndarray, np.ndarray] | None:
-        """:meth:`predict_to` on a :meth:`to_vector` state without loading it (the control-rate
-        path: no filter object is touched); None if the filter is not initialized."""
+                            ) -> tuple[list[float], list[float]] | None:
+        """:meth:`predict_to` on a :meth:`to_vector` state without loading it, as lists of
+        floats (the control-rate path: no filter object is touched); None if the filter is
+        not initialized."""
         if not vector[_INITIALIZED] > 0.5:
             return None
-        return extrapolate(vector[:_DIM_X], min(t - vector[_T_LAST_INDEX], horizon_cap_s))
+        return _extrapolate(vector[:_DIM_X].tolist(),
+                            min(t - vector[_T_LAST_INDEX], horizon_cap_s))
 
     def to_vector(self) -> np.ndarray:
         """[xi (9), P (81, row-major), t_last, initialized, 3 counters]."""
@@ -241,7 +255,7 @@ class TargetPredictor(LeafSystem):
             raise ValueError(f"TargetPredictor: control_rate_hz must be > 0, got {control_rate_hz}")
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
-        self._X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
+        self._X_TCstar = paper_params().frames.X_TCstar().tolist()
         self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
         self._valid = self.DeclareVectorInputPort("valid", 1)
         self._measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
@@ -263,22 +277,25 @@ class TargetPredictor(LeafSystem):
         return core
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        vector = context.get_discrete_state(self._filter_state).get_value()
+        # The update starts from the context's values (read them from discrete_state).
         t_meas = self._measurement_time.Eval(context)[0]
-        last_seen = context.get_discrete_state(self._last_seen_state).get_value()[0]
-        is_new = not (t_meas == last_seen or (np.isnan(t_meas) and np.isnan(last_seen)))
+        last_seen = discrete_state.get_value(self._last_seen_state)[0]
+        is_new = not (t_meas == last_seen or (t_meas != t_meas and last_seen != last_seen))
         if is_new and self._valid.Eval(context)[0] > 0.5:  # camera rate: run the filter
             core = self._core
-            core.load_vector(vector)
+            core.load_vector(discrete_state.get_value(self._filter_state))
             discrete_state.set_value(self._last_seen_state, [t_meas])
             rejected_nan = core.num_rejected_nan
-            m, _ = measured_pose_error(self._X_CT.Eval(context), self._X_TCstar)
+            m, _ = measured_pose_error_rows(
+                self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
             core.update(t_meas, m)
             if core.num_rejected_nan > rejected_nan and not self._warned_nan:
                 _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
                 self._warned_nan = True
             vector = core.to_vector()
             discrete_state.set_value(self._filter_state, vector)
+        else:
+            vector = discrete_state.get_value(self._filter_state)
         prediction = ConstantAccelerationPredictor.predict_from_vector(
             vector, context.get_time(), self._params.reset_timeout_s)
         if prediction is None:

@@ -178,22 +178,22 @@ def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
                            ) -> dict[int, np.ndarray]:
     """The image corners (4 x 2, OpenCV order) of every marker the camera sees with {T} at
     (R_CT, p_CT) in {C}: all four corners in front of the camera and inside the image, its
-    face towards the camera, its shortest side at least ``min_side_px``."""
-    seen = {}
-    z_T = R_CT[:, 2]
-    for marker_id in layout.ids:
-        uv, depth = project_points(R_CT, p_CT, layout.corners_T(marker_id), info)
-        p_CM = R_CT @ layout.p_TM(marker_id) + p_CT
-        if np.any(depth <= 0.0) or z_T @ p_CM >= 0.0:  # behind the camera / seen from behind
-            continue
-        inside = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= info.width() - 0.5)
-                  & (uv[:, 1] >= -0.5) & (uv[:, 1] <= info.height() - 0.5))
-        if not inside.all():
-            continue
-        if np.min(np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1)) < min_side_px:
-            continue
-        seen[marker_id] = uv
-    return seen
+    face towards the camera, its shortest side at least ``min_side_px``. (All markers at
+    once: the same arithmetic as :func:`project_points` per marker.)"""
+    p_TM = np.array([[m.centre_T[0], m.centre_T[1], 0.0] for m in layout.markers])
+    corners_T = layout.corners_M()[None, :, :] + p_TM[:, None, :]  # (markers, 4, 3)
+    p_C = corners_T @ R_CT.T + p_CT
+    depth = p_C[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (p_C @ _K(info).T)[..., :2] / depth[..., None]
+        sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2)
+    in_front = (depth > 0.0).all(axis=1)  # all corners in front of the camera ...
+    facing = (p_TM @ R_CT.T + p_CT) @ R_CT[:, 2] < 0.0  # ... and not seen from behind
+    inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= info.width() - 0.5)
+              & (uv[..., 1] >= -0.5) & (uv[..., 1] <= info.height() - 0.5)).all(axis=1)
+    large = ~(sides.min(axis=1) < min_side_px)
+    return {layout.markers[i].id: uv[i]
+            for i in np.flatnonzero(in_front & facing & inside & large).tolist()}
 
 
 def target_visibility(X_CT: RigidTransform, info: CameraInfo,
