@@ -21,13 +21,20 @@ from numpy.typing import ArrayLike
 from dt2c_drake.params import KflParams, KlParams, KoParams, paper_params
 
 
-def _elementwise(f: Callable[..., float], *args: ArrayLike) -> float | np.ndarray:
-    """``f`` on float arguments; on arrays, element by element (broadcast) into a float
+def _elementwise(f: Callable[..., float], p: object, *args: ArrayLike) -> float | np.ndarray:
+    """``f(*args, p)`` on floats; on arrays, element by element (broadcast) into a float
     array."""
-    for a in args:
-        if not isinstance(a, float) and np.ndim(a) != 0:
-            return np.vectorize(f, otypes=[float])(*args)
-    return f(*map(float, args))
+    if all(np.ndim(a) == 0 for a in args):
+        return f(*(float(a) for a in args), p)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN compared, a_h / tiny t
+        return np.vectorize(lambda *x: f(*x, p), otypes=[float])(*args)
+
+
+def _k_l(t: float, p: KlParams) -> float:
+    t = abs(t)
+    quadratic = p.a_l * (t * t) + p.b_l * t + p.c_l
+    hyperbolic = p.a_h / t + p.b_h if t != 0.0 else math.inf
+    return min(quadratic, p.k_l_max, hyperbolic)  # NaN first: propagated
 
 
 def k_l(t: ArrayLike, params: KlParams | None = None) -> float | np.ndarray:
@@ -38,14 +45,7 @@ def k_l(t: ArrayLike, params: KlParams | None = None) -> float | np.ndarray:
     The hyperbola is +inf at t = 0, so k_l(0) = c_l. Continuous (a min of continuous pieces).
     """
     p = params or paper_params().pbvs.k_l
-
-    def scalar(t: float) -> float:
-        t = abs(t)
-        quadratic = p.a_l * (t * t) + p.b_l * t + p.c_l
-        hyperbolic = p.a_h / t + p.b_h if t != 0.0 else math.inf
-        return min(quadratic, p.k_l_max, hyperbolic)  # NaN first: propagated
-
-    return _elementwise(scalar, t)
+    return _k_l(t, p) if type(t) is float else _elementwise(_k_l, p, t)
 
 
 def _check_trapezoid(x_min: float, x_low: float, x_high: float, x_max: float) -> None:
@@ -56,7 +56,8 @@ def _check_trapezoid(x_min: float, x_low: float, x_high: float, x_max: float) ->
         )
 
 
-def _trapezoid(x: float, x_min: float, x_low: float, x_high: float, x_max: float) -> float:
+def _trapezoid(x: float, shape: tuple[float, float, float, float]) -> float:
+    x_min, x_low, x_high, x_max = shape
     rising = (x - x_min) / (x_low - x_min)
     falling = (x_max - x) / (x_max - x_high)
     return min(max(min(rising, falling), 0.0), 1.0)  # NaN first: propagated
@@ -74,7 +75,7 @@ def trapezoid(x: ArrayLike, x_min: float, x_low: float, x_high: float, x_max: fl
     Requires x_min < x_low <= x_high < x_max.
     """
     _check_trapezoid(x_min, x_low, x_high, x_max)
-    return _elementwise(lambda x: _trapezoid(x, x_min, x_low, x_high, x_max), x)
+    return _elementwise(_trapezoid, (x_min, x_low, x_high, x_max), x)
 
 
 def gamma_1(t: ArrayLike, params: KflParams | None = None) -> float | np.ndarray:
@@ -89,6 +90,12 @@ def gamma_2(v: ArrayLike, params: KflParams | None = None) -> float | np.ndarray
     return trapezoid(v, p.v_min, p.v_low, p.v_high, p.v_max)
 
 
+def _k_fl(t: float, v: float, p: KflParams) -> float:
+    product = (_trapezoid(t, (p.t_min, p.t_low, p.t_high, p.t_max))
+               * _trapezoid(v, (p.v_min, p.v_low, p.v_high, p.v_max)))
+    return min(product, p.k_fl_max)
+
+
 def k_fl(t: ArrayLike, v: ArrayLike, params: KflParams | None = None) -> float | np.ndarray:
     """Feedforward gain k_fl = min(Gamma_1(t) Gamma_2(v), k_fl_max) (Sec. V-A (II)).
 
@@ -97,18 +104,16 @@ def k_fl(t: ArrayLike, v: ArrayLike, params: KflParams | None = None) -> float |
     p = params or paper_params().pbvs.k_fl
     _check_trapezoid(p.t_min, p.t_low, p.t_high, p.t_max)
     _check_trapezoid(p.v_min, p.v_low, p.v_high, p.v_max)
+    if type(t) is float and type(v) is float:
+        return _k_fl(t, v, p)
+    return _elementwise(_k_fl, p, t, v)
 
-    def scalar(t: float, v: float) -> float:
-        product = (_trapezoid(t, p.t_min, p.t_low, p.t_high, p.t_max)
-                   * _trapezoid(v, p.v_min, p.v_low, p.v_high, p.v_max))
-        return min(product, p.k_fl_max)
 
-    return _elementwise(scalar, t, v)
+def _k_o(theta: float, p: KoParams) -> float:
+    return min(p.a_o * (theta * theta) + p.b_o * abs(theta) + p.c_o, p.k_o_max)
 
 
 def k_o(theta: ArrayLike, params: KoParams | None = None) -> float | np.ndarray:
     """Angular gain k_o = min(a_o theta^2 + b_o |theta| + c_o, k_o_max) (Sec. V-A (III))."""
     p = params or paper_params().pbvs.k_o
-    return _elementwise(
-        lambda theta: min(p.a_o * (theta * theta) + p.b_o * abs(theta) + p.c_o, p.k_o_max),
-        theta)
+    return _k_o(theta, p) if type(theta) is float else _elementwise(_k_o, p, theta)

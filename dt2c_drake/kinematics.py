@@ -188,7 +188,6 @@ def translational_manipulability(J: np.ndarray | Sequence[Sequence[float]]
     6-joint arm cheaper than numpy's per-call cost).
     """
     v0, v1, v2, w0, w1, w2 = J.tolist() if isinstance(J, np.ndarray) else J
-    n = len(v0)
     a = b = c = d = e = f = 0.0
     for x, y, z in zip(v0, v1, v2, strict=True):
         a += x * x
@@ -202,23 +201,21 @@ def translational_manipulability(J: np.ndarray | Sequence[Sequence[float]]
     det = a * adj_00 + b * adj_01 + c * adj_02
     m = math.sqrt(det) if det > 0.0 else 0.0
     if m < _SINGULAR_M_T:
-        return m, np.zeros(n)
-    J_m = [0.0] * n
+        return m, np.zeros(len(v0))
+    J_m = []
     JvxM = []  # Jv_i x M_i
     s0 = s1 = s2 = 0.0  # sum_{i<=j} M_i x w_i
-    for i in range(n):
-        x, y, z = v0[i], v1[i], v2[i]
+    for x, y, z, p, q, r in zip(v0, v1, v2, w0, w1, w2, strict=True):
         M0 = (adj_00 * x + adj_01 * y + adj_02 * z) / m
         M1 = (adj_01 * x + adj_11 * y + adj_12 * z) / m
         M2 = (adj_02 * x + adj_12 * y + adj_22 * z) / m
-        p, q, r = w0[i], w1[i], w2[i]
         s0 += M1 * r - M2 * q
         s1 += M2 * p - M0 * r
         s2 += M0 * q - M1 * p
-        J_m[i] = x * s0 + y * s1 + z * s2
+        J_m.append(x * s0 + y * s1 + z * s2)
         JvxM.append((y * M2 - z * M1, z * M0 - x * M2, x * M1 - y * M0))
     s0 = s1 = s2 = 0.0  # sum_{i>j} Jv_i x M_i
-    for j in range(n - 1, -1, -1):
+    for j in range(len(J_m) - 1, -1, -1):
         J_m[j] += w0[j] * s0 + w1[j] * s1 + w2[j] * s2
         g0, g1, g2 = JvxM[j]
         s0 += g0
@@ -247,10 +244,6 @@ class RobotKinematics:
         self._X_CE = X_EC.inverse().GetAsMatrix4()
         self._C_p_E = tuple(self._X_CE[:3, 3].tolist())
         self._p_EoEo = np.zeros(3)
-        # Constant base columns in {B}: x and y axes (linear); yaw axis z (angular); the
-        # linear yaw entries z x p_BE (rows 0, 1 of column 2) are set per call.
-        self._base_columns = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 0.0),
-                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
 
     def compute(self, q: np.ndarray) -> KinematicsResult:
         """All quantities at the robot positions ``q`` (9)."""
@@ -267,11 +260,14 @@ class RobotKinematics:
         x_CE, y_CE, z_CE = self._C_p_E
         x_BE = x_BC + (r00 * x_CE + r01 * y_CE + r02 * z_CE)  # B_p_E = B_p_C + R_BC C_p_E
         y_BE = y_BC + (r10 * x_CE + r11 * y_CE + r12 * z_CE)
-        rows = [list(base) + row[N_BASE:] for base, row in zip(
-            self._base_columns, (v0, v1, v2, w0, w1, w2), strict=True)]
-        rows[0][2] = -y_BE  # z x p_BE
-        rows[1][2] = x_BE
-        m_t, J_m = translational_manipulability([row[N_BASE:] for row in rows])
+        m_t, J_m = translational_manipulability(
+            (v0[N_BASE:], v1[N_BASE:], v2[N_BASE:], w0[N_BASE:], w1[N_BASE:], w2[N_BASE:]))
+        # The base columns in {B}: x and y axes (linear), yaw: [z x p_BE; z].
+        v0[:N_BASE] = 1.0, 0.0, -y_BE
+        v1[:N_BASE] = 0.0, 1.0, x_BE
+        v2[:N_BASE] = w0[:N_BASE] = w1[:N_BASE] = 0.0, 0.0, 0.0
+        w2[:N_BASE] = 0.0, 0.0, 1.0
         return KinematicsResult(
-            B_J_E=np.array(rows), X_WC=X_WC, X_BC=X_BC, R_BC=R_BC, m_t=m_t, J_m=J_m,
+            B_J_E=np.array((v0, v1, v2, w0, w1, w2)), X_WC=X_WC, X_BC=X_BC, R_BC=R_BC,
+            m_t=m_t, J_m=J_m,
             theta_eps=math.atan2(y_BE, x_BE), X_CE=self._X_CE)

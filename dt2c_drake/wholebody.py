@@ -89,6 +89,7 @@ _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 _WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 STATUS_NONFINITE_INPUT = -1  # qp_info status when the solver was not run (non-finite input)
+_SUCCEEDED = EventStatus.Succeeded()
 
 
 def sigmoid(x: float, k_sigma: float, d0: float) -> float:
@@ -317,7 +318,7 @@ class WholeBodyQp:
         diagonal = self.W.reshape(-1)[:: N_X + 1]
         self._W_diag_q, self._W_diag_delta = diagonal[:N], diagonal[N:]
         self._J_w_T_J_w = np.zeros((N, N))
-        self.c = np.zeros(N_X)
+        self.c = np.zeros(N_X)  # its slack part stays 0
         self._c_q = self.c[:N]
         self.G = np.zeros((N_SLACK, N_X))
         self.G[:, N:] = np.eye(N_SLACK)  # (2)
@@ -352,25 +353,27 @@ class WholeBodyQp:
         weights = pol.weights(errors)
         J = kin.B_J_E
         J_w = J[3:]
-        c_q = self._c_q
-        if weights.h > 0.0:
-            np.matmul(J_w.T, J_w, out=self._J_w_T_J_w)
-            np.multiply(self._J_w_T_J_w, 2.0 * weights.h, out=self._W_q)  # 2 J^T W_FOV J (4)
-            if X_CT is None:
-                c_q.fill(0.0)
-            else:  # -2 J^T W_FOV v_FOV (5), v_FOV = [0; B_omega_E,FOV]
-                omega_fov = _fov_angular_velocity(kin.R_BC, errors.B_e_p, pol.fov_gain)
-                np.matmul(omega_fov, J_w, out=c_q)
-                c_q *= -2.0 * weights.h
+        two_h = 2.0 * weights.h
+        if two_h > 0.0:  # 2 J^T W_FOV J (4); ufuncs are slow into the strided W_q: a buffer
+            J_w_T_J_w = np.matmul(J_w.T, J_w, out=self._J_w_T_J_w)
+            np.multiply(J_w_T_J_w, two_h, out=J_w_T_J_w)
+            self._W_q[...] = J_w_T_J_w
         else:
             self._W_q.fill(0.0)
-            c_q.fill(0.0)
         base, arm = weights.base, weights.arm
         self._W_diag_q += (base, base, base, arm, arm, arm, arm, arm, arm)
         linear, angular = weights.delta_linear, weights.delta_angular
         self._W_diag_delta[:] = (linear, linear, linear, angular, angular, angular)
-        c_q[N_BASE:] -= kin.J_m  # J_m-hat = [0; -J_m]
+        if two_h > 0.0 and X_CT is not None:  # -2 J^T W_FOV v_FOV (5), v_FOV = [0; omega_FOV]
+            wx, wy, wz = _fov_angular_velocity(kin.R_BC, errors.B_e_p, pol.fov_gain)
+            c_q = [-two_h * (x * wx + y * wy + z * wz)
+                   for x, y, z in zip(*J_w.tolist(), strict=True)]
+        else:
+            c_q = [0.0] * N
+        for i, J_m_i in enumerate(kin.J_m.tolist(), N_BASE):
+            c_q[i] -= J_m_i  # J_m-hat = [0; -J_m]
         c_q[_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
+        self._c_q[:] = c_q
         self.G[:, :N] = J
         self.b[:] = B_v_E
         self._dampers(q[N_BASE:].tolist())
@@ -519,14 +522,14 @@ class WholeBodyController(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
         q = self._robot_state.Eval(context)[:N]
-        valid = self._valid.Eval(context)[0] > 0.5
-        memory = discrete_state.get_vector(self._target).get_value()
         X_CT = X_WT = None
-        if valid:
+        if self._valid.Eval(context)[0] > 0.5:
             X_CT = self._X_CT.Eval(context).GetAsMatrix4()
-        elif memory[_TARGET_KNOWN] > 0.5:
-            X_WT = np.eye(4)
-            X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+        else:  # the update starts from the context's values: the memory is there
+            memory = discrete_state.get_value(self._target)
+            if memory[_TARGET_KNOWN] > 0.5:
+                X_WT = np.eye(4)
+                X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
         solution = self._qp.step(q, self._B_v_E.Eval(context), X_CT, X_WT)
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
             np.maximum(solution.qdot, self._command_lower), self._command_upper))
@@ -546,4 +549,4 @@ class WholeBodyController(LeafSystem):
                 _log.warning("WholeBodyController (%s) at t = %.3f s: %s; commanding zero "
                              "(further failures are counted in the 'failures' output, not "
                              "logged)", self.controller, context.get_time(), what)
-        return EventStatus.Succeeded()
+        return _SUCCEEDED
