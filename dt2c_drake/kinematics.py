@@ -17,8 +17,8 @@ everything the whole-body QP needs, on one context of the robot kinematics plant
   which contracts the Hessian of :func:`translational_hessian` without forming it).
 - ``theta_eps = atan2(y, x)`` of B_p_E, the base-to-end-effector angle of the term epsilon.
 
-Also small float helpers for the control-rate stages: :func:`axis_angle` (the axis-angle of
-a rotation matrix), :func:`mat_vec`, :func:`all_finite`.
+Also small float helpers for the control-rate stages: :func:`quaternion` and
+:func:`axis_angle` of a rotation matrix, :func:`mat_vec`, :func:`all_finite`.
 
 Speed: this runs at the control rate between plant steps that evict the caches, where every
 numpy or pydrake call costs a few microseconds; the small fixed-size algebra is therefore
@@ -48,15 +48,11 @@ _SINGULAR_M_T = 1e-9
 Vec3 = tuple[float, float, float]
 
 
-def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
-    """(theta, u) with R = exp(theta [u]x), theta in [0, pi], u a unit vector (floats).
-
-    ``R``: a rotation matrix as 3 rows (nested lists from ``tolist()`` are the fast input).
-    By way of the unit quaternion (w, v), computed from its largest component first
-    (Shepperd's method), so that nothing cancels near theta = 0 or theta = pi; then
-    theta = 2 atan2(||v||, |w|), u = sign(w) v / ||v||. At theta = 0, u = (1, 0, 0). The
-    same convention as Eigen's (and pydrake's) ``AngleAxis``.
-    """
+def quaternion(R: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of the rotation matrix ``R`` (3 rows; nested lists
+    from ``tolist()`` are the fast input), computed from its largest component first
+    (Shepperd's method, as Eigen's), so that nothing cancels near 0 or pi. Its sign is the
+    one that method gives (q and -q are the same rotation)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R
     trace = m00 + m11 + m22
     if trace > 0.0:
@@ -79,6 +75,18 @@ def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
         z = 0.5 * s
         s = 0.5 / s
         w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
+    return w, x, y, z
+
+
+def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
+    """(theta, u) with R = exp(theta [u]x), theta in [0, pi], u a unit vector (floats).
+
+    ``R``: a rotation matrix as 3 rows (nested lists from ``tolist()`` are the fast input).
+    From its :func:`quaternion` (w, v): theta = 2 atan2(||v||, |w|), u = sign(w) v / ||v||;
+    at theta = 0, u = (1, 0, 0). The same convention as Eigen's (and pydrake's)
+    ``AngleAxis``.
+    """
+    w, x, y, z = quaternion(R)
     n = math.sqrt(x * x + y * y + z * z)
     if n == 0.0:
         return 0.0, (1.0, 0.0, 0.0)
@@ -92,7 +100,8 @@ Rows3 = tuple[Vec3, Vec3, Vec3]
 
 
 def all_finite(x: np.ndarray) -> bool:
-    """No NaN or inf in ``x`` (a finite sum settles it in one call; else the exact test)."""
+    """No NaN or inf in ``x`` (a finite sum settles it in one call; else the exact test, e.g.
+    when the sum overflows, which numpy warns about)."""
     return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
 
 

@@ -41,7 +41,6 @@ from pydrake.systems.framework import (
     State,
 )
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
-from scipy.spatial.transform import Rotation
 
 from dt2c_drake.camera import (
     RENDERED_PIXEL_OFFSET_PX,
@@ -50,6 +49,7 @@ from dt2c_drake.camera import (
     camera_info,
 )
 from dt2c_drake.config import ConfigError, load_typed
+from dt2c_drake.kinematics import axis_angle, quaternion
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.params import paper_params
 
@@ -376,6 +376,14 @@ class EstimatorState:
     filtered: tuple[float, np.ndarray, np.ndarray] | None = None
     bad_frames: int = 0
 
+    def copy(self) -> "EstimatorState":
+        """A copy to update: new containers; the entries (tuples of a time and arrays that
+        nothing modifies in place) are shared. (Equivalent to a deep copy, ten times faster.)
+        """
+        return EstimatorState(
+            {k: collections.deque(w, maxlen=w.maxlen) for k, w in self.windows.items()},
+            self.filtered, self.bad_frames)
+
 
 @dataclasses.dataclass
 class _Pose:
@@ -385,16 +393,25 @@ class _Pose:
 
 
 def _rotation_mean(Rs: list[np.ndarray]) -> np.ndarray:
-    """The chordal L2 mean of rotation matrices (quaternion eigenvector mean, sign free)."""
+    """The chordal L2 mean of rotation matrices (quaternion eigenvector mean, sign free):
+    the rotation of the unit eigenvector of sum_i q_i q_i^T with the largest eigenvalue."""
     if len(Rs) == 1:
         return Rs[0]
-    return Rotation.from_matrix(np.stack(Rs)).mean().as_matrix()
+    q = np.array([quaternion(R.tolist()) for R in Rs])
+    w, x, y, z = np.linalg.eigh(q.T @ q)[1][:, -1].tolist()
+    return np.array([[1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+                     [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+                     [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
 
 
 def _slerp(R0: np.ndarray, R1: np.ndarray, alpha: float) -> np.ndarray:
-    """The rotation alpha of the way from R0 to R1 along the geodesic."""
-    return R0 @ Rotation.from_rotvec(alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()
-                                     ).as_matrix()
+    """The rotation alpha of the way from R0 to R1 along the geodesic: R0 exp(alpha theta
+    [u]x), (theta, u) the axis-angle of R0^T R1 (Rodrigues' formula)."""
+    theta, (x, y, z) = axis_angle((R0.T @ R1).tolist())
+    s, c = math.sin(alpha * theta), 1.0 - math.cos(alpha * theta)
+    return R0 @ np.array([[1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+                          [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+                          [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)]])
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
@@ -683,9 +700,10 @@ class _TargetSensing(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         t = context.get_time()
-        estimator_state = copy.deepcopy(context.get_abstract_state(
-            self._estimator_state).get_value())
-        pending = copy.deepcopy(context.get_abstract_state(self._pending_state).get_value())
+        estimator_state = context.get_abstract_state(self._estimator_state).get_value().copy()
+        # A frame (capture time, corners) is not modified once pending: copy the list only.
+        pending = _Pending(list(context.get_abstract_state(self._pending_state).get_value()
+                                .frames))
         corners = self._capture(context, estimator_state)
         if corners is not None:
             pending.frames.append((t, corners))

@@ -16,6 +16,7 @@ from dt2c_drake.kinematics import (
     axis_angle,
     manipulability_and_gradient,
     mat_vec,
+    quaternion,
     translational_hessian,
     translational_manipulability,
 )
@@ -168,6 +169,17 @@ def test_axis_angle_matches_eigen_angle_axis(axis, angle, scale, near_pi):
     assert axis_angle(R)[0] == theta  # numpy rows work too
 
 
+@settings(max_examples=200, deadline=None)
+@given(axis=rotation_vectors, angle=st.floats(0.0, math.pi), near_pi=st.booleans())
+def test_quaternion_is_the_rotations_unit_quaternion(axis, angle, near_pi):
+    angle = math.pi - 1e-9 * angle if near_pi else angle
+    rotation = Rotation.from_rotvec(angle * np.asarray(axis) / np.linalg.norm(axis))
+    w, x, y, z = quaternion(rotation.as_matrix().tolist())
+    expected = rotation.as_quat()  # x, y, z, w
+    sign = 1.0 if np.dot([x, y, z, w], expected) > 0.0 else -1.0  # q and -q: same rotation
+    np.testing.assert_allclose(sign * np.array([x, y, z, w]), expected, atol=1e-12)
+
+
 def test_axis_angle_of_the_identity_is_zero_about_x():
     assert axis_angle(np.eye(3).tolist()) == (0.0, (1.0, 0.0, 0.0))
 
@@ -176,7 +188,9 @@ def test_mat_vec_and_all_finite():
     R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
     v = np.array([1.0, -2.0, 0.5])
     np.testing.assert_allclose(mat_vec(R.tolist(), v.tolist()), R @ v, atol=1e-15)
-    assert all_finite(np.arange(9.0)) and all_finite(np.array([1e308, 1e308]))  # overflowing sum
+    assert all_finite(np.arange(9.0))
+    with np.errstate(over="ignore"):  # the sum overflows: the exact test decides
+        assert all_finite(np.array([1e308, 1e308]))
     for bad in (np.nan, np.inf, -np.inf):
         assert not all_finite(np.array([0.0, bad, 1.0]))
 

@@ -31,6 +31,7 @@ from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import add_robot, add_target
 from dt2c_drake.params import paper_params
 from dt2c_drake.vision import (
+    EstimatorState,
     MarkerDetector,
     MarkerPoseEstimator,
     ProjectedMarkerDetector,
@@ -42,6 +43,8 @@ from dt2c_drake.vision import (
     visible_marker_corners,
     vision_config,
 )
+from dt2c_drake.vision import _rotation_mean as rotation_mean
+from dt2c_drake.vision import _slerp as slerp
 
 CONFIG = vision_config()
 INFO = camera_info(CONFIG.camera)
@@ -171,6 +174,39 @@ def test_rotation_average_is_sign_free(method):
     e.update(state, corners_of(X_CT_at(1.5, 3.0)), 0.0)
     estimate = e.update(state, corners_of(X_CT_at(1.5, -3.0)), PERIOD)
     assert np.allclose(estimate.R_CT, R_FRONT.matrix(), atol=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 5), st.floats(0.0, 1.0),
+       st.floats(0.0, 3.1))
+def test_rotation_mean_and_slerp_are_scipys(seed, n, alpha, turn):
+    """The closed forms give scipy's Rotation.mean() and geodesic interpolation."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    base = Rotation.from_rotvec(rng.uniform(-3.0, 3.0, 3))
+    Rs = [(base * Rotation.from_rotvec(rng.normal(0.0, 0.05, 3))).as_matrix()
+          for _ in range(n)]
+    np.testing.assert_allclose(rotation_mean(Rs),
+                               Rotation.from_matrix(np.stack(Rs)).mean().as_matrix(),
+                               atol=1e-12)
+    R0 = Rs[0]
+    R1 = R0 @ Rotation.from_rotvec(turn * np.array([0.6, -0.64, 0.48])).as_matrix()
+    expected = R0 @ Rotation.from_rotvec(
+        alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()).as_matrix()
+    np.testing.assert_allclose(slerp(R0, R1, alpha), expected, atol=1e-12)
+
+
+def test_estimator_state_copy_is_independent_of_the_original():
+    e = estimator(moving_average_window=3)
+    state = e.new_state()
+    e.update(state, corners_of(X_CT_at(1.5)), 0.0)
+    copied = state.copy()
+    e.update(copied, corners_of(X_CT_at(1.5, x=0.05)), PERIOD)
+    assert [len(w) for w in state.windows.values()] == [1]
+    assert [len(w) for w in copied.windows.values()] == [2]
+    assert state.filtered[0] == 0.0 and copied.filtered[0] == PERIOD
+    assert isinstance(copied, EstimatorState)
 
 
 @pytest.mark.parametrize("method", ["board", "markers"])
