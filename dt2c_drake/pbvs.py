@@ -12,6 +12,7 @@ k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no feedforward.
 import dataclasses
 import logging
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -71,9 +72,10 @@ def pbvs_law(
     """
     if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
         raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
+    # Eigen's axis-angle convention: theta in [0, pi]
+    theta, u = axis_angle(np.asarray(Cstar_R_C, dtype=float).tolist())
     C_v_C, C_omega_C, k_l, k_fl, k_o = _pbvs_law(
-        _vec3(C_t_Cstar), np.asarray(Cstar_R_C, dtype=float).tolist(),
-        None if C_v_Cstar_kf is None else _vec3(C_v_Cstar_kf),
+        _vec3(C_t_Cstar), theta, u, None if C_v_Cstar_kf is None else _vec3(C_v_Cstar_kf),
         None if C_v_C_hat is None else _vec3(C_v_C_hat), params or paper_params().pbvs)
     return PbvsCommand(C_v_C=np.array(C_v_C), C_omega_C=np.array(C_omega_C), k_l=k_l,
                        k_fl=k_fl, k_o=k_o)
@@ -84,11 +86,13 @@ def _vec3(v: ArrayLike) -> Vec3:
     return x, y, z
 
 
-def _pbvs_law(C_t_Cstar: Vec3, Cstar_R_C: Rows3, C_v_Cstar_kf: Vec3 | None,
-              C_v_C_hat: Vec3 | None, p: PbvsParams) -> tuple[Vec3, Vec3, float, float, float]:
-    """:func:`pbvs_law` on floats: (C_v_C, C_omega_C, k_l, k_fl, k_o)."""
+def _pbvs_law(C_t_Cstar: Sequence[float], theta: float, u: Sequence[float],
+              C_v_Cstar_kf: Sequence[float] | None, C_v_C_hat: Sequence[float] | None,
+              p: PbvsParams) -> tuple[Vec3, Vec3, float, float, float]:
+    """:func:`pbvs_law` on floats, the rotation given by its axis-angle (theta, u):
+    (C_v_C, C_omega_C, k_l, k_fl, k_o)."""
     tx, ty, tz = C_t_Cstar
-    theta, (ux, uy, uz) = axis_angle(Cstar_R_C)  # Eigen's convention: theta in [0, pi]
+    ux, uy, uz = u
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
     k_l = gains.k_l(t, p.k_l)
     k_o = gains.k_o(theta, p.k_o)
@@ -98,7 +102,8 @@ def _pbvs_law(C_t_Cstar: Vec3, Cstar_R_C: Rows3, C_v_Cstar_kf: Vec3 | None,
         # C_v_C*,KF is the rate of C_t_C* seen from the moving camera, so adding the camera's
         # own velocity gives (up to the omega x C_t_C* term, which the paper omits) the
         # velocity of {C*} itself: the feedforward of a moving target.
-        fx, fy, fz = (a + b for a, b in zip(C_v_Cstar_kf, C_v_C_hat, strict=True))
+        (ax, ay, az), (bx, by, bz) = C_v_Cstar_kf, C_v_C_hat
+        fx, fy, fz = ax + bx, ay + by, az + bz
         k_fl = gains.k_fl(t, math.sqrt(fx * fx + fy * fy + fz * fz), p.k_fl)
         vx, vy, vz = vx + k_fl * fx, vy + k_fl * fy, vz + k_fl * fz  # (14a), feedforward
     w = -k_o * theta  # (14b)
@@ -170,8 +175,8 @@ class CameraKinematics:
 
 
 # Layout of the "memory" discrete state group of AdaptivePbvs.
-# _MEASUREMENT: [C_t_C* (3), C*_R_C (9, row-major)].
-_T_LAST, _MEASUREMENT, _NUM_REJECTED = 0, slice(1, 13), 13
+# _MEASUREMENT: [t_last, C_t_C* (3), theta, u (3)] with (theta, u) the axis-angle of C*_R_C.
+_T_LAST, _MEASUREMENT, _NUM_REJECTED = 0, slice(0, 8), 8
 _ZEROS_6, _ZEROS_3 = [0.0] * 6, [0.0] * 3
 
 
@@ -183,8 +188,8 @@ class AdaptivePbvs(LeafSystem):
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
     k_o] used for it.
 
-    Every control period it remembers the latest valid measurement (C_t_C*, C*_R_C and its
-    measurement_time; a measurement is identified by its time, as in
+    Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
+    of C*_R_C and its measurement_time; a measurement is identified by its time, as in
     :class:`~dt2c_drake.predictor.TargetPredictor`: X_CT is read only when the time is new
     or the last one was rejected). The target is lost, and both outputs are zero, if no valid
     measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
@@ -231,7 +236,7 @@ class AdaptivePbvs(LeafSystem):
             self._C_t_Cstar_kf = self.DeclareVectorInputPort("C_t_Cstar_kf", 3)
             self._C_v_Cstar_kf = self.DeclareVectorInputPort("C_v_Cstar_kf", 3)
 
-        memory = np.zeros(14)
+        memory = np.zeros(9)
         memory[_T_LAST] = np.nan  # no valid measurement yet
         self._memory = self.DeclareDiscreteState(memory)
         self._B_v_E_state = self.DeclareDiscreteState(6)
@@ -261,10 +266,10 @@ class AdaptivePbvs(LeafSystem):
             if t_meas != memory[_T_LAST]:  # a new measurement (or NaN)
                 C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
                     self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
-                values = [*C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
-                if _finite([t_meas, *values]):
-                    memory[_T_LAST] = t_meas
-                    memory[_MEASUREMENT] = values
+                values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
+                if _finite(values):
+                    theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
+                    memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
                 else:
                     self._reject(memory, "measurement", t)
         B_V_E, used_gains = _ZEROS_6, _ZEROS_3
@@ -283,17 +288,17 @@ class AdaptivePbvs(LeafSystem):
             self._reject(memory, "robot_state", t)
             return None
         B_R_C, C_v_C_hat = self._kinematics._calc(robot_state)
-        m = memory[_MEASUREMENT].tolist()
-        C_t_Cstar, Cstar_R_C = m[:3], (m[3:6], m[6:9], m[9:])
+        _, *C_t_Cstar, theta, u_x, u_y, u_z = memory[_MEASUREMENT].tolist()
+        u = (u_x, u_y, u_z)
         if self._mode == "avs":
-            command = _pbvs_law(C_t_Cstar, Cstar_R_C, None, None, self._params)
+            command = _pbvs_law(C_t_Cstar, theta, u, None, None, self._params)
         else:
             kf = [*self._C_t_Cstar_kf.Eval(context).tolist(),
                   *self._C_v_Cstar_kf.Eval(context).tolist()]
             if not _finite(kf):
                 self._reject(memory, "Kalman prediction", t)
                 return None
-            command = _pbvs_law(kf[:3], Cstar_R_C, kf[3:], C_v_C_hat, self._params)
+            command = _pbvs_law(kf[:3], theta, u, kf[3:], C_v_C_hat, self._params)
         C_v_C, C_omega_C, k_l, k_fl, k_o = command
         return (_camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, self._C_t_E),
                 [k_l, k_fl, k_o])
