@@ -430,8 +430,9 @@ class WholeBodyQp:
         slack bound of row i, the QP is always feasible (qdot = 0, delta = B_v_E) and its
         optimum drives the base at its bound toward the target while the arm stays free for
         the orientation terms, instead of spending every joint on the unreachable speed."""
-        worst = max(abs(v) / bound for v, bound in zip(
-            B_v_E.tolist(), self._slack_bound_list, strict=True))
+        worst = 0.0
+        for v, bound in zip(B_v_E.tolist(), self._slack_bound_list, strict=True):
+            worst = max(worst, abs(v) / bound)
         if worst <= 1.0:
             return B_v_E, 1.0
         return B_v_E / worst, 1.0 / worst
