@@ -775,10 +775,13 @@ class ProjectedMarkerDetector(_TargetSensing):
         if not (np.all(np.isfinite(R_CT)) and np.all(np.isfinite(p_CT))):
             self._bad_frame(estimator_state, t, "non-finite ground-truth pose")
             return {}
-        seen = visible_marker_corners(R_CT, p_CT, self._info, self._estimator.layout,
-                                      cfg.min_marker_side_px)
-        return {k: uv + rng.normal(0.0, cfg.pixel_noise_px, uv.shape)
-                for k, uv in sorted(seen.items())}
+        seen = sorted(visible_marker_corners(R_CT, p_CT, self._info, self._estimator.layout,
+                                             cfg.min_marker_side_px).items())
+        if not seen:
+            return {}
+        # One draw for all markers: the same numbers as one (4, 2) draw per marker in turn.
+        noise = rng.normal(0.0, cfg.pixel_noise_px, (len(seen), 4, 2))
+        return {k: uv + n for (k, uv), n in zip(seen, noise, strict=True)}
 
 
 class TargetVisibility(LeafSystem):
