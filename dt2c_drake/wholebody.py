@@ -52,10 +52,12 @@ Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py)
 LeafSystem: :class:`WholeBodyController`.
 """
 
+import atexit
 import dataclasses
 import logging
 import math
 import time
+import weakref
 from collections.abc import Callable
 from typing import Literal
 
@@ -257,6 +259,18 @@ def rigid_inverse(X: np.ndarray) -> np.ndarray:
     return X_inv
 
 
+# Every live solver, so that the ProxQP objects can be released at interpreter exit: pydrake
+# never frees a Python LeafSystem (nor what it holds), and nanobind then reports each ProxQP
+# object still alive as a leak on stderr.
+_LIVE_SOLVERS: "weakref.WeakSet[_WarmStartedQp]" = weakref.WeakSet()
+
+
+@atexit.register
+def _release_solvers() -> None:
+    for solver in list(_LIVE_SOLVERS):
+        solver.qp = None
+
+
 class _WarmStartedQp:
     """One ProxQP dense solver with fixed box bounds: ``init`` at the first solve (and after a
     failed one), then ``update`` + a solve warm-started from its previous result."""
@@ -264,6 +278,7 @@ class _WarmStartedQp:
     def __init__(self, x_lower: np.ndarray, x_upper: np.ndarray, params: PaperParams) -> None:
         self.x_lower, self.x_upper = x_lower, x_upper
         self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, N - N_BASE, True)
+        _LIVE_SOLVERS.add(self)
         self.qp.settings.eps_abs = params.whole_body_qp.qp_eps_abs
         self.qp.settings.eps_primal_inf = params.whole_body_qp.qp_eps_primal_inf
         self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
