@@ -149,3 +149,16 @@ def test_sweep_writes_one_result_per_run(tmp_path):
     results = json.loads((out / "sweep.json").read_text())
     assert sorted(r["peak_speed"] for r in results) == [0.5, 2.0]
     assert (out / "sweep.png").exists()
+
+
+def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
+    from dt2c_drake.wholebody import WholeBodyController
+
+    original = WholeBodyController.__dict__["_update"]
+    assert dt2c(["profile", "static_target", "--camera", "projected", "--duration", "0.2"]) == 0
+    out = capsys.readouterr().out
+    for stage in ("WholeBodyController._update", "AdaptivePbvs._update",
+                  "TargetPredictor._update", "VelocityCommandInterface._update",
+                  "RunLogger._publish", "plant step and Drake"):
+        assert stage in out
+    assert WholeBodyController.__dict__["_update"] is original
