@@ -28,7 +28,9 @@ class ConfigError(ValueError):
 def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None) -> T:
     """Loads ``filename`` into the dataclass ``schema`` or raises ConfigError.
 
-    With ``defaults``, keys the file leaves out keep the defaults' values (nested too)."""
+    With ``defaults``, keys the file leaves out keep the defaults' values (nested too). A
+    schema with a ``validate(source)`` method has it called on the result (the checks the
+    types cannot express: lengths, ranges), ``source`` being the file's name."""
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
@@ -43,10 +45,15 @@ def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None)
         raise ConfigError(f"{path}: {problem}")
     try:
         if defaults is None:
-            return yaml_load_typed(schema=schema, filename=str(path))
-        return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
+            result = yaml_load_typed(schema=schema, filename=str(path))
+        else:
+            result = yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
     except (RuntimeError, TypeError, ValueError) as exc:  # pragma: no cover - caught above
         raise ConfigError(f"{path}: {exc}") from exc
+    validate = getattr(result, "validate", None)
+    if callable(validate):
+        validate(str(path))
+    return result
 
 
 def _check(tp: Any, value: Any, key: str) -> str | None:

@@ -78,9 +78,7 @@ class MarkerLayout:
 
 
 def load_marker_layout(filename: str | Path = MARKER_LAYOUT_FILE) -> MarkerLayout:
-    layout = load_typed(MarkerLayout, filename)
-    layout.validate(str(filename))
-    return layout
+    return load_typed(MarkerLayout, filename)
 
 
 @functools.cache

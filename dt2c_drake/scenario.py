@@ -146,8 +146,7 @@ def load_scenario(filename: str | Path) -> Scenario:
     path = Path(filename)
     if not path.exists() and not path.suffix and (DIAGRAMS_DIR / f"{path}.yaml").exists():
         path = DIAGRAMS_DIR / f"{path}.yaml"  # ``dynamic_target`` names the shipped file
-    scenario = load_typed(Scenario, path, defaults=Scenario())
+    scenario = load_typed(Scenario, path, defaults=Scenario())  # validated there
     if not scenario.name:
         scenario.name = path.stem
-    scenario.validate(str(path))
     return scenario

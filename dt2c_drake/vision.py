@@ -141,9 +141,7 @@ class VisionConfig:
 
 
 def load_vision_config(filename: str | Path = VISION_CONFIG_FILE) -> VisionConfig:
-    config = load_typed(VisionConfig, filename)
-    config.validate(str(filename))
-    return config
+    return load_typed(VisionConfig, filename)
 
 
 @functools.cache
