@@ -56,6 +56,8 @@ class CameraConfig:
     rate_hz: float = math.nan
     near_m: float = math.nan
     far_m: float = math.nan
+    # Rendered camera: sigma of the Gaussian sensor noise added to each grey level (0: none).
+    noise_sigma: float = 0.0
 
     def validate(self, source: str = "camera") -> None:
         if self.width <= 0 or self.height <= 0:
@@ -65,6 +67,8 @@ class CameraConfig:
             raise ConfigError(f"{source}: fov_x_deg must be in (0, 180), got {self.fov_x_deg}")
         if not self.rate_hz > 0.0:
             raise ConfigError(f"{source}: rate_hz must be positive, got {self.rate_hz}")
+        if not self.noise_sigma >= 0.0:
+            raise ConfigError(f"{source}: noise_sigma must be >= 0, got {self.noise_sigma}")
         if not 0.0 < self.near_m < self.far_m:
             raise ConfigError(f"{source}: need 0 < near_m < far_m, got near_m {self.near_m}, "
                               f"far_m {self.far_m}")

@@ -330,6 +330,17 @@ class CornerDetector:
         return np.where(good[:, None, None], refined, C)
 
 
+def noisy_gray(image: np.ndarray, sigma: float, seed: int, frame: int) -> np.ndarray:
+    """The image in grey levels with Gaussian sensor noise of ``sigma`` levels, clipped to
+    uint8; the noise of ``frame`` is drawn from OpenCV's generator seeded with (seed, frame),
+    so a run is reproducible (cv2.randn: about 0.5 ms for 848 x 480, numpy's normal 5 ms)."""
+    gray = _to_gray(image)
+    noise = np.empty(gray.shape, dtype=np.int16)
+    cv2.setRNGSeed(int(seed) * 1_000_003 + int(frame))
+    cv2.randn(noise, 0.0, float(sigma))
+    return np.clip(gray.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+
+
 def _to_gray(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     if image.dtype != np.uint8:
@@ -726,19 +737,26 @@ class _TargetSensing(LeafSystem):
 class MarkerDetector(_TargetSensing):
     """The detector on the rendered colour image (input ``color_image``, ImageRgba8U from
     :func:`dt2c_drake.camera.add_eye_in_hand_camera`), evaluated only in its camera-rate
-    event. An image of the wrong size or unusable pixels counts as a frame with no marker."""
+    event. An image of the wrong size or unusable pixels counts as a frame with no marker.
+    With ``camera.noise_sigma`` > 0 each frame gets seeded sensor noise (:func:`noisy_gray`):
+    the renderer itself is noise-free, so this is what makes seeded runs differ."""
 
     def __init__(self, camera: CameraConfig, detector: DetectorConfig | None = None,
-                 layout: MarkerLayout | None = None) -> None:
+                 layout: MarkerLayout | None = None, seed: int = 0) -> None:
         super().__init__(camera, detector or vision_config().detector, layout)
+        self._noise_sigma = camera.noise_sigma
+        self._seed = seed
         self.color_image = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
 
     def _capture(self, context: Context, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray]:
-        image = self.color_image.Eval(context)
+        image = self.color_image.Eval(context).data
         try:
-            return self._estimator.detect_corners(image.data, RENDERED_PIXEL_OFFSET_PX)
+            if self._noise_sigma > 0.0:
+                frame = round(context.get_time() / self._period_s)
+                image = noisy_gray(image, self._noise_sigma, self._seed, frame)
+            return self._estimator.detect_corners(image, RENDERED_PIXEL_OFFSET_PX)
         except (ValueError, cv2.error) as exc:
             self._bad_frame(estimator_state, context.get_time(), str(exc))
             return {}
@@ -817,7 +835,7 @@ def add_target_sensing(builder: DiagramBuilder, mode: str, config: VisionConfig,
                              "scene_graph")
         camera = add_eye_in_hand_camera(builder, plant, scene_graph, config.camera)
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, MarkerDetector(
-            config.camera, config.detector, layout))
+            config.camera, config.detector, layout, seed=config.projected.seed))
         builder.Connect(camera.color_image_output_port(), detector.color_image)
     elif mode == "projected":
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, ProjectedMarkerDetector(

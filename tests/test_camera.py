@@ -103,3 +103,18 @@ def test_target_behind_the_camera_is_not_rendered(scene):
     scene.place(-2.0)
     image = scene.render()
     assert image[..., :3].min() > 150  # only background: no black marker pixels
+
+
+def test_sensor_noise_is_seeded_gaussian_and_clipped():
+    from dt2c_drake.vision import noisy_gray
+
+    image = np.full((120, 160, 4), 128, dtype=np.uint8)
+    a = noisy_gray(image, 2.0, seed=3, frame=7)
+    assert a.dtype == np.uint8 and a.shape == (120, 160)
+    np.testing.assert_array_equal(a, noisy_gray(image, 2.0, seed=3, frame=7))
+    assert np.any(a != noisy_gray(image, 2.0, seed=4, frame=7))
+    assert np.any(a != noisy_gray(image, 2.0, seed=3, frame=8))
+    assert np.std(a.astype(float)) == pytest.approx(2.0, rel=0.1)
+    assert abs(np.mean(a.astype(float)) - 128.0) < 0.1
+    white = noisy_gray(np.full((20, 20), 255, dtype=np.uint8), 5.0, seed=0, frame=0)
+    assert white.max() == 255 and white.min() < 255  # clipped, not wrapped

@@ -16,6 +16,9 @@ camera:
   rate_hz: 30.0
   near_m: 0.05
   far_m: 30.0
+  # Rendered camera: Gaussian sensor noise, in grey levels (a D455's colour stream in good
+  # light shows a few levels); seeded by the scenario's seed, so seeded runs differ.
+  noise_sigma: 2.0
 detector:
   # "board": one solvePnP on all visible corners; "markers": one pose per marker (IPPE
   # square) fused at {T}. See MarkerPoseEstimator for the measured comparison.
@@ -47,4 +50,4 @@ projected:
   drop_probability: 0.0           # a frame is lost with this probability
   min_marker_side_px: 10.0        # markers with a shorter side are not seen: the rendered
                                   # camera finds ~50 % of 10 px markers, all of 12 px ones
-  seed: 0
+  seed: 0                         # seeds the camera noise of both modes (a scenario: its seed)
