@@ -77,8 +77,8 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
     X_CT0 = np.eye(4)
     X_CT0[:3, :3] = P.frames.X_TCstar()[:3, :3].T  # board facing the camera
     X_CT0[:3, 3] = [0.2, 0.1, _TARGET_AHEAD_M]
-    X_WT0 = kin.X_WB @ kin.X_BC @ X_CT0
-    X_WC = kin.X_WB @ kin.X_BC
+    X_WT0 = kin.X_WC @ X_CT0
+    X_WC = kin.X_WC
     # Filled now, so that their pages are resident before the memory is first read.
     total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
     failures = scaled = 0
@@ -113,7 +113,7 @@ def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
         q[2:] += dt * qdot[2:]
         np.clip(q, q_lower, q_upper, out=q)
         kin = qp.kinematics.compute(q)
-        X_WC = kin.X_WB @ kin.X_BC
+        X_WC = kin.X_WC
     rss_end = _resident_mb()  # before the statistics below allocate
     return {
         "median_us": float(np.median(total)),
