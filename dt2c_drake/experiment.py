@@ -75,7 +75,6 @@ class RunLogger(LeafSystem):
             "p_WC": X_WC.translation(), "R_WC": X_WC.rotation().matrix(),
             "p_WCstar": X_WCstar.translation(), "R_WCstar": X_WCstar.rotation().matrix(),
             "p_WT": X_WT.translation(), "p_WB": self.X_WB.Eval(context).translation(),
-            "yaw_WB": _heading(self.X_WB.Eval(context)),
             "p_WV": np.r_[self.target_state.Eval(context)[:2], 0.0],
             "target_in_image": in_image, "markers_visible": n_visible,
             "detection_valid": valid, "markers_used": self.num_markers.Eval(context)[0],
@@ -90,11 +89,6 @@ class RunLogger(LeafSystem):
     def arrays(self) -> dict[str, np.ndarray]:
         """The run so far as arrays (K samples along the first axis)."""
         return {key: np.asarray(values) for key, values in self._rows.items()}
-
-
-def _heading(X: RigidTransform) -> float:
-    R = X.rotation().matrix()
-    return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
 @dataclasses.dataclass

@@ -37,6 +37,10 @@ N_BASE = len(BASE_JOINTS)
 N_ARM = len(ARM_JOINTS)
 N = N_BASE + N_ARM  # the paper's n = n_b + n_a = 9
 
+# The camera-forward arm configuration the scenarios start from: optical axis along +x of
+# {B}, image y down, camera about 1.0 m high (found by least squares on this model).
+ARM_HOME = (-0.27, -1.356, 1.402, -0.046, 1.301, 0.0)
+
 # Markers sit this far in front of the board so that their faces never z-fight with it.
 _MARKER_STANDOFF_M = 5e-4
 

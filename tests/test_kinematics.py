@@ -21,6 +21,7 @@ from dt2c_drake.kinematics import (
     translational_manipulability,
 )
 from dt2c_drake.models import (
+    ARM_HOME,
     BASE_FRAME,
     CAMERA_FRAME,
     FLANGE_FRAME,
@@ -29,7 +30,7 @@ from dt2c_drake.models import (
     make_robot_kinematics_plant,
 )
 
-HOME_ARM = [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]  # diagrams/*.yaml: camera along +x_B
+HOME_ARM = list(ARM_HOME)  # diagrams/*.yaml: camera along +x_B
 
 
 def _random_q(rng: np.random.Generator) -> np.ndarray:

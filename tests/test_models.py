@@ -8,6 +8,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.markers import marker_layout, marker_meshes
 from dt2c_drake.models import (
+    ARM_HOME,
     ARM_JOINTS,
     BASE_JOINTS,
     CAMERA_FRAME,
@@ -95,7 +96,7 @@ def test_camera_is_fixed_to_the_flange_looking_along_its_axis():
 def test_home_configuration_looks_forward_with_y_down():
     plant, robot = make_robot_kinematics_plant()
     context = plant.CreateDefaultContext()
-    plant.SetPositions(context, robot, [0, 0, 0, -0.27, -1.356, 1.402, -0.046, 1.301, 0.0])
+    plant.SetPositions(context, robot, [0, 0, 0, *ARM_HOME])
     X_WC = plant.CalcRelativeTransform(context, plant.world_frame(),
                                        plant.GetFrameByName(CAMERA_FRAME))
     R = X_WC.rotation().matrix()

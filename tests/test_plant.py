@@ -7,10 +7,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from dt2c_drake.models import ARM_HOME
 from dt2c_drake.plant import add_station, base_command_to_joint_rates
 from dt2c_drake.scenario import Scenario, load_scenario
 
-HOME_ARM = [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]
+HOME_ARM = list(ARM_HOME)
 
 
 def _simulate(command, heading=0.0, duration=1.5, scenario=None):

@@ -6,6 +6,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.config import ConfigError
+from dt2c_drake.models import ARM_HOME
 from dt2c_drake.params import paper_params
 from dt2c_drake.plant import add_station
 from dt2c_drake.scenario import DIAGRAMS_DIR, load_scenario, parse_strategy
@@ -22,6 +23,11 @@ def _initial_distance_C_Cstar(name: str) -> float:
     X_WCstar = station.ground_truth.X_WT.Eval(truth_context) @ RigidTransform(
         paper_params().frames.X_TCstar())
     return float(np.linalg.norm(X_WCstar.translation() - X_WC.translation()))
+
+
+@pytest.mark.parametrize("name", ["static_target", "dynamic_target"])
+def test_scenarios_start_from_the_camera_forward_home(name):
+    assert tuple(load_scenario(name).robot.arm_q) == ARM_HOME
 
 
 def test_static_scenario_matches_the_paper():

@@ -12,7 +12,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake.models import N_BASE, N
+from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
 from dt2c_drake.wholebody import (
     CONTROLLERS,
@@ -23,7 +23,7 @@ from dt2c_drake.wholebody import (
 )
 
 P = paper_params()
-HOME_ARM = [-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]  # diagrams/*.yaml: camera along +x_B
+HOME_ARM = list(ARM_HOME)  # diagrams/*.yaml: camera along +x_B
 # Near a maximum of m_t (reached by ascending J_m from HOME_ARM), so that the manipulability
 # term, which otherwise drives the arm at its bounds, does not mask the weights' effect.
 MAX_M_T_ARM = [-0.27, -0.675, 1.104, -0.406, 1.725, 0.0]

@@ -22,14 +22,14 @@ import numpy as np
 from pydrake.math import RigidTransform
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake.models import N_BASE, N
+from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import paper_params
 from dt2c_drake.pbvs import camera_to_flange_in_base, pbvs_law
 from dt2c_drake.predictor import measured_pose_error
 from dt2c_drake.wholebody import CONTROLLERS, WholeBodyQp, rigid_inverse
 
 # The scenarios' home arm configuration (diagrams/*.yaml): the camera looks along +x of {B}.
-_HOME_ARM = np.array([-0.27, -1.356, 1.402, -0.046, 1.301, 0.0])
+_HOME_ARM = np.array(ARM_HOME)
 _TARGET_AHEAD_M = 4.5  # initial distance camera -> target
 _HOLD_S = 2.0  # the target stands still first
 _TARGET_SPEED = 0.6  # m/s, then drives a circle

@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, CameraConfig, add_eye_in_hand_camera
 from dt2c_drake.markers import MarkerLayout, marker_layout
-from dt2c_drake.models import CAMERA_FRAME, TARGET_FRAME, add_robot, add_target
+from dt2c_drake.models import ARM_HOME, CAMERA_FRAME, TARGET_FRAME, add_robot, add_target
 from dt2c_drake.vision import (
     MarkerPoseEstimator,
     project_points,
@@ -35,7 +35,7 @@ from dt2c_drake.vision import (
 )
 
 # Camera-forward arm configuration: {C} about 1.0 m high looking along the base's +x.
-Q_ARM_FORWARD = (-0.27, -1.356, 1.402, -0.046, 1.301, 0.0)
+Q_ARM_FORWARD = ARM_HOME
 DISTANCES_M = (1.0, 2.5, 4.75, 6.0)
 ANGLES_DEG = (0.0, 45.0)
 
