@@ -99,10 +99,11 @@ def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
 Rows3 = tuple[Vec3, Vec3, Vec3]
 
 
-def all_finite(x: np.ndarray) -> bool:
-    """No NaN or inf in ``x`` (a finite sum settles it in one call; else the exact test, e.g.
-    when the sum overflows, which numpy warns about)."""
-    return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
+def all_finite(x: np.ndarray | Sequence[float]) -> bool:
+    """No NaN or inf in ``x``, an array or a list of floats (a finite sum settles it in one
+    call; else the exact test, e.g. when the sum overflows)."""
+    total = x.sum() if isinstance(x, np.ndarray) else sum(x)
+    return math.isfinite(total) or bool(np.isfinite(x).all())
 
 
 def mat_vec(R: Sequence[Sequence[float]], v: Sequence[float]) -> Vec3:

@@ -267,7 +267,7 @@ class AdaptivePbvs(LeafSystem):
                 C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
                     self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
                 values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
-                if _finite(values):
+                if all_finite(values):
                     theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
                     memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
                 else:
@@ -295,7 +295,7 @@ class AdaptivePbvs(LeafSystem):
         else:
             kf = [*self._C_t_Cstar_kf.Eval(context).tolist(),
                   *self._C_v_Cstar_kf.Eval(context).tolist()]
-            if not _finite(kf):
+            if not all_finite(kf):
                 self._reject(memory, "Kalman prediction", t)
                 return None
             command = _pbvs_law(kf[:3], theta, u, kf[3:], C_v_C_hat, self._params)
@@ -303,7 +303,3 @@ class AdaptivePbvs(LeafSystem):
         return (_camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, self._C_t_E),
                 [k_l, k_fl, k_o])
 
-
-def _finite(values: list[float]) -> bool:
-    """No NaN or inf among ``values`` (floats)."""
-    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
