@@ -9,6 +9,9 @@ Robot generalized positions (9, in this order): world-frame virtual base joints 
 then the six UR5e joints; velocities likewise (world-frame rates of the base joints).
 """
 
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
 import numpy as np
 from pydrake.geometry import GeometryInstance, Mesh
 from pydrake.math import RigidTransform
@@ -45,16 +48,33 @@ ARM_HOME = (-0.27, -1.356, 1.402, -0.046, 1.301, 0.0)
 _MARKER_STANDOFF_M = 5e-4
 
 
-def add_robot(plant: MultibodyPlant) -> ModelInstanceIndex:
-    """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order."""
-    (robot,) = Parser(plant).AddModels(str(ROBOT_SDF))
-    return robot
+def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None = None
+           ) -> ModelInstanceIndex:
+    """Adds the one model of ``sdf``; without its ``<collision>`` elements if not
+    ``collision`` (the models reference no files, so the text parses from a string)."""
+    parser = Parser(plant, prefix) if prefix else Parser(plant)
+    if collision:
+        (instance,) = parser.AddModels(str(sdf))
+        return instance
+    root = ET.parse(sdf).getroot()
+    for link in root.iter("link"):
+        for element in link.findall("collision"):
+            link.remove(element)
+    (instance,) = parser.AddModelsFromString(ET.tostring(root, encoding="unicode"), "sdf")
+    return instance
 
 
-def add_target(plant: MultibodyPlant, layout: MarkerLayout | None = None) -> ModelInstanceIndex:
+def add_robot(plant: MultibodyPlant, collision: bool = True) -> ModelInstanceIndex:
+    """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order.
+    ``collision`` False: no collision geometry (see :func:`dt2c_drake.plant.add_station`)."""
+    return _parse(plant, ROBOT_SDF, collision)
+
+
+def add_target(plant: MultibodyPlant, layout: MarkerLayout | None = None,
+               collision: bool = True) -> ModelInstanceIndex:
     """Adds the Husky-sized target vehicle and its textured ArUco markers from ``layout``."""
     layout = layout or marker_layout()
-    (target,) = Parser(plant, "target").AddModels(str(TARGET_SDF))
+    target = _parse(plant, TARGET_SDF, collision, "target")
     body = plant.GetBodyByName(TARGET_BODY, target)
     X_BT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
     for marker_id, mesh in marker_meshes(layout).items():

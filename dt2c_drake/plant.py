@@ -9,13 +9,19 @@ not teleported; the arm joints track the integrated command with a stiff PD, lik
 controller's ``speedj``; arm gravity is compensated (gravity off for the robot). The target's
 virtual x, y, yaw joints track its :class:`~dt2c_drake.trajectory.TargetTrajectory` with a
 stiff PD on [pose, rates].
+
+Every drive is a PD, tau = kp (q_d - q) + kd (v_d - v), split in two (:func:`add_drives`):
+the -kd v part is the joint's viscous damping, which the discrete plant integrates implicitly
+(stable for any kd, like SAP's implicit PD), and kp (q_d - q) + kd v_d is the actuation, from
+C++ primitives. Without PD constraints SAP has nothing to
+solve when nothing touches: a plant step costs about 33 us instead of 85 (measured).
 """
 
 import dataclasses
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, SceneGraph
+from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import (
@@ -23,23 +29,25 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
     MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
+from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import (
     BasicVector,
     Context,
+    Diagram,
     DiagramBuilder,
     DiscreteValues,
     InputPort,
     LeafSystem,
     OutputPort,
 )
-from pydrake.systems.primitives import TrajectorySource
+from pydrake.systems.primitives import MatrixGain, Multiplexer, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from dt2c_drake.models import (
     ARM_JOINTS,
     BASE_JOINTS,
     CAMERA_FRAME,
+    N_ARM,
     TARGET_FRAME,
     TARGET_JOINTS,
     N,
@@ -55,7 +63,8 @@ _TARGET_SAMPLE_S = 0.01
 
 @dataclasses.dataclass(frozen=True)
 class DriveGains:
-    """PD gains of the simulated drives (ours: chosen to model the real robot's response)."""
+    """PD gains of the simulated drives (ours: chosen to model the real robot's response).
+    Ordered as the joints: base x, y, yaw; arm; target x, y, yaw."""
 
     # Base: pure velocity loops (kp = 0), kd = inertia / tau with tau = 0.1 s: a first-order
     # lag. Measured by `dt2c bench plant`: 90 % of a step in about 0.24 s, no overshoot, no
@@ -74,6 +83,17 @@ class DriveGains:
     target_kd_linear: float = 5.0e3
     target_kp_yaw: float = 1.0e4
     target_kd_yaw: float = 5.0e2
+
+    def robot(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) of the robot's 9 joints."""
+        kp = [self.base_kp_linear, self.base_kp_linear, self.base_kp_yaw] + [self.arm_kp] * N_ARM
+        kd = [self.base_kd_linear, self.base_kd_linear, self.base_kd_yaw] + [self.arm_kd] * N_ARM
+        return np.array(kp), np.array(kd)
+
+    def target(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) of the target's 3 joints."""
+        return (np.array([self.target_kp_linear, self.target_kp_linear, self.target_kp_yaw]),
+                np.array([self.target_kd_linear, self.target_kd_linear, self.target_kd_yaw]))
 
 
 def base_command_to_joint_rates(command: np.ndarray, yaw: float) -> np.ndarray:
@@ -116,16 +136,14 @@ class VelocityCommandInterface(LeafSystem):
         desired[:N] += self._dt * qdot
 
 
-def target_driver(trajectory: TargetTrajectory, time_step: float, duration_s: float
-                  ) -> TrajectorySource:
+def target_driver(trajectory: TargetTrajectory, duration_s: float) -> TrajectorySource:
     """The target vehicle's desired state [pose, rates] as a C++ ``TrajectorySource``: a
     cubic Hermite spline through the trajectory's poses and rates every 10 ms (exact to the
-    sampling), shifted one plant step ahead: the plant's step from t to t + dt applies its PD
-    toward the desired state at the end of the step, so the source at t holds the sample at
-    t + dt. (A Python driver cost 8 us + a callback per step; an M a_des feedforward was
-    measured too: max error 0.33 mm with or without it.)"""
+    sampling). (A Python driver cost 8 us + a callback per step. With SAP's implicit PD the
+    samples had to lead by one plant step; with the split drives they lead by none: 0.9 mm
+    worst error against 1.6 mm with the lead, measured.)"""
     times = np.arange(0.0, duration_s + _TARGET_SAMPLE_S + 1e-9, _TARGET_SAMPLE_S)
-    samples = [trajectory.state(t + time_step) for t in times]
+    samples = [trajectory.state(t) for t in times]
     spline = PiecewisePolynomial.CubicHermite(
         times, np.column_stack([s.pose for s in samples]),
         np.column_stack([s.velocity for s in samples]))
@@ -202,20 +220,23 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     config = MultibodyPlantConfig(time_step=scenario.plant_time_step_s,
                                   discrete_contact_approximation="sap", contact_model="point")
     plant, scene_graph = AddMultibodyPlant(config, builder)
-    robot = add_robot(plant)
-    target = add_target(plant)
+    # Robot-target contact is simulated only if asked: it never happens in the paper's
+    # experiments. Without it the models get no collision geometry at all: a plant with
+    # collision geometry queries SceneGraph every step, and SceneGraph then moves every
+    # geometry of the renderer too (85 us per step with the VTK camera, measured), even
+    # with every pair filtered out.
+    contact = scenario.robot_target_contact
+    robot = add_robot(plant, collision=contact)
+    target = add_target(plant, collision=contact)
     for instance in (robot, target):
         plant.set_gravity_enabled(instance, False)  # robot: gravity compensation
-    _set_pd_gains(plant, robot, BASE_JOINTS,
-                  kp=(gains.base_kp_linear, gains.base_kp_linear, gains.base_kp_yaw),
-                      kd=(gains.base_kd_linear, gains.base_kd_linear, gains.base_kd_yaw))
-    _set_pd_gains(plant, robot, ARM_JOINTS, kp=(gains.arm_kp,) * len(ARM_JOINTS),
-                      kd=(gains.arm_kd,) * len(ARM_JOINTS))
-    _set_pd_gains(plant, target, TARGET_JOINTS,
-                      kp=(gains.target_kp_linear, gains.target_kp_linear, gains.target_kp_yaw),
-                      kd=(gains.target_kd_linear, gains.target_kd_linear, gains.target_kd_yaw))
+    robot_kp, robot_kd = gains.robot()
+    target_kp, target_kd = gains.target()
+    _set_joint_damping(plant, robot, BASE_JOINTS + ARM_JOINTS, robot_kd)
+    _set_joint_damping(plant, target, TARGET_JOINTS, target_kd)
     plant.Finalize()
-    _filter_collisions(plant, scene_graph, robot, target, scenario.robot_target_contact)
+    if contact:
+        _filter_self_collisions(plant, scene_graph, robot)
 
     q0 = robot_initial_positions(scenario)
     trajectory = scenario.target.trajectory()
@@ -225,11 +246,15 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     interface = builder.AddNamedSystem(
         "velocity_interface", VelocityCommandInterface(1.0 / scenario.control_rate_hz, q0))
     driver = builder.AddNamedSystem("target_driver", target_driver(
-        trajectory, scenario.plant_time_step_s, scenario.duration_s))
+        trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
+    robot_drives = add_drives(builder, plant, robot, BASE_JOINTS + ARM_JOINTS, robot_kp, robot_kd,
+                              "robot_drives")
+    target_drives = add_drives(builder, plant, target, TARGET_JOINTS, target_kp, target_kd,
+                               "target_drives")
     builder.Connect(plant.get_state_output_port(robot), interface.robot_state)
-    builder.Connect(interface.desired_state, plant.get_desired_state_input_port(robot))
-    builder.Connect(driver.get_output_port(), plant.get_desired_state_input_port(target))
+    builder.Connect(interface.desired_state, robot_drives.GetInputPort("desired_state"))
+    builder.Connect(driver.get_output_port(), target_drives.GetInputPort("desired_state"))
     builder.Connect(plant.get_body_poses_output_port(), truth.body_poses)
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     truth.body_spatial_velocities)
@@ -239,28 +264,44 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
                    robot_state=plant.get_state_output_port(robot), q0=q0)
 
 
-def _set_pd_gains(plant: MultibodyPlant, instance: ModelInstanceIndex,
-                  joints: tuple[str, ...], kp: tuple[float, ...], kd: tuple[float, ...]) -> None:
-    """Arms the PD controllers of the actuators the SDF parser made (one per joint, named
-    after it, effort limits from the model)."""
-    for name, p, d in zip(joints, kp, kd, strict=True):
-        actuator = plant.GetJointActuatorByName(name, instance)
-        actuator.set_controller_gains(PdControllerGains(p=p, d=d))
+def _set_joint_damping(plant: MultibodyPlant, instance: ModelInstanceIndex,
+                       joints: tuple[str, ...], kd: np.ndarray) -> None:
+    """The -kd v part of the drives: viscous joint damping (before ``Finalize``). The plant
+    clamps the actuation to the actuators' effort limits, but the actuation of a split drive
+    holds kd v_d, which the damping cancels: the limits are lifted (the QP's rate bounds
+    keep the drive torques small; see README)."""
+    for name, d in zip(joints, kd, strict=True):
+        plant.GetJointByName(name, instance).set_default_damping(float(d))
+        plant.GetJointActuatorByName(name, instance).set_effort_limit(np.inf)
 
 
-def _filter_collisions(plant: MultibodyPlant, scene_graph: SceneGraph,
-                       robot: ModelInstanceIndex, target: ModelInstanceIndex,
-                       robot_target_contact: bool) -> None:
+def add_drives(builder: DiagramBuilder, plant: MultibodyPlant, instance: ModelInstanceIndex,
+               joints: tuple[str, ...], kp: np.ndarray, kd: np.ndarray, name: str) -> Diagram:
+    """The rest of the drives of ``instance``'s ``joints`` (damped by
+    :func:`_set_joint_damping` with the same kd): a C++ sub-diagram with inputs ``state``
+    [q, v] (wired here to the plant) and ``desired_state`` [q_d, v_d], whose output, wired to
+    the plant's actuation, is kp (q_d - q) + kd v_d (the SDF's parser made one actuator per
+    joint, in joint order)."""
+    n = len(joints)
+    # [q, v, q_d, v_d] -> kp (q_d - q) + kd v_d
+    D = np.hstack([-np.diag(kp), np.zeros((n, n)), np.diag(kp), np.diag(kd)])
+    sub = DiagramBuilder()
+    mux = sub.AddNamedSystem("state_and_desired", Multiplexer([2 * n, 2 * n]))
+    pd = sub.AddNamedSystem("pd", MatrixGain(D))
+    sub.Connect(mux.get_output_port(), pd.get_input_port())
+    sub.ExportInput(mux.get_input_port(0), "state")
+    sub.ExportInput(mux.get_input_port(1), "desired_state")
+    sub.ExportOutput(pd.get_output_port(), "actuation")
+    drives = builder.AddNamedSystem(name, sub.Build())
+    builder.Connect(plant.get_state_output_port(instance), drives.GetInputPort("state"))
+    builder.Connect(drives.GetOutputPort("actuation"), plant.get_actuation_input_port(instance))
+    return drives
+
+
+def _filter_self_collisions(plant: MultibodyPlant, scene_graph: SceneGraph,
+                            robot: ModelInstanceIndex) -> None:
     """The paper's controller has no self-collision avoidance (its future work): the robot's
-    links may not push each other in simulation either. Robot-target contact is simulated
-    only if asked: it never happens in the paper's experiments, and checking it costs about
-    70 us of a plant step's 100 (measured)."""
-    def geometries(instance: ModelInstanceIndex) -> GeometrySet:
-        return plant.CollectRegisteredGeometries(
-            [plant.get_body(i) for i in plant.GetBodyIndices(instance)])
-
-    manager = scene_graph.collision_filter_manager()
-    manager.Apply(CollisionFilterDeclaration().ExcludeWithin(geometries(robot)))
-    if not robot_target_contact:
-        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(geometries(robot),
-                                                                  geometries(target)))
+    links may not push each other in simulation either."""
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot)]
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(bodies)))

@@ -137,3 +137,24 @@ def test_marker_layout_is_a_rectangle_on_the_board_and_textures_exist():
     assert np.linalg.norm(corners[1] - corners[0]) == pytest.approx(layout.edge_m)
     for path in marker_meshes(layout).values():
         assert path.exists() and path.with_suffix(".png").exists()
+
+
+def _model_summary(collision: bool) -> tuple:
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3),
+                                           DiagramBuilder())
+    robot = add_robot(plant, collision=collision)
+    target = add_target(plant, collision=collision)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    return (plant.num_collision_geometries(), len(inspector.GetAllGeometryIds(Role.kPerception)),
+            plant.num_positions(robot), plant.num_positions(target),
+            plant.CalcTotalMass(plant.CreateDefaultContext()))
+
+
+def test_models_without_collision_geometry_are_otherwise_the_same():
+    with_collision, without = _model_summary(True), _model_summary(False)
+    assert with_collision[0] > 0 and without[0] == 0
+    assert with_collision[1:] == without[1:]  # same visuals, joints and masses

@@ -110,3 +110,20 @@ def test_ground_truth_target_velocity_matches_its_pose_rate():
     finite_difference = (samples[1][0] - samples[0][0]) / 0.01
     np.testing.assert_allclose(samples[0][1][3:], finite_difference, atol=0.02)
     assert np.linalg.norm(samples[0][1][3:]) > 0.5  # it is moving
+
+
+@pytest.mark.parametrize("contact", [False, True])
+def test_robot_target_contact_option(contact):
+    scenario = Scenario()
+    scenario.robot_target_contact = contact
+    station = add_station(DiagramBuilder(), scenario)
+    plant, inspector = station.plant, station.scene_graph.model_inspector()
+    if not contact:  # nothing to collide: no geometry for SceneGraph to query every step
+        assert plant.num_collision_geometries() == 0
+        return
+    pairs = inspector.GetCollisionCandidates()
+    robot_geometry = {g for b in plant.GetBodyIndices(station.robot)
+                      for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))}
+    assert pairs, "robot and target must be able to touch"
+    assert all(not (a in robot_geometry and b in robot_geometry) for a, b in pairs)
+    assert all((a in robot_geometry) != (b in robot_geometry) for a, b in pairs)
