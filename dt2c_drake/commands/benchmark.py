@@ -10,16 +10,13 @@ The runs of a strategy differ by seed: initial-pose perturbation and projected-c
 """
 
 import argparse
-import concurrent.futures
 import json
-import multiprocessing
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.metrics import RunErrors, pose_errors, strategy_table
@@ -99,24 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     tasks = [(s, seed) for s in strategies for seed in range(1, args.runs + 1)]
     scenario_file = str(args.scenario)
     start = time.perf_counter()
-    complete = False
-    context = multiprocessing.get_context("spawn")  # no forked Drake/VTK state in workers
-    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context) as pool:
-        futures = {pool.submit(run_one, scenario_file, s, seed, args.camera, args.duration):
-                   (s, seed) for s, seed in tasks}
-        try:
-            with tqdm(total=len(futures), desc="runs", unit="run", file=sys.stderr) as bar:
-                for future in concurrent.futures.as_completed(futures):
-                    summary, log = future.result()
-                    _save_run(out / "runs", summary, log)
-                    bar.set_postfix_str(f"{summary['strategy']} seed {summary['seed']}: "
-                                        f"{'ok' if summary['success'] else 'fail'}")
-                    bar.update()
-            complete = True
-        except KeyboardInterrupt:
-            print("interrupted: writing the tables of the finished runs", file=sys.stderr)
-            for future in futures:
-                future.cancel()
+
+    def save(result: tuple[dict, dict[str, np.ndarray]]) -> str:
+        summary, log = result
+        _save_run(out / "runs", summary, log)
+        return (f"{summary['strategy']} seed {summary['seed']}: "
+                f"{'ok' if summary['success'] else 'fail'}")
+
+    complete = run_in_processes(
+        run_one, [(scenario_file, s, seed, args.camera, args.duration) for s, seed in tasks],
+        args.jobs, save, desc="runs",
+        interrupt_message="interrupted: writing the tables of the finished runs")
     table = write_report(out, strategies, complete)
     print((out / "table.md").read_text())
     print(f"{sum(e['runs'] for e in table.values())} runs in "

@@ -9,18 +9,15 @@ peak speed per strategy) into ``--out``.
 """
 
 import argparse
-import concurrent.futures
 import dataclasses
 import json
-import multiprocessing
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from dt2c_drake.commands.benchmark import parse_strategies
+from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.report import plot_sweep
 from dt2c_drake.scenario import CAMERA_MODES, load_scenario
@@ -67,19 +64,15 @@ def main(argv: list[str] | None = None) -> int:
     tasks = [(s, v, k) for v in speeds for k in range(1, args.paths + 1) for s in strategies]
     results: list[dict] = []
     start = time.perf_counter()
-    context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context) as pool:
-        futures = [pool.submit(sweep_one, args.scenario, s, v, k, args.camera, args.duration)
-                   for s, v, k in tasks]
-        try:
-            for future in tqdm(concurrent.futures.as_completed(futures), total=len(futures),
-                               desc="sweep", unit="run", file=sys.stderr):
-                results.append(future.result())
-                (out / "sweep.json").write_text(json.dumps(results, indent=2))
-        except KeyboardInterrupt:
-            print("interrupted: plotting the finished runs", file=sys.stderr)
-            for future in futures:
-                future.cancel()
+
+    def record(result: dict) -> None:
+        results.append(result)
+        (out / "sweep.json").write_text(json.dumps(results, indent=2))
+
+    run_in_processes(sweep_one,
+                     [(args.scenario, s, v, k, args.camera, args.duration) for s, v, k in tasks],
+                     args.jobs, record, desc="sweep",
+                     interrupt_message="interrupted: plotting the finished runs")
     if results:
         plot_sweep(results, out / "sweep.png", title=f"{args.scenario}, {args.camera} camera")
     for strategy in strategies:
