@@ -18,6 +18,8 @@ solve when nothing touches: a plant step costs about 33 us instead of 85 (measur
 """
 
 import dataclasses
+import math
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -43,6 +45,7 @@ from pydrake.systems.framework import (
 from pydrake.systems.primitives import MatrixGain, Multiplexer, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from dt2c_drake.kinematics import all_finite
 from dt2c_drake.models import (
     ARM_JOINTS,
     BASE_JOINTS,
@@ -96,14 +99,13 @@ class DriveGains:
                 np.array([self.target_kd_linear, self.target_kd_linear, self.target_kd_yaw]))
 
 
-def base_command_to_joint_rates(command: np.ndarray, yaw: float) -> np.ndarray:
+def base_command_to_joint_rates(command: Sequence[float], yaw: float) -> list[float]:
     """Maps a command [v_x^B, v_y^B, yaw rate, arm rates] to joint rates of the plant's
-    world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    qdot = np.array(command, dtype=float)
-    qdot[0] = c * command[0] - s * command[1]
-    qdot[1] = s * command[0] + c * command[1]
-    return qdot
+    world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B] (floats: it runs
+    every control period)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    v_x, v_y, *rest = command
+    return [c * v_x - s * v_y, s * v_x + c * v_y, *rest]
 
 
 class VelocityCommandInterface(LeafSystem):
@@ -126,14 +128,14 @@ class VelocityCommandInterface(LeafSystem):
         self.desired_state = self.DeclareStateOutputPort("desired_state", state)
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # discrete_state arrives holding the current state: update it in place.
-        desired = discrete_state.get_mutable_vector().get_mutable_value()
-        qdot = base_command_to_joint_rates(self.velocity_command.Eval(context),
+        # discrete_state arrives holding the current state: update it from there.
+        qdot = base_command_to_joint_rates(self.velocity_command.Eval(context).tolist(),
                                            self.robot_state.Eval(context)[2])
-        if not np.isfinite(qdot).all():
-            qdot[:] = 0.0  # a bad command stops the robot rather than poisoning q_des
-        desired[N:] = qdot
-        desired[:N] += self._dt * qdot
+        if not all_finite(qdot):
+            qdot = [0.0] * N  # a bad command stops the robot rather than poisoning q_des
+        dt = self._dt
+        q_des = discrete_state.get_value()[:N].tolist()
+        discrete_state.set_value([*(q + dt * v for q, v in zip(q_des, qdot, strict=True)), *qdot])
 
 
 def target_driver(trajectory: TargetTrajectory, duration_s: float) -> TrajectorySource:

@@ -330,15 +330,42 @@ class CornerDetector:
         return np.where(good[:, None, None], refined, C)
 
 
-def noisy_gray(image: np.ndarray, sigma: float, seed: int, frame: int) -> np.ndarray:
-    """The image in grey levels with Gaussian sensor noise of ``sigma`` levels, clipped to
-    uint8; the noise of ``frame`` is drawn from OpenCV's generator seeded with (seed, frame),
-    so a run is reproducible (cv2.randn: about 0.5 ms for 848 x 480, numpy's normal 5 ms)."""
-    gray = _to_gray(image)
-    noise = np.empty(gray.shape, dtype=np.int16)
-    cv2.setRNGSeed(int(seed) * 1_000_003 + int(frame))
-    cv2.randn(noise, 0.0, float(sigma))
-    return np.clip(gray.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+class SensorNoise:
+    """Seeded Gaussian sensor noise of ``sigma`` grey levels for images of ``shape`` (H, W):
+    ``noise(image, frame)`` is the image in grey levels plus frame ``frame``'s noise, clipped
+    to uint8 (reproducible: a function of (seed, frame) only).
+
+    Drawing 848 x 480 normal samples costs about 1.1 ms a frame (cv2.randn; numpy's normal
+    5 ms); instead ``bank_size`` larger fields are drawn once (seeded) and each frame takes
+    one of them at an offset of up to ``2 margin`` pixels both ways, chosen from (seed,
+    frame): a view, added with saturation in about 0.1 ms. Two frames share a pixel's noise
+    only if they draw the same field and offset (probability 1 / (bank_size (2 margin + 1)^2),
+    about 3e-5): the noise is independent from pixel to pixel and, in effect, frame to frame.
+    """
+
+    def __init__(self, shape: tuple[int, int], sigma: float, seed: int, bank_size: int = 8,
+                 margin: int = 32) -> None:
+        if not sigma >= 0.0:
+            raise ValueError(f"SensorNoise: sigma must be >= 0, got {sigma}")
+        self._shape = tuple(shape)
+        self._seed = int(seed)
+        self._margin = margin
+        height, width = self._shape
+        self._bank = np.empty((bank_size, height + 2 * margin, width + 2 * margin), np.int16)
+        cv2.setRNGSeed(self._seed)
+        for field in self._bank:
+            cv2.randn(field, 0.0, float(sigma))
+
+    def __call__(self, image: np.ndarray, frame: int) -> np.ndarray:
+        gray = _to_gray(image)
+        if gray.shape != self._shape:
+            raise ValueError(f"image: expected {self._shape[1]} x {self._shape[0]} for the "
+                             f"sensor noise, got {gray.shape[1]} x {gray.shape[0]}")
+        index, dy, dx = np.random.default_rng([self._seed, int(frame)]).integers(
+            0, [len(self._bank), 2 * self._margin + 1, 2 * self._margin + 1])
+        height, width = self._shape
+        window = self._bank[index, dy:dy + height, dx:dx + width]
+        return cv2.add(gray, window, dtype=cv2.CV_8U)  # saturates: clipped, not wrapped
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
@@ -738,14 +765,14 @@ class MarkerDetector(_TargetSensing):
     """The detector on the rendered colour image (input ``color_image``, ImageRgba8U from
     :func:`dt2c_drake.camera.add_eye_in_hand_camera`), evaluated only in its camera-rate
     event. An image of the wrong size or unusable pixels counts as a frame with no marker.
-    With ``camera.noise_sigma`` > 0 each frame gets seeded sensor noise (:func:`noisy_gray`):
+    With ``camera.noise_sigma`` > 0 each frame gets seeded sensor noise (:class:`SensorNoise`):
     the renderer itself is noise-free, so this is what makes seeded runs differ."""
 
     def __init__(self, camera: CameraConfig, detector: DetectorConfig | None = None,
                  layout: MarkerLayout | None = None, seed: int = 0) -> None:
         super().__init__(camera, detector or vision_config().detector, layout)
-        self._noise_sigma = camera.noise_sigma
-        self._seed = seed
+        self._noise = (SensorNoise((camera.height, camera.width), camera.noise_sigma, seed)
+                       if camera.noise_sigma > 0.0 else None)
         self.color_image = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
 
@@ -753,9 +780,8 @@ class MarkerDetector(_TargetSensing):
                  ) -> dict[int, np.ndarray]:
         image = self.color_image.Eval(context).data
         try:
-            if self._noise_sigma > 0.0:
-                frame = round(context.get_time() / self._period_s)
-                image = noisy_gray(image, self._noise_sigma, self._seed, frame)
+            if self._noise is not None:
+                image = self._noise(image, round(context.get_time() / self._period_s))
             return self._estimator.detect_corners(image, RENDERED_PIXEL_OFFSET_PX)
         except (ValueError, cv2.error) as exc:
             self._bad_frame(estimator_state, context.get_time(), str(exc))

@@ -105,16 +105,23 @@ def test_target_behind_the_camera_is_not_rendered(scene):
     assert image[..., :3].min() > 150  # only background: no black marker pixels
 
 
-def test_sensor_noise_is_seeded_gaussian_and_clipped():
-    from dt2c_drake.vision import noisy_gray
+def test_sensor_noise_is_seeded_gaussian_independent_and_clipped():
+    from dt2c_drake.vision import SensorNoise
 
     image = np.full((120, 160, 4), 128, dtype=np.uint8)
-    a = noisy_gray(image, 2.0, seed=3, frame=7)
+    noise = SensorNoise((120, 160), 2.0, seed=3)
+    a = noise(image, frame=7)
     assert a.dtype == np.uint8 and a.shape == (120, 160)
-    np.testing.assert_array_equal(a, noisy_gray(image, 2.0, seed=3, frame=7))
-    assert np.any(a != noisy_gray(image, 2.0, seed=4, frame=7))
-    assert np.any(a != noisy_gray(image, 2.0, seed=3, frame=8))
-    assert np.std(a.astype(float)) == pytest.approx(2.0, rel=0.1)
-    assert abs(np.mean(a.astype(float)) - 128.0) < 0.1
-    white = noisy_gray(np.full((20, 20), 255, dtype=np.uint8), 5.0, seed=0, frame=0)
+    np.testing.assert_array_equal(a, SensorNoise((120, 160), 2.0, seed=3)(image, frame=7))
+    assert np.any(a != SensorNoise((120, 160), 2.0, seed=4)(image, frame=7))
+    frames = np.array([noise(image, frame=k).astype(float) - 128.0 for k in range(40)])
+    assert np.std(frames) == pytest.approx(2.0, rel=0.05)
+    assert abs(np.mean(frames)) < 0.05
+    # independent from frame to frame: consecutive frames' noise is uncorrelated
+    correlations = [np.corrcoef(frames[k].ravel(), frames[k + 1].ravel())[0, 1]
+                    for k in range(39)]
+    assert max(np.abs(correlations)) < 0.05
+    white = SensorNoise((20, 20), 5.0, seed=0)(np.full((20, 20), 255, dtype=np.uint8), 0)
     assert white.max() == 255 and white.min() < 255  # clipped, not wrapped
+    with pytest.raises(ValueError, match="expected 160 x 120"):
+        noise(np.zeros((100, 100), dtype=np.uint8), 0)
