@@ -87,7 +87,7 @@ def axis_angle(R: Sequence[Sequence[float]]) -> tuple[float, Vec3]:
     ``AngleAxis``.
     """
     w, x, y, z = quaternion(R)
-    n = math.sqrt(x * x + y * y + z * z)
+    n = math.hypot(x, y, z)  # not sqrt(x^2 + ...): that underflows for tiny angles
     if n == 0.0:
         return 0.0, (1.0, 0.0, 0.0)
     theta = 2.0 * math.atan2(n, abs(w))

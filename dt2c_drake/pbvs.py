@@ -16,14 +16,13 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake import gains
 from dt2c_drake.kinematics import Rows3, Vec3, all_finite, axis_angle, mat_vec
+from dt2c_drake.measurement import TargetMeasurementInputs
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import PbvsParams, paper_params
 from dt2c_drake.predictor import measured_pose_error_rows
@@ -229,9 +228,7 @@ class AdaptivePbvs(LeafSystem):
         self._X_TCstar = paper_params().frames.X_TCstar().tolist()
 
         self._robot_state = self.DeclareVectorInputPort("robot_state", self._kinematics.num_states)
-        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
-        self._valid = self.DeclareVectorInputPort("valid", 1)
-        self._measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
+        self._measurement = TargetMeasurementInputs(self)
         if mode == "apvs":
             self._C_t_Cstar_kf = self.DeclareVectorInputPort("C_t_Cstar_kf", 3)
             self._C_v_Cstar_kf = self.DeclareVectorInputPort("C_v_Cstar_kf", 3)
@@ -261,17 +258,18 @@ class AdaptivePbvs(LeafSystem):
         t = context.get_time()
         # The update starts from the context's values: change the memory in place.
         memory = discrete_state.get_mutable_value(self._memory)
-        if self._valid.Eval(context)[0] > 0.5:
-            t_meas = self._measurement_time.Eval(context)[0]
-            if t_meas != memory[_T_LAST]:  # a new measurement (or NaN)
-                C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
-                    self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
-                values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
-                if all_finite(values):
-                    theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
-                    memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
-                else:
-                    self._reject(memory, "measurement", t)
+        # memory[_T_LAST] is the last accepted measurement: a rejected one is read again
+        # (and counted) while it stays on the inputs.
+        t_meas = self._measurement.new_time(context, memory[_T_LAST])
+        if t_meas is not None:
+            C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+                self._measurement.X_CT_rows(context), self._X_TCstar)
+            values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
+            if all_finite(values):
+                theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
+                memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
+            else:
+                self._reject(memory, "measurement", t)
         B_V_E, used_gains = _ZEROS_6, _ZEROS_3
         if t - memory[_T_LAST] <= self._lost_timeout_s:  # False when NaN: never seen
             command = self._command(context, memory, t)

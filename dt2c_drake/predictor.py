@@ -12,11 +12,11 @@ from collections.abc import Sequence
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.kinematics import Rows3, Vec3, mat_vec
+from dt2c_drake.measurement import TargetMeasurementInputs
 from dt2c_drake.params import KalmanParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -256,9 +256,7 @@ class TargetPredictor(LeafSystem):
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
         self._X_TCstar = paper_params().frames.X_TCstar().tolist()
-        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
-        self._valid = self.DeclareVectorInputPort("valid", 1)
-        self._measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
+        self._measurement = TargetMeasurementInputs(self)
         self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
         # measurement_time of the last measurement handed to the filter (accepted or not).
         self._last_seen_state = self.DeclareDiscreteState([-np.inf])
@@ -278,16 +276,14 @@ class TargetPredictor(LeafSystem):
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         # The update starts from the context's values (read them from discrete_state).
-        t_meas = self._measurement_time.Eval(context)[0]
-        last_seen = discrete_state.get_value(self._last_seen_state)[0]
-        is_new = not (t_meas == last_seen or (t_meas != t_meas and last_seen != last_seen))
-        if is_new and self._valid.Eval(context)[0] > 0.5:  # camera rate: run the filter
+        t_meas = self._measurement.new_time(
+            context, discrete_state.get_value(self._last_seen_state)[0])
+        if t_meas is not None:  # camera rate: run the filter
             core = self._core
             core.load_vector(discrete_state.get_value(self._filter_state))
             discrete_state.set_value(self._last_seen_state, [t_meas])
             rejected_nan = core.num_rejected_nan
-            m, _ = measured_pose_error_rows(
-                self._X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar)
+            m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
             core.update(t_meas, m)
             if core.num_rejected_nan > rejected_nan and not self._warned_nan:
                 _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)

@@ -63,8 +63,6 @@ from typing import Literal
 
 import numpy as np
 import proxsuite
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
 from dt2c_drake.kinematics import (
@@ -76,6 +74,7 @@ from dt2c_drake.kinematics import (
     axis_angle,
     mat_vec,
 )
+from dt2c_drake.measurement import TargetMeasurementInputs
 from dt2c_drake.models import N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
 
@@ -518,8 +517,7 @@ class WholeBodyController(LeafSystem):
         self._logged = False
         self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
-        self._X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
-        self._valid = self.DeclareVectorInputPort("valid", 1)
+        self._measurement = TargetMeasurementInputs(self, with_time=False)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState(4)
@@ -539,8 +537,8 @@ class WholeBodyController(LeafSystem):
     def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
         q = self._robot_state.Eval(context)[:N]
         X_CT = X_WT = None
-        if self._valid.Eval(context)[0] > 0.5:
-            X_CT = self._X_CT.Eval(context).GetAsMatrix4()
+        if self._measurement.is_valid(context):
+            X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
         else:  # the update starts from the context's values: the memory is there
             memory = discrete_state.get_value(self._target)
             if memory[_TARGET_KNOWN] > 0.5:

@@ -1,10 +1,11 @@
 """The kinematics core against finite differences through the robot kinematics plant."""
 
 import math
+import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
@@ -159,6 +160,8 @@ rotation_vectors = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter
 def test_axis_angle_matches_eigen_angle_axis(axis, angle, scale, near_pi):
     """theta in [0, pi] and theta u as Eigen's AngleAxis, also at and near 0 and pi."""
     angle = math.pi - 1e-9 * angle if near_pi else angle * scale
+    # Eigen's AngleAxis (the reference) refuses the axis of a rotation by a subnormal angle
+    assume(angle == 0.0 or angle >= sys.float_info.min)
     R = Rotation.from_rotvec(angle * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
     expected = AngleAxis(R)
     theta, u = axis_angle(R.tolist())
@@ -203,7 +206,8 @@ def test_translational_manipulability_matches_the_hessian_contraction(seed, n):
     J = np.random.default_rng(seed).normal(size=(6, n))  # rank 3: m > 0
     m, J_m = manipulability_and_gradient(J[:3], translational_hessian(J))
     m_fast, J_m_fast = translational_manipulability(J)
-    assert m_fast == pytest.approx(m, rel=1e-9)  # det(A) by cofactors: ill-conditioned
+    # det(A) by cofactors against numpy: both round at the scale ||Jv||^3 of m, not m's own
+    assert m_fast == pytest.approx(m, abs=1e-12 * np.linalg.norm(J[:3]) ** 3)
     np.testing.assert_allclose(J_m_fast, J_m, rtol=1e-6, atol=1e-9 * np.abs(J_m).max())
     np.testing.assert_allclose(translational_manipulability(J.tolist())[1], J_m_fast)
 
