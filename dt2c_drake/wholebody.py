@@ -7,8 +7,10 @@ Core (numpy): :class:`WholeBodyQp` solves, every control step, on x = [qdot (9),
          joint-limit velocity dampers on the arm joints                           (1c), (3)
          x_lower <= x <= x_upper                                                   (1d)
 
-on a ProxQP dense solver (box constraints for (1d)) set up once and warm-started every step
-(``update`` + ``solve``). A reference the bounds cannot realise makes (1b)-(1d) infeasible
+on a ProxQP dense solver set up once and warm-started every step (``update`` + ``solve``);
+(1c) and (1d) are one box: each arm joint's damper bound, where active, narrows its velocity
+bounds (the same feasible set as separate rows, and a QP with no general inequalities).
+A reference the bounds cannot realise makes (1b)-(1d) infeasible
 (e.g. ||B_v_E|| above about 2.2 m/s with DT²C's kappa): the reference is first scaled down,
 its direction kept, into what the slack bounds alone could realise (ours;
 :meth:`WholeBodyQp.reachable_reference`), so the QP always has a solution.
@@ -23,10 +25,10 @@ qdot is [v_x^B, v_y^B, yaw rate, six arm rates]: the base-frame convention of
 
 Our readings and choices (paper_parameters.yaml, whole_body_qp.readings):
 - (1c): the base rows of eq. (3) (b = M) are dropped: with the bounds (1d) they never act.
-  Each arm row is NEO's damper toward the nearer limit, active only within rho_i of it
-  (upper: qdot_j <= eta (rho_j - rho_s) / (rho_i - rho_s); lower: -qdot_j <= the same),
-  one ProxQP row l_j <= qdot_j <= u_j; inactive sides are +-M. A damper bound is clipped
-  into the velocity bounds so that the QP stays feasible even beyond a limit.
+  Each arm joint's damper is NEO's, toward the nearer limit, active only within rho_i of it
+  (upper: qdot_j <= eta (rho_j - rho_s) / (rho_i - rho_s); lower: -qdot_j <= the same), and
+  narrows that joint's box (1d). A damper bound is clipped into the velocity bounds so that
+  the QP stays feasible even beyond a limit.
 - (7b): g(e_p) = max(M (1 - sigma(||e_p||)), g_floor) (the printed M sigma(-||e_p||) is ~0
   for every e_p); so W is positive definite: lambda_q > 0, lambda_delta > 0, J_w^T J_w >= 0.
 - m_t = sqrt(det(J_T J_T^T)) (the paper prints the exponent -0.5).
@@ -47,7 +49,7 @@ Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py)
   to index 0, the x joint, a slip carried over from its non-holonomic example).
 - No post-solve rescaling of qdot (the example scales it by 0.7/e or 1.4, which can break the
   bounds); the velocity bounds are DT²C's kappa, the slack bounds +-slack_bound.
-- Damper rows and inactive bounds as for DT²C (the public code uses +-inf).
+- Dampers as for DT²C (the public code has separate rows with +-inf when inactive).
 
 LeafSystem: :class:`WholeBodyController`.
 """
@@ -271,35 +273,35 @@ def _release_solvers() -> None:
 
 
 class _WarmStartedQp:
-    """One ProxQP dense solver with fixed box bounds: ``init`` at the first solve (and after a
-    failed one), then ``update`` + a solve warm-started from its previous result."""
+    """One ProxQP dense solver (equalities and a box, no other inequalities): ``init`` at
+    the first solve (and after a failed one), then ``update`` + a solve warm-started from its
+    previous result."""
 
-    def __init__(self, x_lower: np.ndarray, x_upper: np.ndarray, params: PaperParams) -> None:
-        self.x_lower, self.x_upper = x_lower, x_upper
-        self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, N - N_BASE, True)
+    def __init__(self, params: PaperParams) -> None:
+        self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, 0, True)
         _LIVE_SOLVERS.add(self)
         self.qp.settings.eps_abs = params.whole_body_qp.qp_eps_abs
         self.qp.settings.eps_primal_inf = params.whole_body_qp.qp_eps_primal_inf
         self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
         self.needs_init = True
 
-    def solve(self, problem: tuple[np.ndarray, ...], dampers_changed: bool
+    def solve(self, problem: tuple[np.ndarray, ...], box_changed: bool
               ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
-        """Solves ``problem`` = (W, c, G, b, C, damper_lower, damper_upper), warm-started from
-        this solver's previous result. C never changes; the damper bounds are handed to the
-        solver only if ``dampers_changed`` (since the last solve)."""
+        """Solves ``problem`` = (W, c, G, b, x_lower, x_upper), warm-started from this
+        solver's previous result; the box is handed to the solver only if ``box_changed``
+        (since the last solve)."""
         qp = self.qp
+        W, c, G, b, x_lower, x_upper = problem
         if self.needs_init:
             qp.settings.initial_guess = _COLD_START
-            qp.init(*problem, self.x_lower, self.x_upper)
+            qp.init(W, c, G, b, None, None, None, x_lower, x_upper)
             qp.solve()
             # Only now: ProxQP 0.8 crashes warm-starting a first solve (no previous result).
             qp.settings.initial_guess = _WARM_START
             self.needs_init = False
         else:
-            W, c, G, b, _, d_lower, d_upper = problem
-            if dampers_changed:
-                qp.update(H=W, g=c, A=G, b=b, l=d_lower, u=d_upper)
+            if box_changed:
+                qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper)
             else:
                 qp.update(H=W, g=c, A=G, b=b)
             qp.solve()
@@ -312,8 +314,8 @@ class WholeBodyQp:
     every step (``update`` + warm-started ``solve``; see :meth:`solve_built`).
 
     :meth:`step` = ``kinematics.compute`` + :meth:`build` + :meth:`solve_built`. The arrays
-    of the last step's QP are kept: ``W``, ``c``, ``G``, ``b``, ``damper_lower``,
-    ``damper_upper`` (bounds of the arm rows of (1c)); the box is ``policy.x_lower/upper``.
+    of the last step's QP are kept: ``W``, ``c``, ``G``, ``b`` and the box ``x_lower``,
+    ``x_upper``: ``policy.x_lower/upper`` with the active dampers (1c) folded in.
     """
 
     def __init__(self, controller: ControllerName = "dt2c",
@@ -323,7 +325,6 @@ class WholeBodyQp:
         self.kinematics = RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]
-        self._inactive = P.whole_body_qp.M
         self._X_TCstar = P.frames.X_TCstar()
         self._X_CT_fallback = rigid_inverse(self._X_TCstar)  # the camera at {C*}
         self.W = np.zeros((N_X, N_X))
@@ -337,15 +338,13 @@ class WholeBodyQp:
         self.G = np.zeros((N_SLACK, N_X))
         self.G[:, N:] = np.eye(N_SLACK)  # (2)
         self.b = np.zeros(N_SLACK)
-        self._C = np.zeros((N - N_BASE, N_X))  # damper rows act on the arm joints
-        self._C[:, N_BASE:N] = np.eye(N - N_BASE)
-        self.damper_lower = np.full(N - N_BASE, -self._inactive)
-        self.damper_upper = np.full(N - N_BASE, self._inactive)
-        self._dampers_active = False  # the bounds above are all inactive
-        self._dampers_changed = True  # since the last solve
+        self.x_lower = self.policy.x_lower.copy()
+        self.x_upper = self.policy.x_upper.copy()
+        self._dampers_active = False  # no damper narrows the box
+        self._box_changed = True  # since the last solve
         self._q_lower_list = self._q_lower.tolist()
         self._q_upper_list = self._q_upper.tolist()
-        self._solver = _WarmStartedQp(self.policy.x_lower, self.policy.x_upper, P)
+        self._solver = _WarmStartedQp(P)
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
         self._slack_bound_list = self._slack_bound.tolist()
         self._T_p_Cstar = tuple(self._X_TCstar[:3, 3].tolist())
@@ -394,35 +393,40 @@ class WholeBodyQp:
         return weights
 
     def _dampers(self, q_a: list[float]) -> None:
-        """(3): NEO's velocity dampers, each active only within rho_i of its limit."""
+        """(3): NEO's velocity dampers, each active only within rho_i of its limit, folded
+        into the arm joints' box."""
         pol = self.policy
         rho_i = pol.rho_i
+        arm = slice(N_BASE, N)
         if all(upper - x >= rho_i and x - lower >= rho_i for x, lower, upper in zip(
                 q_a, self._q_lower_list, self._q_upper_list, strict=True)):
-            # all inactive (the usual case): the bounds are already +-M unless just released
+            # all inactive (the usual case): the box is the policy's unless just released
             if self._dampers_active:
-                self.damper_upper.fill(self._inactive)
-                self.damper_lower.fill(-self._inactive)
+                self.x_lower[arm] = pol.x_lower[arm]
+                self.x_upper[arm] = pol.x_upper[arm]
                 self._dampers_active = False
-                self._dampers_changed = True
+                self._box_changed = True
             return
         rho_up = self._q_upper - q_a
         rho_lo = q_a - self._q_lower
-        gain = pol.eta / (rho_i - pol.rho_s)
-        upper = np.where(rho_up < rho_i, gain * (rho_up - pol.rho_s), self._inactive)
-        lower = np.where(rho_lo < rho_i, -gain * (rho_lo - pol.rho_s), -self._inactive)
-        np.maximum(upper, pol.x_lower[N_BASE:N], out=self.damper_upper)
-        np.minimum(lower, pol.x_upper[N_BASE:N], out=self.damper_lower)
-        self._dampers_active = self._dampers_changed = True
+        gain = pol.eta / (pol.rho_i - pol.rho_s)
+        upper = np.where(rho_up < rho_i, gain * (rho_up - pol.rho_s), np.inf)
+        lower = np.where(rho_lo < rho_i, -gain * (rho_lo - pol.rho_s), -np.inf)
+        # clipped into the velocity bounds: feasible even beyond a limit
+        upper = np.clip(upper, pol.x_lower[arm], pol.x_upper[arm])
+        lower = np.clip(lower, pol.x_lower[arm], pol.x_upper[arm])
+        self.x_upper[arm] = upper
+        self.x_lower[arm] = np.minimum(lower, upper)  # both sides active: a joint range < 2 rho_i
+        self._dampers_active = self._box_changed = True
 
     def solve_built(self) -> QpSolution:
         """Solves the QP last filled by :meth:`build`, warm-started from the last step; if
         that does not converge (a reference far from the last one can exhaust the iteration
         cap), once more from a cold start."""
-        problem = (self.W, self.c, self.G, self.b, self._C, self.damper_lower, self.damper_upper)
+        problem = (self.W, self.c, self.G, self.b, self.x_lower, self.x_upper)
         t0 = time.perf_counter()
-        status, iterations = self._solver.solve(problem, self._dampers_changed)
-        self._dampers_changed = False
+        status, iterations = self._solver.solve(problem, self._box_changed)
+        self._box_changed = False
         if status != _SOLVED:
             self._solver.needs_init = True
             status, more = self._solver.solve(problem, True)
