@@ -127,3 +127,25 @@ def test_robot_target_contact_option(contact):
     assert pairs, "robot and target must be able to touch"
     assert all(not (a in robot_geometry and b in robot_geometry) for a, b in pairs)
     assert all((a in robot_geometry) != (b in robot_geometry) for a, b in pairs)
+
+
+def test_drives_split_the_pd_into_joint_damping_and_actuation():
+    """tau = kp (q_d - q) + kd (v_d - v): the plant's joints carry -kd v as damping, the
+    drive's actuation output is kp (q_d - q) + kd v_d."""
+    from dt2c_drake.models import ARM_JOINTS, BASE_JOINTS
+    from dt2c_drake.plant import DriveGains
+
+    builder = DiagramBuilder()
+    station = add_station(builder, Scenario())
+    plant = station.plant
+    kp, kd = DriveGains().robot()
+    for name, d in zip(BASE_JOINTS + ARM_JOINTS, kd, strict=True):
+        assert plant.GetJointByName(name, station.robot).default_damping() == d
+    drives = builder.GetSubsystemByName("robot_drives")
+    context = drives.CreateDefaultContext()
+    rng = np.random.default_rng(0)
+    x, x_d = rng.normal(size=18), rng.normal(size=18)
+    drives.GetInputPort("state").FixValue(context, x)
+    drives.GetInputPort("desired_state").FixValue(context, x_d)
+    np.testing.assert_allclose(drives.GetOutputPort("actuation").Eval(context),
+                               kp * (x_d[:9] - x[:9]) + kd * x_d[9:], rtol=1e-12)
