@@ -65,9 +65,10 @@ class RunLogger(LeafSystem):
     def _publish(self, context: Context) -> None:
         rows = self._rows
         rows["t"].append(context.get_time())
-        rows["X_WC"].append(self.X_WC.Eval(context).GetAsMatrix4())
+        # Copies throughout: Eval's values are the context's cache, translation() a view.
+        rows["X_WC"].append(self.X_WC.Eval(context).GetAsMatrix4())  # a new matrix
         rows["X_WT"].append(self.X_WT.Eval(context).GetAsMatrix4())
-        rows["p_WB"].append(self.X_WB.Eval(context).translation())
+        rows["p_WB"].append(self.X_WB.Eval(context).translation().copy())
         rows["p_WV"].append(self.target_state.Eval(context)[:2].copy())
         rows["detection_valid"].append(self.valid.Eval(context)[0] > 0.5)
         rows["measurement_time"].append(self.measurement_time.Eval(context)[0])

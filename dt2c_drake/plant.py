@@ -3,7 +3,7 @@ RB-KAIROS + UR5e and the target vehicle following its trajectory.
 
 Like the real robot, the robot is velocity controlled (Sec. IV): ``velocity_command`` takes
 [v_x, v_y] of the base in {B} and its yaw rate (a ``cmd_vel``), then the six UR5e joint rates
-(a ``speedj``). The plant's PD-controlled actuators realise it: the base joints are velocity
+(a ``speedj``). PD drives on the plant's joints realise it: the base joints are velocity
 loops acting on the real chassis inertia, so a command is followed with a first-order lag,
 not teleported; the arm joints track the integrated command with a stiff PD, like the UR
 controller's ``speedj``; arm gravity is compensated (gravity off for the robot). The target's
@@ -13,8 +13,8 @@ stiff PD on [pose, rates].
 Every drive is a PD, tau = kp (q_d - q) + kd (v_d - v), split in two (:func:`add_drives`):
 the -kd v part is the joint's viscous damping, which the discrete plant integrates implicitly
 (stable for any kd, like SAP's implicit PD), and kp (q_d - q) + kd v_d is the actuation, from
-C++ primitives. Without PD constraints SAP has nothing to
-solve when nothing touches: a plant step costs about 33 us instead of 85 (measured).
+C++ primitives. Without PD constraints SAP has nothing to solve when nothing touches: a
+plant step costs about 33 us instead of 85 with Drake's PD-controlled actuators (measured).
 """
 
 import dataclasses
@@ -109,11 +109,11 @@ def base_command_to_joint_rates(command: Sequence[float], yaw: float) -> list[fl
 
 
 class VelocityCommandInterface(LeafSystem):
-    """Turns ``velocity_command`` into the robot actuators' desired state, every
+    """Turns ``velocity_command`` into the robot drives' desired state, every
     ``period`` (the control period: the command changes no faster).
 
-    Discrete state: the desired state [q_des (9), v_des (9)] of the robot's PD actuators
-    (actuator order = joint order). v_des is the command mapped to joint rates at the
+    Discrete state: the desired state [q_des (9), v_des (9)] of the robot's drives
+    (:func:`add_drives`; joint order). v_des is the command mapped to joint rates at the
     measured yaw; q_des integrates it (used by the joints whose kp > 0: the arm).
     """
 
@@ -218,9 +218,12 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     """Adds the plant (discrete SAP), scene graph, robot and target to ``builder``, with the
     robot's velocity interface and the target's driver; sets their initial positions."""
     # Point contact: the models carry no hydroelastic properties, and the fallback's
-    # per-step checks cost about a third of a plant step.
+    # per-step checks cost about a third of a plant step. Output ports computed from the
+    # state when read, not sampled at every step: the sampling computes every output (contact
+    # results, reaction forces) each step; nothing here reads what differs.
     config = MultibodyPlantConfig(time_step=scenario.plant_time_step_s,
-                                  discrete_contact_approximation="sap", contact_model="point")
+                                  discrete_contact_approximation="sap", contact_model="point",
+                                  use_sampled_output_ports=False)
     plant, scene_graph = AddMultibodyPlant(config, builder)
     # Robot-target contact is simulated only if asked: it never happens in the paper's
     # experiments. Without it the models get no collision geometry at all: a plant with
@@ -270,8 +273,8 @@ def _set_joint_damping(plant: MultibodyPlant, instance: ModelInstanceIndex,
                        joints: tuple[str, ...], kd: np.ndarray) -> None:
     """The -kd v part of the drives: viscous joint damping (before ``Finalize``). The plant
     clamps the actuation to the actuators' effort limits, but the actuation of a split drive
-    holds kd v_d, which the damping cancels: the limits are lifted (the QP's rate bounds
-    keep the drive torques small; see README)."""
+    holds kd v_d, which the damping cancels: the limits are lifted (the net drive torques
+    stay inside them in the scenarios, measured: see README)."""
     for name, d in zip(joints, kd, strict=True):
         plant.GetJointByName(name, instance).set_default_damping(float(d))
         plant.GetJointActuatorByName(name, instance).set_effort_limit(np.inf)

@@ -43,6 +43,17 @@ def test_closed_loop_approaches_the_static_target_keeping_it_in_view(static_runs
     assert log["qp_failures"][-1] == 0
 
 
+def test_the_log_holds_every_sample_not_the_last_one(static_runs):
+    # Each signal is copied when sampled (the context's values change in place).
+    log = static_runs["apvs+dt2c"]
+    scenario = load_scenario("static_target")
+    np.testing.assert_allclose(log["p_WB"][0][:2], scenario.perturbed_base_pose()[:2],
+                               atol=1e-9)
+    for key in ("p_WB", "p_WC", "R_WC", "B_v_E", "velocity_command"):
+        assert np.ptp(log[key], axis=0).max() > 1e-3, key  # the robot moved: rows differ
+    assert np.all(np.diff(log["t"]) > 0.0)
+
+
 def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
     # The static target starts 17 degrees off the optical axis; DT²C's FoV terms (Sec. IV-C)
     # turn the camera toward {T} while the robot is still far (||e_p|| > d0).
