@@ -149,8 +149,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(rate))
         for name in ("X_CT", "valid", "measurement_time"):
             builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
-        for name in ("C_t_Cstar_kf", "C_v_Cstar_kf"):
-            builder.Connect(predictor.GetOutputPort(name), pbvs.GetInputPort(name))
+        builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
     controller = builder.AddNamedSystem(
         "whole_body_controller", WholeBodyController(strategy.controller, rate))
     for name in ("X_CT", "valid", "measurement_time"):

@@ -25,7 +25,7 @@ from dt2c_drake.kinematics import Rows3, Vec3, all_finite, axis_angle, mat_vec
 from dt2c_drake.measurement import TargetMeasurementInputs
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import PbvsParams, paper_params
-from dt2c_drake.predictor import measured_pose_error_rows
+from dt2c_drake.predictor import ConstantAccelerationPredictor, measured_pose_error_rows, predict
 
 _log = logging.getLogger(__name__)
 
@@ -183,7 +183,9 @@ class AdaptivePbvs(LeafSystem):
     """The AVS / APVS reference generator at the control rate (Sec. V, Sec. VI).
 
     Inputs: ``robot_state`` (18), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
-    ``measurement_time`` (1); in APVS mode also ``C_t_Cstar_kf`` (3), ``C_v_Cstar_kf`` (3).
+    ``measurement_time`` (1) (:class:`~dt2c_drake.measurement.TargetMeasurementInputs`); in
+    APVS mode also ``xi``, the Kalman predictor's model (:class:`~dt2c_drake.predictor.
+    TargetPredictor`), evaluated at the current time for (C_t_C*,KF, C_v_C*,KF).
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
     k_o] used for it.
 
@@ -193,9 +195,10 @@ class AdaptivePbvs(LeafSystem):
     or the last one was rejected). The target is lost, and both outputs are zero, if no valid
     measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
-    feedforward from C_v_C*,KF and C_v_C_hat; the rotation is the measured one in both modes
-    (the paper does not estimate it). A non-finite input is ignored (zero output for that
-    period if it is needed), counted, and logged once.
+    feedforward from C_v_C*,KF and C_v_C_hat (zero output until the predictor has fused a
+    measurement: one control period after the first); the rotation is the measured one in
+    both modes (the paper does not estimate it). A non-finite input is ignored (zero output
+    for that period if it is needed), counted, and logged once.
     """
 
     def __init__(
@@ -230,8 +233,8 @@ class AdaptivePbvs(LeafSystem):
         self._robot_state = self.DeclareVectorInputPort("robot_state", self._kinematics.num_states)
         self._measurement = TargetMeasurementInputs(self)
         if mode == "apvs":
-            self._C_t_Cstar_kf = self.DeclareVectorInputPort("C_t_Cstar_kf", 3)
-            self._C_v_Cstar_kf = self.DeclareVectorInputPort("C_v_Cstar_kf", 3)
+            self._xi = self.DeclareVectorInputPort(
+                "xi", ConstantAccelerationPredictor.MODEL_SIZE)
 
         memory = np.zeros(9)
         memory[_T_LAST] = np.nan  # no valid measurement yet
@@ -291,12 +294,14 @@ class AdaptivePbvs(LeafSystem):
         if self._mode == "avs":
             command = _pbvs_law(C_t_Cstar, theta, u, None, None, self._params)
         else:
-            kf = [*self._C_t_Cstar_kf.Eval(context).tolist(),
-                  *self._C_v_Cstar_kf.Eval(context).tolist()]
-            if not all_finite(kf):
+            prediction = predict(self._xi.Eval(context).tolist(), t)  # eq. (11)
+            if prediction is None:  # the predictor has not fused a measurement yet
+                return None
+            C_t_Cstar_kf, C_v_Cstar_kf = prediction
+            if not (all_finite(C_t_Cstar_kf) and all_finite(C_v_Cstar_kf)):
                 self._reject(memory, "Kalman prediction", t)
                 return None
-            command = _pbvs_law(kf[:3], theta, u, kf[3:], C_v_C_hat, self._params)
+            command = _pbvs_law(C_t_Cstar_kf, theta, u, C_v_Cstar_kf, C_v_C_hat, self._params)
         C_v_C, C_omega_C, k_l, k_fl, k_o = command
         return (_camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, self._C_t_E),
                 [k_l, k_fl, k_o])

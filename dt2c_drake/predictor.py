@@ -3,10 +3,12 @@
 Core: :class:`ConstantAccelerationPredictor` (numpy + filterpy's KalmanFilter), fed with the
 measurement ``m = C_t_C*`` (the translation of ``X_CC* = X_CT X_TC*``) at the vision's
 irregular times and queried at any time for ``(C_t_C*,KF, C_v_C*,KF)``.
-System: :class:`TargetPredictor`, a thin LeafSystem that runs the core at the control rate.
+System: :class:`TargetPredictor`, a thin LeafSystem that fuses each new measurement (polled at
+the control rate) and outputs the filter's model; :func:`predict` evaluates it at any time.
 """
 
 import logging
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -34,9 +36,6 @@ _BLOCK_ROWS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, :, None]
 _BLOCK_COLS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, None, :]
 
 
-# Indices in ConstantAccelerationPredictor.to_vector() of t_last and the initialized flag.
-_T_LAST_INDEX, _INITIALIZED = _DIM_X + _DIM_X * _DIM_X, _DIM_X + _DIM_X * _DIM_X + 1
-
 
 def extrapolate(xi: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
     """(position, velocity) of A(T) xi (eq. 11) per axis: p + v T + a T^2 / 2, v + a T."""
@@ -50,6 +49,17 @@ def _extrapolate(xi: list[float], T: float) -> tuple[list[float], list[float]]:
     p, v, a = xi[_POS], xi[_VEL], xi[_ACC]
     return ([p_i + v_i * T + half_T2 * a_i for p_i, v_i, a_i in zip(p, v, a, strict=True)],
             [v_i + a_i * T for v_i, a_i in zip(v, a, strict=True)])
+
+
+def predict(model: Sequence[float], t: float) -> tuple[list[float], list[float]] | None:
+    """(C_t_C*,KF, C_v_C*,KF) at time ``t`` from a predictor's
+    :meth:`~ConstantAccelerationPredictor.model` [xi, t_last, horizon cap]: A(T) xi (eq. 11)
+    with T = t - t_last, capped at the horizon (floats: the control-rate path); None if the
+    filter has no measurement yet (t_last NaN)."""
+    *xi, t_last, horizon = model
+    if t_last != t_last:
+        return None
+    return _extrapolate(xi, min(t - t_last, horizon))
 
 
 def transition_matrix(T: float) -> np.ndarray:
@@ -158,6 +168,8 @@ class ConstantAccelerationPredictor:
         self.t_last = t_meas
         return True
 
+    MODEL_SIZE = _DIM_X + 2
+
     def predict_to(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(C_t_C*,KF, C_v_C*,KF) at time ``t``: A(t - t_last) xi, the filter is unchanged.
 
@@ -168,16 +180,12 @@ class ConstantAccelerationPredictor:
             raise RuntimeError("ConstantAccelerationPredictor.predict_to before any measurement")
         return extrapolate(self._kf.x[:, 0], min(t - self.t_last, self._params.reset_timeout_s))
 
-    @staticmethod
-    def predict_from_vector(vector: np.ndarray, t: float, horizon_cap_s: float
-                            ) -> tuple[list[float], list[float]] | None:
-        """:meth:`predict_to` on a :meth:`to_vector` state without loading it, as lists of
-        floats (the control-rate path: no filter object is touched); None if the filter is
-        not initialized."""
-        if not vector[_INITIALIZED] > 0.5:
-            return None
-        return _extrapolate(vector[:_DIM_X].tolist(),
-                            min(t - vector[_T_LAST_INDEX], horizon_cap_s))
+    def model(self) -> list[float]:
+        """What a consumer needs to evaluate the prediction at any time (:func:`predict`):
+        [xi (9), t_last, horizon cap] (``MODEL_SIZE`` floats); t_last NaN before the first
+        measurement."""
+        t_last = self.t_last if self.initialized else math.nan
+        return [*self._kf.x[:, 0].tolist(), t_last, self._params.reset_timeout_s]
 
     def to_vector(self) -> np.ndarray:
         """[xi (9), P (81, row-major), t_last, initialized, 3 counters]."""
@@ -237,16 +245,20 @@ def measured_pose_error_rows(
 
 
 class TargetPredictor(LeafSystem):
-    """The Kalman predictor as a discrete system at the control rate (Sec. V).
+    """The Kalman predictor as a discrete system (Sec. V), polling its inputs at the control
+    rate.
 
     Inputs: ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1), ``measurement_time`` (1).
-    Outputs (state reads): ``C_t_Cstar_kf`` (3), ``C_v_Cstar_kf`` (3), zero until the first
-    valid measurement.
+    Output (state read): ``xi`` (``ConstantAccelerationPredictor.MODEL_SIZE``) = the filter's
+    :meth:`~ConstantAccelerationPredictor.model` [xi (eq. 9), t_last, horizon cap]; a
+    consumer evaluates the prediction at its own time with :func:`predict` (eq. 11), so the
+    output changes only when a measurement is fused (t_last NaN before the first).
 
-    Every control period: if a valid measurement newer than the last accepted one is on the
-    inputs, the filter fuses it; then the outputs are set to the prediction at the current
-    time. The filter lives in the context (a discrete state group holding
-    ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
+    Every control period: if a valid measurement newer than the last one seen is on the
+    inputs, the filter fuses it and the output is updated; otherwise nothing is done (the
+    usual case: the camera runs at a fifteenth of the control rate). The filter lives in the
+    context (a discrete state group holding ``ConstantAccelerationPredictor.to_vector()``);
+    the core object is only scratch.
     """
 
     def __init__(self, control_rate_hz: float, params: KalmanParams | None = None) -> None:
@@ -260,12 +272,10 @@ class TargetPredictor(LeafSystem):
         self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
         # measurement_time of the last measurement handed to the filter (accepted or not).
         self._last_seen_state = self.DeclareDiscreteState([-np.inf])
-        self._C_t_Cstar_kf_state = self.DeclareDiscreteState(3)
-        self._C_v_Cstar_kf_state = self.DeclareDiscreteState(3)
+        self._model_state = self.DeclareDiscreteState(self._core.model())
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
-        self.DeclareStateOutputPort("C_t_Cstar_kf", self._C_t_Cstar_kf_state)
-        self.DeclareStateOutputPort("C_v_Cstar_kf", self._C_v_Cstar_kf_state)
+        self.xi = self.DeclareStateOutputPort("xi", self._model_state)
         self._warned_nan = False
 
     def filter_state(self, context: Context) -> ConstantAccelerationPredictor:
@@ -278,24 +288,18 @@ class TargetPredictor(LeafSystem):
         # The update starts from the context's values (read them from discrete_state).
         t_meas = self._measurement.new_time(
             context, discrete_state.get_value(self._last_seen_state)[0])
-        if t_meas is not None:  # camera rate: run the filter
-            core = self._core
-            core.load_vector(discrete_state.get_value(self._filter_state))
-            discrete_state.set_value(self._last_seen_state, [t_meas])
-            rejected_nan = core.num_rejected_nan
-            m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
-            core.update(t_meas, m)
-            if core.num_rejected_nan > rejected_nan and not self._warned_nan:
-                _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
-                self._warned_nan = True
-            vector = core.to_vector()
-            discrete_state.set_value(self._filter_state, vector)
-        else:
-            vector = discrete_state.get_value(self._filter_state)
-        prediction = ConstantAccelerationPredictor.predict_from_vector(
-            vector, context.get_time(), self._params.reset_timeout_s)
-        if prediction is None:
+        if t_meas is None:
             return
-        C_t_Cstar_kf, C_v_Cstar_kf = prediction
-        discrete_state.set_value(self._C_t_Cstar_kf_state, C_t_Cstar_kf)
-        discrete_state.set_value(self._C_v_Cstar_kf_state, C_v_Cstar_kf)
+        core = self._core  # camera rate: run the filter
+        core.load_vector(discrete_state.get_value(self._filter_state))
+        discrete_state.set_value(self._last_seen_state, [t_meas])
+        rejected_nan = core.num_rejected_nan
+        m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
+        if core.update(t_meas, m):
+            discrete_state.set_value(self._filter_state, core.to_vector())
+            discrete_state.set_value(self._model_state, core.model())
+            return
+        discrete_state.set_value(self._filter_state, core.to_vector())  # the counters
+        if core.num_rejected_nan > rejected_nan and not self._warned_nan:
+            _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
+            self._warned_nan = True

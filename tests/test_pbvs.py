@@ -233,9 +233,11 @@ def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
     system.GetInputPort("X_CT").FixValue(context, X_CT)
     system.GetInputPort("valid").FixValue(context, [valid])
     system.GetInputPort("measurement_time").FixValue(context, [t_meas])
-    if kf is not None:
-        system.GetInputPort("C_t_Cstar_kf").FixValue(context, kf[0])
-        system.GetInputPort("C_v_Cstar_kf").FixValue(context, kf[1])
+    if kf is not None:  # the predictor's model of (C_t_C*,KF, C_v_C*,KF): no acceleration,
+        # horizon 0, so that it predicts exactly kf at any time
+        xi = np.zeros(9)
+        xi[0::3], xi[1::3] = kf
+        system.GetInputPort("xi").FixValue(context, [*xi, 0.0, 0.0])
 
 
 def _expected(robot, robot_state, C_t_Cstar, Cstar_R_C, kf=None) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +256,7 @@ def test_ports_and_mode_validation(robot) -> None:
     apvs = AdaptivePbvs("apvs", CONTROL_HZ, *robot)
     names = {avs.get_input_port(i).get_name() for i in range(avs.num_input_ports())}
     assert names == {"robot_state", "X_CT", "valid", "measurement_time"}
-    assert apvs.num_input_ports() == 6 and apvs.HasInputPort("C_v_Cstar_kf")
+    assert apvs.num_input_ports() == 5 and apvs.HasInputPort("xi")
     assert avs.GetOutputPort("B_v_E").size() == 6 and avs.GetOutputPort("gains").size() == 3
     with pytest.raises(ValueError, match="mode"):
         AdaptivePbvs("ibvs", CONTROL_HZ, *robot)
@@ -306,6 +308,15 @@ def test_apvs_output_matches_the_core_law(robot) -> None:
     assert used[1] > 0.0  # the feedforward is active here
     np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
     np.testing.assert_allclose(system.GetOutputPort("gains").Eval(context), used, atol=1e-12)
+
+
+def test_apvs_waits_for_the_predictors_first_fusion(robot) -> None:
+    system, simulator, context = _pbvs_fixture(robot, "apvs")
+    _fix(system, context, _X_CT([0.25, -0.1, 0.42], [0, 0, 0]), 1.0, 0.0, _robot_state(2))
+    system.GetInputPort("xi").FixValue(context, [0.0] * 9 + [np.nan, 0.3])  # none yet
+    simulator.AdvanceTo(0.01)
+    np.testing.assert_array_equal(system.GetOutputPort("B_v_E").Eval(context), 0.0)
+    assert system.num_rejected(context) == 0  # not an error
 
 
 def test_non_finite_inputs_give_zero_and_are_counted(robot) -> None:

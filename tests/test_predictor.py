@@ -13,6 +13,7 @@ from dt2c_drake.predictor import (
     TargetPredictor,
     measured_pose_error,
     measured_pose_error_rows,
+    predict,
     process_noise,
     transition_matrix,
 )
@@ -222,8 +223,7 @@ def test_system_outputs_zero_until_a_valid_measurement() -> None:
     system, simulator, context = _fixture()
     _fix_inputs(system, context, _X_CT_for(np.ones(3), RollPitchYaw(0, 0, 0)), 0.0, 0.0)
     simulator.AdvanceTo(0.05)
-    np.testing.assert_array_equal(system.GetOutputPort("C_t_Cstar_kf").Eval(context), 0.0)
-    np.testing.assert_array_equal(system.GetOutputPort("C_v_Cstar_kf").Eval(context), 0.0)
+    assert predict(system.GetOutputPort("xi").Eval(context), 0.05) is None
     assert not system.filter_state(context).initialized
 
 
@@ -244,13 +244,12 @@ def test_system_matches_the_core_on_a_30_hz_stream() -> None:
         simulator.AdvanceTo(t_meas)
     # Discrete updates at the final time run on the next step: step past the tick at t_meas.
     simulator.AdvanceTo(t_meas + 0.001)
-    p_core, v_core = core.predict_to(t_meas)
-    np.testing.assert_allclose(
-        system.GetOutputPort("C_t_Cstar_kf").Eval(context), p_core, atol=1e-9
-    )
-    np.testing.assert_allclose(
-        system.GetOutputPort("C_v_Cstar_kf").Eval(context), v_core, atol=1e-9
-    )
+    model = system.GetOutputPort("xi").Eval(context)
+    for t in (t_meas, t_meas + 0.05):  # the model predicts at any time, as the core does
+        p_core, v_core = core.predict_to(t)
+        p, v = predict(model, t)
+        np.testing.assert_allclose(p, p_core, atol=1e-9)
+        np.testing.assert_allclose(v, v_core, atol=1e-9)
     # The held measurement is fused once, not at every control period.
     assert system.filter_state(context).num_rejected_time == 0
 
@@ -259,10 +258,26 @@ def test_system_ignores_a_nan_measurement() -> None:
     system, simulator, context = _fixture()
     _fix_inputs(system, context, _X_CT_for(np.array([0.1, 0.0, 1.0]), RollPitchYaw(0, 0, 0)), 1, 0)
     simulator.AdvanceTo(0.02)
-    before = system.GetOutputPort("C_t_Cstar_kf").Eval(context).copy()
+    before = system.GetOutputPort("xi").Eval(context).copy()
     nan_pose = RigidTransform(RollPitchYaw(0, 0, 0), [np.nan, 0.0, 1.0])
     _fix_inputs(system, context, nan_pose, 1.0, 0.033)
     simulator.AdvanceTo(0.06)
-    after = system.GetOutputPort("C_t_Cstar_kf").Eval(context)
-    np.testing.assert_allclose(after, before)  # zero velocity: the prediction stays put
+    after = system.GetOutputPort("xi").Eval(context)
+    np.testing.assert_array_equal(after, before)  # the model is untouched
     assert system.filter_state(context).num_rejected_nan == 1
+
+
+def test_predict_evaluates_the_model_up_to_its_horizon() -> None:
+    core = ConstantAccelerationPredictor()
+    assert predict(core.model(), 1.0) is None  # no measurement yet
+    core.update(0.0, [0.1, 0.2, 1.0])
+    core.update(0.1, [0.2, 0.2, 1.1])
+    model = core.model()
+    assert len(model) == ConstantAccelerationPredictor.MODEL_SIZE
+    horizon = core.reset_timeout_s
+    for t in (0.1, 0.15, 0.1 + horizon, 0.1 + 3 * horizon):
+        p, v = predict(model, t)
+        p_core, v_core = core.predict_to(t)  # capped the same way
+        np.testing.assert_allclose(p, p_core, atol=1e-12)
+        np.testing.assert_allclose(v, v_core, atol=1e-12)
+    assert predict(model, 0.1 + 3 * horizon) == predict(model, 0.1 + horizon)
