@@ -31,12 +31,10 @@ class TargetMeasurementInputs:
         """The measurement_time of the valid measurement on the inputs if it is not the one
         stamped ``last_seen``; None if there is no new one. The time itself may be NaN (a
         broken detector): the consumer rejects it, and with ``last_seen`` NaN it is not new."""
-        if not self.valid.Eval(context)[0] > 0.5:
-            return None
-        t_meas = self.measurement_time.Eval(context)[0]
+        t_meas = self.measurement_time.Eval(context)[0]  # first: usually the one seen
         if t_meas == last_seen or (t_meas != t_meas and last_seen != last_seen):
             return None
-        return t_meas
+        return t_meas if self.valid.Eval(context)[0] > 0.5 else None
 
     def X_CT_rows(self, context: Context) -> list[list[float]]:
         """X_CT's 4 x 4 matrix as rows of floats."""

@@ -420,6 +420,11 @@ class EstimatorState:
             {k: collections.deque(w, maxlen=w.maxlen) for k, w in self.windows.items()},
             self.filtered, self.bad_frames)
 
+    def __deepcopy__(self, memo: dict) -> "EstimatorState":
+        # Drake clones a Python AbstractValue with copy.deepcopy (at every camera-rate
+        # event): the cheap equivalent.
+        return self.copy()
+
 
 @dataclasses.dataclass
 class _Pose:
@@ -680,6 +685,9 @@ class _Pending:
     """Frames captured but not yet output (latency): (capture time, corners)."""
 
     frames: list[tuple[float, dict[int, np.ndarray]]] = dataclasses.field(default_factory=list)
+
+    def __deepcopy__(self, memo: dict) -> "_Pending":
+        return _Pending(list(self.frames))  # a pending frame is never modified
 
 
 class _TargetSensing(LeafSystem):
