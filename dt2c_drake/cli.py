@@ -20,6 +20,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "controller"): ("bench_controller", "time per DT2C / HMC controller step"),
     ("bench", "vision"): ("bench_vision", "detector accuracy, detector and render time"),
     ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
+    ("bench", "speed"): ("bench_speed", "real-time factor of repeated runs: median and range"),
     ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),
 }
 

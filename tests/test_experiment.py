@@ -1,6 +1,7 @@
 """The whole pipeline in closed loop (short runs), the ``dt2c`` commands and their outputs."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -173,3 +174,14 @@ def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
                   "RunLogger._publish", "plant step and Drake"):
         assert stage in out
     assert WholeBodyController.__dict__["_update"] is original
+
+
+def test_bench_speed_prints_every_run_and_the_median(capsys):
+    assert dt2c(["bench", "speed", "static_target", "--camera", "projected", "--duration",
+                 "0.2", "--runs", "2"]) == 0
+    out = capsys.readouterr().out
+    factors = [float(x) for x in re.findall(r"\(([\d.]+)x real time\)", out)]
+    assert len(factors) == 2 and all(f > 0 for f in factors)
+    median = float(re.search(r"median ([\d.]+)x", out).group(1))
+    assert min(factors) - 0.01 <= median <= max(factors) + 0.01
+    assert dt2c(["bench", "speed", "static_target", "--runs", "0"]) == 2
