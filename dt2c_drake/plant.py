@@ -81,7 +81,8 @@ class DriveGains:
     arm_kp: float = 2000.0             # N m / rad (drake-facts: follows 0.5 rad/s within 2e-3)
     arm_kd: float = 200.0              # N m s / rad
     # Target: stiff, about critically damped PD with velocity feedforward; it follows its path
-    # within 1 mm (tests/test_plant.py). Ten times stiffer makes SAP fail to converge at rest.
+    # within 0.5 mm (`dt2c bench plant`; tests/test_plant.py asks 1 mm). Ten times stiffer
+    # gives 0.06 mm (measured): the explicit kp part is far inside its stability bound.
     target_kp_linear: float = 1.0e5
     target_kd_linear: float = 5.0e3
     target_kp_yaw: float = 1.0e4
