@@ -36,15 +36,9 @@ _BLOCK_ROWS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, :, None]
 _BLOCK_COLS = 3 * np.arange(3)[:, None, None] + np.arange(3)[None, None, :]
 
 
-
-def extrapolate(xi: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
-    """(position, velocity) of A(T) xi (eq. 11) per axis: p + v T + a T^2 / 2, v + a T."""
-    p, v = _extrapolate(xi.tolist(), T)
-    return np.array(p), np.array(v)
-
-
-def _extrapolate(xi: list[float], T: float) -> tuple[list[float], list[float]]:
-    """:func:`extrapolate` on floats."""
+def _extrapolate(xi: Sequence[float], T: float) -> tuple[list[float], list[float]]:
+    """(position, velocity) of A(T) xi (eq. 11) per axis: p + v T + a T^2 / 2, v + a T
+    (floats)."""
     half_T2 = 0.5 * T * T
     p, v, a = xi[_POS], xi[_VEL], xi[_ACC]
     return ([p_i + v_i * T + half_T2 * a_i for p_i, v_i, a_i in zip(p, v, a, strict=True)],
@@ -108,6 +102,7 @@ class ConstantAccelerationPredictor:
     """
 
     STATE_SIZE = _DIM_X + _DIM_X * _DIM_X + 5
+    MODEL_SIZE = _DIM_X + 2  # model(): [xi, t_last, horizon cap]
 
     def __init__(self, params: KalmanParams | None = None) -> None:
         self._params = params or paper_params().kalman
@@ -168,17 +163,16 @@ class ConstantAccelerationPredictor:
         self.t_last = t_meas
         return True
 
-    MODEL_SIZE = _DIM_X + 2
-
     def predict_to(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(C_t_C*,KF, C_v_C*,KF) at time ``t``: A(t - t_last) xi, the filter is unchanged.
 
         The horizon is capped at ``reset_timeout_s`` (a target unseen for longer is lost and
         its extrapolation meaningless; the next measurement restarts the filter).
         """
-        if not self.initialized:
+        prediction = predict(self.model(), t)
+        if prediction is None:
             raise RuntimeError("ConstantAccelerationPredictor.predict_to before any measurement")
-        return extrapolate(self._kf.x[:, 0], min(t - self.t_last, self._params.reset_timeout_s))
+        return np.array(prediction[0]), np.array(prediction[1])
 
     def model(self) -> list[float]:
         """What a consumer needs to evaluate the prediction at any time (:func:`predict`):
@@ -295,11 +289,10 @@ class TargetPredictor(LeafSystem):
         discrete_state.set_value(self._last_seen_state, [t_meas])
         rejected_nan = core.num_rejected_nan
         m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
-        if core.update(t_meas, m):
-            discrete_state.set_value(self._filter_state, core.to_vector())
+        accepted = core.update(t_meas, m)
+        discrete_state.set_value(self._filter_state, core.to_vector())  # rejected: the counters
+        if accepted:
             discrete_state.set_value(self._model_state, core.model())
-            return
-        discrete_state.set_value(self._filter_state, core.to_vector())  # the counters
-        if core.num_rejected_nan > rejected_nan and not self._warned_nan:
+        elif core.num_rejected_nan > rejected_nan and not self._warned_nan:
             _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
             self._warned_nan = True
