@@ -254,10 +254,9 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     driver = builder.AddNamedSystem("target_driver", target_driver(
         trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
-    robot_drives = add_drives(builder, plant, robot, BASE_JOINTS + ARM_JOINTS, robot_kp, robot_kd,
+    robot_drives = add_drives(builder, plant, robot, BASE_JOINTS + ARM_JOINTS, robot_kp,
                               "robot_drives")
-    target_drives = add_drives(builder, plant, target, TARGET_JOINTS, target_kp, target_kd,
-                               "target_drives")
+    target_drives = add_drives(builder, plant, target, TARGET_JOINTS, target_kp, "target_drives")
     builder.Connect(plant.get_state_output_port(robot), interface.robot_state)
     builder.Connect(interface.desired_state, robot_drives.GetInputPort("desired_state"))
     builder.Connect(driver.get_output_port(), target_drives.GetInputPort("desired_state"))
@@ -282,13 +281,14 @@ def _set_joint_damping(plant: MultibodyPlant, instance: ModelInstanceIndex,
 
 
 def add_drives(builder: DiagramBuilder, plant: MultibodyPlant, instance: ModelInstanceIndex,
-               joints: tuple[str, ...], kp: np.ndarray, kd: np.ndarray, name: str) -> Diagram:
-    """The rest of the drives of ``instance``'s ``joints`` (damped by
-    :func:`_set_joint_damping` with the same kd): a C++ sub-diagram with inputs ``state``
-    [q, v] (wired here to the plant) and ``desired_state`` [q_d, v_d], whose output, wired to
-    the plant's actuation, is kp (q_d - q) + kd v_d (the SDF's parser made one actuator per
-    joint, in joint order)."""
+               joints: tuple[str, ...], kp: np.ndarray, name: str) -> Diagram:
+    """The rest of the drives of ``instance``'s ``joints``: a C++ sub-diagram with inputs
+    ``state`` [q, v] (wired here to the plant) and ``desired_state`` [q_d, v_d], whose output,
+    wired to the plant's actuation, is kp (q_d - q) + kd v_d, kd being the joints' damping
+    (:func:`_set_joint_damping`: one place for kd). The SDF's parser made one actuator per
+    joint, in joint order."""
     n = len(joints)
+    kd = [plant.GetJointByName(j, instance).default_damping() for j in joints]
     # [q, v, q_d, v_d] -> kp (q_d - q) + kd v_d
     D = np.hstack([-np.diag(kp), np.zeros((n, n)), np.diag(kp), np.diag(kd)])
     sub = DiagramBuilder()
