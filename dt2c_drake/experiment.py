@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 # Rate at which the logger samples the run (the metrics' time base).
 LOG_RATE_HZ = 50.0
 
+# What RunLogger records every sample (RunLogger.arrays derives the rest).
+_RAW_KEYS = ("t", "X_WC", "X_WT", "p_WB", "p_WV", "detection_valid", "measurement_time",
+             "markers_used", "B_v_E", "velocity_command", "qp_failures")
+
 
 class RunLogger(LeafSystem):
     """Samples ground truth and the pipeline's signals at ``rate_hz`` into numpy rows.
@@ -107,11 +111,6 @@ class RunLogger(LeafSystem):
             "velocity_command": raw["velocity_command"].reshape(K, 9),
             "qp_failures": raw["qp_failures"],
         }
-
-
-# What RunLogger records every sample (RunLogger.arrays derives the rest).
-_RAW_KEYS = ("t", "X_WC", "X_WT", "p_WB", "p_WV", "detection_valid", "measurement_time",
-             "markers_used", "B_v_E", "velocity_command", "qp_failures")
 
 
 @dataclasses.dataclass
