@@ -101,7 +101,9 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     assert (out / "run.png").stat().st_size > 10_000
     text = html.read_text()
     assert "<html" in text.lower() and "meshcat" in text.lower() and len(text) > 100_000
-    assert "success" in capsys.readouterr().out.lower() or True
+    printed = capsys.readouterr().out
+    assert "static_target apvs+dt2c seed 2 (projected camera): FAILURE" in printed
+    assert "summary.json" in printed
 
 
 @pytest.mark.parametrize("argv, message", [
