@@ -212,9 +212,13 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
-              camera: str | None = None, duration_s: float | None = None) -> Scenario:
+              camera: str | None = None, duration_s: float | None = None,
+              renderer: str | None = None) -> Scenario:
     """A copy of ``scenario`` with the command line's overrides (None: keep)."""
     scenario = dataclasses.replace(scenario)
+    if renderer is not None:
+        scenario.camera = dataclasses.replace(scenario.camera, renderer=renderer)
+        scenario.camera.validate()
     if strategy is not None:
         scenario.strategy = parse_strategy(strategy)
     if seed is not None:
@@ -237,6 +241,8 @@ def run(scenario: Scenario, meshcat: Meshcat | None = None,
     summary = run_summary(result.log)
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, wall_s=result.wall_s, sim_s=result.sim_s,
+                   renderer=(scenario.camera.renderer if scenario.camera_mode == "rendered"
+                             else None),
                    error=result.error)
     if result.error:
         summary["success"] = False

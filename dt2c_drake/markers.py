@@ -4,7 +4,9 @@
 (:mod:`dt2c_drake.models`) places the textured markers from it and the detector reads the
 same object points from it. Textures are generated with OpenCV on first use into a cache
 folder (``$DT2C_CACHE`` or ``~/.cache/dt2c_drake``), keyed by the layout, as OBJ + MTL + PNG
-so that both the VTK renderer and Meshcat show them.
+so that both renderers (VTK, GL) and Meshcat show them. The PNG is RGB, not grey: Drake's
+RenderEngineGl ignores a one-channel texture (the markers render white); VTK renders the
+RGB and the grey texture to identical images (measured).
 """
 
 import dataclasses
@@ -23,6 +25,7 @@ MARKER_LAYOUT_FILE = MODELS_DIR / "husky_target" / "markers.yaml"
 
 # Pixels per marker cell in the generated textures (crisp edges under linear filtering).
 _PIXELS_PER_CELL = 64
+_TEXTURE_FORMAT = "rgb"  # in the cache key: a changed format regenerates the textures
 
 
 @dataclasses.dataclass
@@ -101,8 +104,8 @@ def cache_dir() -> Path:
 def marker_meshes(layout: MarkerLayout) -> dict[int, Path]:
     """Writes (once) and returns an OBJ per marker id: a square of side ``edge_m`` in the
     marker's xy plane facing +z, centred at its origin, textured with the marker image."""
-    key = hashlib.sha1(repr((layout.dictionary, layout.edge_m, layout.ids,
-                             _PIXELS_PER_CELL)).encode()).hexdigest()[:12]
+    key = hashlib.sha1(repr((layout.dictionary, layout.edge_m, layout.ids, _PIXELS_PER_CELL,
+                             _TEXTURE_FORMAT)).encode()).hexdigest()[:12]
     folder = cache_dir() / f"markers_{key}"
     folder.mkdir(parents=True, exist_ok=True)
     h = layout.edge_m / 2
@@ -111,7 +114,8 @@ def marker_meshes(layout: MarkerLayout) -> dict[int, Path]:
         stem = f"aruco_{marker_id}"
         obj = folder / f"{stem}.obj"
         if not obj.exists():
-            cv2.imwrite(str(folder / f"{stem}.png"), marker_image(layout, marker_id))
+            cv2.imwrite(str(folder / f"{stem}.png"),
+                        cv2.cvtColor(marker_image(layout, marker_id), cv2.COLOR_GRAY2BGR))
             (folder / f"{stem}.mtl").write_text(
                 f"newmtl {stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n")
             tmp = folder / f"{stem}.obj.tmp"

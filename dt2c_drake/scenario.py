@@ -17,11 +17,12 @@ and the key. Schema (every key optional; defaults in brackets):
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
-- ``camera_mode`` [rendered]: ``rendered`` (VTK-rendered colour images, ArUco detection)
+- ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
   or ``projected`` (the marker corners projected from ground truth through the same
   intrinsics; fast, for many-run experiments).
 - ``camera``: :class:`~dt2c_drake.camera.CameraConfig` (width, height, fov_x_deg, rate_hz,
-  near_m, far_m); ``detector``: :class:`~dt2c_drake.vision.DetectorConfig`; ``projected``:
+  near_m, far_m, noise_sigma, renderer: ``vtk`` | ``gl``); ``detector``:
+  :class:`~dt2c_drake.vision.DetectorConfig`; ``projected``:
   :class:`~dt2c_drake.vision.ProjectedCameraConfig` (pixel noise, dropped frames, ...). Each
   key left out keeps its value from ``dt2c_drake/data/vision.yaml``. The projected camera's
   noise is seeded by ``seed``.
@@ -102,6 +103,13 @@ class Scenario:
         default_factory=lambda: vision_config().detector)
     projected: ProjectedCameraConfig = dataclasses.field(
         default_factory=lambda: vision_config().projected)
+
+    @property
+    def camera_label(self) -> str:
+        """``projected`` or ``rendered (<renderer>)``, for titles and reports."""
+        if self.camera_mode == "rendered":
+            return f"rendered ({self.camera.renderer})"
+        return self.camera_mode
 
     def vision(self) -> VisionConfig:
         """The vision configuration of this run; the projected noise seeded by ``seed``."""

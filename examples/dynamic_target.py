@@ -1,7 +1,8 @@
 """The main demo: APVS + DT²C tracks the paper's dynamic target (Sec. VI-B) with the
 rendered eye-in-hand camera.
 
-    python examples/dynamic_target.py [--camera projected] [--meshcat] [--out DIR]
+    python examples/dynamic_target.py [--camera projected] [--renderer gl] [--meshcat]
+        [--out DIR]
 
 Prints the run's summary and saves, in ``out/dynamic_target_demo/``: ``playback.html`` (the
 Meshcat recording: open it in a browser, use the Animation panel), ``run.png`` (top-view

@@ -1,6 +1,7 @@
 """APVS + DT²C reaches the paper's static target (Sec. VI-A) with the rendered camera.
 
-    python examples/static_target.py [--camera projected] [--meshcat] [--out DIR]
+    python examples/static_target.py [--camera projected] [--renderer gl] [--meshcat]
+        [--out DIR]
 
 Prints the run's summary and saves, in ``out/static_target_demo/``, the Meshcat playback
 (``playback.html``), ``run.png`` (like the paper's Fig. 3), ``summary.json`` and

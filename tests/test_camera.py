@@ -3,8 +3,10 @@
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 import pytest
+from pydrake.geometry import kHasRenderEngineGl
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -16,12 +18,13 @@ from dt2c_drake.camera import (
 )
 from dt2c_drake.commands.bench_vision import TargetScene
 from dt2c_drake.config import ConfigError
+from dt2c_drake.markers import marker_layout, marker_meshes
 from dt2c_drake.models import add_robot, add_target
 from dt2c_drake.vision import project_points, vision_config
 
 
-def small_camera() -> CameraConfig:
-    return dataclasses.replace(vision_config().camera, width=320, height=200)
+def small_camera(renderer: str = "vtk") -> CameraConfig:
+    return dataclasses.replace(vision_config().camera, width=320, height=200, renderer=renderer)
 
 
 def test_intrinsics_follow_the_horizontal_fov():
@@ -47,18 +50,24 @@ def test_project_default_is_a_d455_like_colour_camera():
     ({"fov_x_deg": 180.0}, "fov_x_deg"),
     ({"rate_hz": -1.0}, "rate_hz"),
     ({"near_m": 2.0, "far_m": 1.0}, "near_m"),
+    ({"renderer": "ogre"}, "renderer"),
 ])
 def test_bad_camera_config_is_a_clear_error(change, key):
     with pytest.raises(ConfigError, match=key):
         camera_info(dataclasses.replace(vision_config().camera, **change))
 
 
-def test_camera_adds_the_renderer_and_connects_itself():
+def robot_and_target() -> tuple:
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
     add_robot(plant)
     add_target(plant)
     plant.Finalize()
+    return builder, plant, scene_graph
+
+
+def test_camera_adds_the_renderer_and_connects_itself():
+    builder, plant, scene_graph = robot_and_target()
     sensor = add_eye_in_hand_camera(builder, plant, scene_graph, small_camera())
     assert scene_graph.RendererCount() == 1
     assert sensor.get_name() == "eye_in_hand_camera"
@@ -66,6 +75,34 @@ def test_camera_adds_the_renderer_and_connects_itself():
     context = diagram.CreateDefaultContext()
     image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
     assert (image.width(), image.height()) == (320, 200)
+
+
+@pytest.mark.skipif(not kHasRenderEngineGl, reason="this Drake has no RenderEngineGl")
+def test_gl_renderer_without_an_x_display_is_a_clear_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    builder, plant, scene_graph = robot_and_target()
+    with pytest.raises(ConfigError, match=r"renderer 'gl'.*DISPLAY is not set"):
+        add_eye_in_hand_camera(builder, plant, scene_graph, small_camera("gl"))
+
+
+@pytest.mark.skipif(not kHasRenderEngineGl, reason="this Drake has no RenderEngineGl")
+def test_gl_renderer_in_a_process_with_a_vtk_renderer_is_a_clear_error(monkeypatch):
+    # Mesa cannot make RenderEngineGl's GLX context current after VTK's EGL one: the process
+    # would die in glXMakeCurrent. (The GL renderer's own tests run in subprocesses.)
+    builder, plant, scene_graph = robot_and_target()
+    add_eye_in_hand_camera(builder, plant, scene_graph, small_camera("vtk"))
+    monkeypatch.setenv("DISPLAY", ":9999")  # never opened: the check comes first
+    builder, plant, scene_graph = robot_and_target()
+    with pytest.raises(ConfigError, match="already has a 'vtk' renderer"):
+        add_eye_in_hand_camera(builder, plant, scene_graph, small_camera("gl"))
+
+
+def test_marker_textures_are_rgb():
+    """RenderEngineGl ignores a one-channel texture (the markers would render white)."""
+    for mesh in marker_meshes(marker_layout()).values():
+        texture = cv2.imread(str(mesh.with_suffix(".png")), cv2.IMREAD_UNCHANGED)
+        assert texture.ndim == 3 and texture.shape[2] == 3
+        assert np.array_equal(texture[..., 0], texture[..., 2])  # grey levels in RGB
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1:
         raise ValueError("--runs must be at least 1")
     scenario = configure(load_scenario(args.scenario), args.strategy, camera=args.camera,
-                         duration_s=args.duration)
+                         duration_s=args.duration, renderer=args.renderer)
     factors = []
     for k in range(args.runs):
         result = simulate(build_experiment(scenario, visualize=args.record))
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"run {k + 1}: {result.sim_s:.1f} s simulated in {result.wall_s:.2f} s "
               f"({factors[-1]:.2f}x real time)", flush=True)
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"{scenario.name} {scenario.strategy.name}, {scenario.camera_mode} camera"
+    print(f"{scenario.name} {scenario.strategy.name}, {scenario.camera_label} camera"
           f"{', recording' if args.record else ''}: median {statistics.median(factors):.2f}x "
           f"real time (min {min(factors):.2f}x, max {max(factors):.2f}x, {args.runs} runs; "
           f"load average {load})")

@@ -8,23 +8,34 @@ board in one solvePnP), the median render and detector times per frame. A second
 repeats the pose errors on the same kind of poses with ground-truth corners plus Gaussian
 noise of the projected mode's sigma (many poses, no rendering).
 
-    python -m dt2c_drake.commands.bench_vision [--width W --height H] [--frames N]
-        [--corners edges|subpix]
+    dt2c bench vision [--width W --height H] [--frames N] [--corners edges|subpix]
+        [--renderer vtk|gl] [--json FILE]
+
+``--json`` also writes the rendered cases' figures: per case the markers found, the corner
+RMS error and mean error (bias, px: near 0 with the renderer's pixel offset), and the board
+pose errors; and the median render and detector times.
 """
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, CameraConfig, add_eye_in_hand_camera
+from dt2c_drake.camera import (
+    RENDERED_PIXEL_OFFSET_PX,
+    RENDERERS,
+    CameraConfig,
+    add_eye_in_hand_camera,
+)
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.models import ARM_HOME, CAMERA_FRAME, TARGET_FRAME, add_robot, add_target
 from dt2c_drake.vision import (
@@ -126,6 +137,26 @@ def _jittered(rng: np.random.Generator, distance: float, angle: float, k: int
             distance * rng.uniform(-0.05, 0.05))
 
 
+def _rendered_figures(camera: CameraConfig, cases: dict[tuple[float, float], _Case],
+                      render_s: list[float], detect_s: list[float]) -> dict:
+    """The rendered cases as ``--json`` writes them."""
+    figures = []
+    for (distance, angle), case in cases.items():
+        e = np.concatenate(case.corner_errors)
+        board = np.array(case.errors.get("board", [(math.nan, math.nan)]))
+        figures.append({
+            "distance_m": distance, "angle_deg": angle, "markers_min": min(case.markers),
+            "markers_mean": float(np.mean(case.markers)),
+            "corner_rms_px": float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))),
+            "corner_bias_px": e.mean(axis=0).tolist(),
+            "board_frames": len(case.errors.get("board", [])),
+            "board_position_pct_median": float(np.median(board[:, 0])),
+            "board_rotation_deg_median": float(np.median(board[:, 1]))})
+    return {"renderer": camera.renderer, "width": camera.width, "height": camera.height,
+            "render_ms_median": 1e3 * float(np.median(render_s)),
+            "detect_ms_median": 1e3 * float(np.median(detect_s)), "cases": figures}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c bench vision", description=__doc__.split(
         "\n\n")[0])
@@ -138,8 +169,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--projected", type=int, default=200,
                         help="poses per case with projected corners")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--renderer", choices=RENDERERS, default=config.camera.renderer,
+                        help="Drake's renderer (gl: needs an X display)")
+    parser.add_argument("--json", help="also write the rendered cases' figures to this file")
     args = parser.parse_args(argv)
-    camera = dataclasses.replace(config.camera, width=args.width, height=args.height)
+    camera = dataclasses.replace(config.camera, width=args.width, height=args.height,
+                                 renderer=args.renderer)
     scene = TargetScene(camera)
     estimators = {}
     for method in ("markers", "board"):
@@ -151,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     default = estimators[config.detector.method]
     rng = np.random.default_rng(args.seed)
     scene.place(DISTANCES_M[0])
-    scene.render()  # the first render builds the VTK pipeline (about 0.5 s)
+    scene.render()  # the first render builds the renderer's pipeline (about 0.1-0.5 s)
     render_s, detect_s = [], []
     cases: dict[tuple[float, float], _Case] = {}
     for distance in DISTANCES_M:
@@ -175,15 +210,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                             pose_errors(X_true, estimate.R_CT, estimate.p_CT))
     header = (f"{'dist m':>6} {'angle':>5} | {'markers':>11} {'corner px':>9} | "
               f"{'markers: pos %':>13} {'rot deg':>12} | {'board: pos %':>12} {'rot deg':>12}")
-    print(f"rendered camera {camera.width} x {camera.height}, {camera.fov_x_deg:g} deg "
-          f"horizontal FoV; {args.frames} jittered poses per case; one frame's pose, no "
-          "temporal filtering: median / max")
+    print(f"rendered camera ({camera.renderer}) {camera.width} x {camera.height}, "
+          f"{camera.fov_x_deg:g} deg horizontal FoV; {args.frames} jittered poses per case; "
+          "one frame's pose, no temporal filtering: median / max")
     print(header)
     for (distance, angle), case in cases.items():
         e = np.concatenate(case.corner_errors)
         print(f"{distance:6.2f} {angle:5.0f} | {min(case.markers):3d}-{max(case.markers)} "
               f"avg {np.mean(case.markers):3.1f} {np.sqrt(np.mean(np.sum(e ** 2, axis=1))):9.2f} | "
               f"{case.pose_cells(args.frames)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(_rendered_figures(
+            camera, cases, render_s, detect_s), indent=2))
     sigma = config.projected.pixel_noise_px
     print(f"projected corners, Gaussian noise sigma {sigma:g} px; {args.projected} poses "
           "per case; median / max")

@@ -33,9 +33,11 @@ def parse_strategies(text: str) -> list[str]:
 
 
 def run_one(scenario_file: str, strategy: str, seed: int, camera: str | None,
-            duration_s: float | None) -> tuple[dict, dict[str, np.ndarray]]:
+            duration_s: float | None, renderer: str | None
+            ) -> tuple[dict, dict[str, np.ndarray]]:
     """One run in a worker process: its summary and its log."""
-    scenario = configure(load_scenario(scenario_file), strategy, seed, camera, duration_s)
+    scenario = configure(load_scenario(scenario_file), strategy, seed, camera, duration_s,
+                         renderer)
     result, summary = run(scenario)
     return summary, result.log
 
@@ -87,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1 or args.jobs < 1:
         raise ValueError("--runs and --jobs must be at least 1")
 
-    scenario = load_scenario(args.scenario)  # fail here, not in every worker
+    # fail here, not in every worker
+    scenario = configure(load_scenario(args.scenario), renderer=args.renderer)
     strategies = parse_strategies(args.strategies)
     out = Path(args.out or f"out/benchmark_{scenario.name}")
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -104,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'ok' if summary['success'] else 'fail'}")
 
     complete = run_in_processes(
-        run_one, [(scenario_file, s, seed, args.camera, args.duration) for s, seed in tasks],
+        run_one, [(scenario_file, s, seed, args.camera, args.duration, args.renderer)
+                  for s, seed in tasks],
         args.jobs, save, desc="runs",
         interrupt_message="interrupted: writing the tables of the finished runs")
     table = write_report(out, strategies, complete)

@@ -64,14 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c")
     args = parser.parse_args(argv)
     scenario = configure(load_scenario(args.scenario), args.strategy, camera=args.camera,
-                         duration_s=args.duration or 6.0)
+                         duration_s=args.duration or 6.0, renderer=args.renderer)
     totals: collections.Counter = collections.Counter()
     calls: collections.Counter = collections.Counter()
     with timed_callbacks(totals, calls):
         experiment = build_experiment(scenario)
         result = simulate(experiment)
     sim_s = result.sim_s
-    print(f"{scenario.name} {scenario.strategy.name}, {scenario.camera_mode} camera: "
+    print(f"{scenario.name} {scenario.strategy.name}, {scenario.camera_label} camera: "
           f"{sim_s:.1f} s simulated in {result.wall_s:.2f} s "
           f"({sim_s / result.wall_s:.2f}x real time); per simulated second:")
     for label, seconds in totals.most_common():

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.camera import RENDERERS
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.report import plot_run
 from dt2c_drake.scenario import CAMERA_MODES, load_scenario
@@ -20,6 +21,8 @@ from dt2c_drake.visualization import start_meshcat
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="a scenario file, or the name of one in diagrams/")
     parser.add_argument("--camera", choices=CAMERA_MODES, help="override the scenario's camera")
+    parser.add_argument("--renderer", choices=RENDERERS,
+                        help="override the rendered camera's renderer (gl: needs an X display)")
     parser.add_argument("--duration", type=float, help="override the simulated time (s)")
 
 
@@ -34,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     scenario = configure(load_scenario(args.scenario), args.strategy, args.seed, args.camera,
-                         args.duration)
+                         args.duration, args.renderer)
     out = Path(args.out or f"out/{scenario.name}_{scenario.strategy.name}_seed{scenario.seed}")
     out.mkdir(parents=True, exist_ok=True)
     meshcat = start_meshcat() if args.meshcat else None
@@ -44,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     np.savez_compressed(out / "timeseries.npz", **result.log)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_run(result.log, out / "run.png",
-             title=f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_mode} camera)")
+             title=f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_label} camera)")
     print(format_summary(summary))
     print(f"wrote {out}/summary.json, timeseries.npz, run.png"
           + (f"; playback {args.record}" if args.record else ""))
@@ -54,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
 def format_summary(summary: dict) -> str:
     verdict = "success" if summary["success"] else "FAILURE: " + "; ".join(
         summary["failure_reasons"])
+    camera = summary["camera"] + (f" ({summary['renderer']})" if summary.get("renderer") else "")
     return (f"{summary['scenario']} {summary['strategy']} seed {summary['seed']} "
-            f"({summary['camera']} camera): {verdict}\n"
+            f"({camera} camera): {verdict}\n"
             f"  final e_p* {summary['final_position_error_m']:.4f} m, final yaw error "
             f"{summary['final_yaw_error_deg']:.2f} deg, target lost at most "
             f"{summary['lost_max_s']:.2f} s\n"

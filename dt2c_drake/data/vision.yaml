@@ -19,6 +19,12 @@ camera:
   # Rendered camera: Gaussian sensor noise, in grey levels (a D455's colour stream in good
   # light shows a few levels); seeded by the scenario's seed, so seeded runs differ.
   noise_sigma: 2.0
+  # Drake's renderer: "vtk" (RenderEngineVtk on EGL: headless, no X display) or "gl"
+  # (RenderEngineGl: needs an X display, e.g. Xvfb). The same pixel convention; GL's edges
+  # are aliased (accuracy: camera.py, README "Renderers"). On this machine's software
+  # rasteriser a frame costs about 17 ms in the loop with VTK (its colour pipeline runs a
+  # full-screen FXAA pass) and about 7 ms with GL. The reference tables use VTK.
+  renderer: vtk
 detector:
   # "board": one solvePnP on all visible corners; "markers": one pose per marker (IPPE
   # square) fused at {T}. See MarkerPoseEstimator for the measured comparison.
