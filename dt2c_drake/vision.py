@@ -688,8 +688,11 @@ class _Pending:
 
     frames: list[tuple[float, dict[int, np.ndarray]]] = dataclasses.field(default_factory=list)
 
+    def copy(self) -> "_Pending":
+        return _Pending(list(self.frames))  # a pending frame is never modified: the list only
+
     def __deepcopy__(self, memo: dict) -> "_Pending":
-        return _Pending(list(self.frames))  # a pending frame is never modified
+        return self.copy()  # Drake deep-copies abstract state at every camera-rate event
 
 
 class _TargetSensing(LeafSystem):
@@ -747,9 +750,7 @@ class _TargetSensing(LeafSystem):
     def _update(self, context: Context, state: State) -> None:
         t = context.get_time()
         estimator_state = context.get_abstract_state(self._estimator_state).get_value().copy()
-        # A frame (capture time, corners) is not modified once pending: copy the list only.
-        pending = _Pending(list(context.get_abstract_state(self._pending_state).get_value()
-                                .frames))
+        pending = context.get_abstract_state(self._pending_state).get_value().copy()
         corners = self._capture(context, estimator_state)
         if corners is not None:
             pending.frames.append((t, corners))
