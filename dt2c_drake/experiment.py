@@ -241,8 +241,7 @@ def run(scenario: Scenario, meshcat: Meshcat | None = None,
     summary = run_summary(result.log)
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, wall_s=result.wall_s, sim_s=result.sim_s,
-                   renderer=(scenario.camera.renderer if scenario.camera_mode == "rendered"
-                             else None),
+                   renderer=scenario.renderer,
                    error=result.error)
     if result.error:
         summary["success"] = False

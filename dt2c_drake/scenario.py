@@ -47,6 +47,11 @@ CONTROLLERS = ("hmc", "dt2c")
 CAMERA_MODES = ("rendered", "projected")
 
 
+def camera_label(camera_mode: str, renderer: str | None) -> str:
+    """``projected`` or ``rendered (<renderer>)``, for titles and reports."""
+    return f"{camera_mode} ({renderer})" if renderer else camera_mode
+
+
 @dataclasses.dataclass
 class StrategyConfig:
     servo: str = dataclasses.field(default="apvs", metadata={"choices": SERVOS})
@@ -105,11 +110,13 @@ class Scenario:
         default_factory=lambda: vision_config().projected)
 
     @property
+    def renderer(self) -> str | None:
+        """The rendered camera's renderer; None with the projected camera (nothing renders)."""
+        return self.camera.renderer if self.camera_mode == "rendered" else None
+
+    @property
     def camera_label(self) -> str:
-        """``projected`` or ``rendered (<renderer>)``, for titles and reports."""
-        if self.camera_mode == "rendered":
-            return f"rendered ({self.camera.renderer})"
-        return self.camera_mode
+        return camera_label(self.camera_mode, self.renderer)
 
     def vision(self) -> VisionConfig:
         """The vision configuration of this run; the projected noise seeded by ``seed``."""

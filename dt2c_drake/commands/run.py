@@ -14,7 +14,7 @@ import numpy as np
 from dt2c_drake.camera import RENDERERS
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.report import plot_run
-from dt2c_drake.scenario import CAMERA_MODES, load_scenario
+from dt2c_drake.scenario import CAMERA_MODES, camera_label, load_scenario
 from dt2c_drake.visualization import start_meshcat
 
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 def format_summary(summary: dict) -> str:
     verdict = "success" if summary["success"] else "FAILURE: " + "; ".join(
         summary["failure_reasons"])
-    camera = summary["camera"] + (f" ({summary['renderer']})" if summary.get("renderer") else "")
+    camera = camera_label(summary["camera"], summary.get("renderer"))
     return (f"{summary['scenario']} {summary['strategy']} seed {summary['seed']} "
             f"({camera} camera): {verdict}\n"
             f"  final e_p* {summary['final_position_error_m']:.4f} m, final yaw error "
