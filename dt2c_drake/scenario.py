@@ -8,7 +8,8 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``name`` [""]: label for outputs.
 - ``seed`` [0]: seeds image noise and the initial-pose perturbation of a run.
 - ``duration_s`` [30]: simulated time of the run.
-- ``plant_time_step_s`` [0.001]: discrete MultibodyPlant (SAP) step.
+- ``plant_time_step_s`` [0.002]: discrete MultibodyPlant (SAP) step (the paper's control
+  period: one plant step per command; 1 ms gives the same responses, `dt2c bench plant`).
 - ``robot_target_contact`` [false]: simulate contact between the robot and the target (the
   robot's self-contact never is: the controller, like the paper's, does not avoid it).
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS, predictor and QP.
@@ -95,7 +96,7 @@ class Scenario:
     name: str = ""
     seed: int = 0
     duration_s: float = 30.0
-    plant_time_step_s: float = 1e-3
+    plant_time_step_s: float = 2e-3
     robot_target_contact: bool = False
     control_rate_hz: float = dataclasses.field(
         default_factory=lambda: paper_params().experiments.qp_rate_hz)

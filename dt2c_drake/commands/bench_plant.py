@@ -2,9 +2,12 @@
 
 Prints, for each step command, the time to reach 90 % of the commanded rate and the
 overshoot, in the base frame, and the target's largest tracking error on the dynamic path.
+``--time-step`` simulates the plant at another step than the scenarios' (the way to check
+that the figures do not depend on it).
 """
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -14,7 +17,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import N
 from dt2c_drake.plant import add_station
-from dt2c_drake.scenario import load_scenario
+from dt2c_drake.scenario import Scenario, load_scenario
 
 _STEPS = {
     "base v_x 1.0 m/s": (0, 1.0),
@@ -24,16 +27,26 @@ _STEPS = {
 }
 
 
-def step_response(axis: int, value: float, duration_s: float = 1.5) -> dict[str, float]:
-    """Simulates a step of ``value`` on command ``axis`` from rest; returns t90 and overshoot."""
-    scenario = load_scenario("static_target")
+def _scenario(name: str, time_step_s: float | None) -> Scenario:
+    scenario = load_scenario(name)
+    if time_step_s is not None:
+        scenario = dataclasses.replace(scenario, plant_time_step_s=time_step_s)
+        scenario.validate(f"--time-step {time_step_s}")
+    return scenario
+
+
+def step_response(axis: int, value: float, duration_s: float = 1.5,
+                  time_step_s: float | None = None) -> dict[str, float]:
+    """Simulates a step of ``value`` on command ``axis`` from rest (the static scenario's
+    station, its plant step unless ``time_step_s``); returns t90 and overshoot."""
+    scenario = _scenario("static_target", time_step_s)
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     command = np.zeros(N)
     command[axis] = value
     source = builder.AddSystem(ConstantVectorSource(command))
     builder.Connect(source.get_output_port(), station.velocity_command)
-    logger = LogVectorOutput(station.robot_state, builder, 0.001)
+    logger = LogVectorOutput(station.robot_state, builder, scenario.plant_time_step_s)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(duration_s)
     log = logger.FindLog(simulator.get_context())
@@ -50,8 +63,9 @@ def step_response(axis: int, value: float, duration_s: float = 1.5) -> dict[str,
             "final_error_pct": float(100 * abs(rates[-1] / value - 1))}
 
 
-def target_tracking_error() -> float:
-    scenario = load_scenario("dynamic_target")
+def target_tracking_error(time_step_s: float | None = None) -> float:
+    """The target's largest position error (m) on the dynamic scenario's path."""
+    scenario = _scenario("dynamic_target", time_step_s)
     trajectory = scenario.target.trajectory()
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
@@ -68,14 +82,18 @@ def target_tracking_error() -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c bench plant", description=__doc__)
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument("--time-step", type=float,
+                        help="plant step (s) instead of the scenarios' plant_time_step_s")
     args = parser.parse_args(argv)
+    step = args.time_step
+    print(f"plant step {_scenario('static_target', step).plant_time_step_s * 1e3:g} ms")
     results: dict[str, object] = {}
     for name, (axis, value) in _STEPS.items():
-        r = step_response(axis, value)
+        r = step_response(axis, value, time_step_s=step)
         results[name] = r
         print(f"{name:28s} t90 {r['t90_s']:.3f} s  overshoot {r['overshoot_pct']:5.1f} %  "
               f"error at 1.5 s {r['final_error_pct']:.2f} %")
-    error = target_tracking_error()
+    error = target_tracking_error(step)
     results["target_max_error_m"] = error
     print(f"target path tracking: max position error {1000 * error:.3f} mm")
     if args.json:
