@@ -39,6 +39,7 @@ TARGET_JOINTS = ("target_x", "target_y", "target_yaw")
 N_BASE = len(BASE_JOINTS)
 N_ARM = len(ARM_JOINTS)
 N = N_BASE + N_ARM  # the paper's n = n_b + n_a = 9
+BASE_YAW = BASE_JOINTS.index("base_yaw")  # index of the base's yaw in q (and qdot)
 
 # The camera-forward arm configuration the scenarios start from: optical axis along +x of
 # {B}, image y down, camera about 1.0 m high (found by least squares on this model).

@@ -22,6 +22,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from pydrake import symbolic
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
 from pydrake.math import RigidTransform
@@ -32,23 +33,34 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.symbolic import (
+    Expression,
+    MakeVectorVariable,
+    Variable,
+    if_then_else,
+    logical_and,
+)
 from pydrake.systems.framework import (
     BasicVector,
     Context,
     Diagram,
     DiagramBuilder,
-    DiscreteValues,
     InputPort,
     LeafSystem,
     OutputPort,
 )
-from pydrake.systems.primitives import MatrixGain, Multiplexer, TrajectorySource
+from pydrake.systems.primitives import (
+    MatrixGain,
+    Multiplexer,
+    SymbolicVectorSystem,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
-from dt2c_drake.kinematics import all_finite
 from dt2c_drake.models import (
     ARM_JOINTS,
     BASE_JOINTS,
+    BASE_YAW,
     CAMERA_FRAME,
     N_ARM,
     TARGET_FRAME,
@@ -100,43 +112,51 @@ class DriveGains:
                 np.array([self.target_kd_linear, self.target_kd_linear, self.target_kd_yaw]))
 
 
-def base_command_to_joint_rates(command: Sequence[float], yaw: float) -> list[float]:
+def base_command_to_joint_rates(command: Sequence, yaw: float | Expression) -> list:
     """Maps a command [v_x^B, v_y^B, yaw rate, arm rates] to joint rates of the plant's
-    world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B] (floats: it runs
-    every control period)."""
-    c, s = math.cos(yaw), math.sin(yaw)
+    world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]. Floats, or pydrake
+    symbolic expressions (:func:`velocity_interface` is built from it)."""
+    if isinstance(yaw, Expression | Variable):
+        c, s = symbolic.cos(yaw), symbolic.sin(yaw)
+    else:
+        c, s = math.cos(yaw), math.sin(yaw)
     v_x, v_y, *rest = command
     return [c * v_x - s * v_y, s * v_x + c * v_y, *rest]
 
 
-class VelocityCommandInterface(LeafSystem):
-    """Turns ``velocity_command`` into the robot drives' desired state, every
-    ``period`` (the control period: the command changes no faster).
+def velocity_interface(period: float, q0: np.ndarray) -> Diagram:
+    """The robot's velocity interface: turns ``velocity_command`` (9) into the robot drives'
+    desired state ``desired_state`` = [q_des (9), v_des (9)] (:func:`add_drives`; joint
+    order) every ``period`` (the control period: the command changes no faster), reading the
+    measured yaw from ``robot_state`` (18).
 
-    Discrete state: the desired state [q_des (9), v_des (9)] of the robot's drives
-    (:func:`add_drives`; joint order). v_des is the command mapped to joint rates at the
-    measured yaw; q_des integrates it (used by the joints whose kp > 0: the arm).
-    """
+    v_des is the command mapped to joint rates at the measured yaw
+    (:func:`base_command_to_joint_rates`); q_des integrates it from ``q0`` (used by the
+    joints whose kp > 0: the arm). A command or yaw with a NaN or inf stops the robot
+    (v_des = 0, q_des held) rather than poisoning q_des.
 
-    def __init__(self, period: float, q0: np.ndarray) -> None:
-        super().__init__()
-        self._dt = period
-        self.velocity_command = self.DeclareVectorInputPort("velocity_command", N)
-        self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
-        state = self.DeclareDiscreteState(np.concatenate([np.asarray(q0, dtype=float),
-                                                          np.zeros(N)]))
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.desired_state = self.DeclareStateOutputPort("desired_state", state)
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # discrete_state arrives holding the current state: update it from there.
-        qdot = base_command_to_joint_rates(self.velocity_command.Eval(context).tolist(),
-                                           self.robot_state.Eval(context)[2])
-        if not all_finite(qdot):
-            qdot = [0.0] * N  # a bad command stops the robot rather than poisoning q_des
-        dt = self._dt
-        q_des = discrete_state.get_value()[:N].tolist()
-        discrete_state.set_value([*(q + dt * v for q, v in zip(q_des, qdot, strict=True)), *qdot])
+    A C++ sub-diagram (a ``SymbolicVectorSystem`` on the multiplexed inputs): its discrete
+    state is x = [q_des - q0, v_des], zero at the start, so that no context needs setting.
+    It costs about a third of the same update in Python (measured, README: Speed)."""
+    q0 = np.asarray(q0, dtype=float)
+    x = MakeVectorVariable(2 * N, "x")
+    u = MakeVectorVariable(N + 2 * N, "u")  # [velocity_command, robot_state]
+    command, yaw = u[:N], u[N + BASE_YAW]
+    finite = logical_and(*(abs(value) < math.inf for value in [*command, yaw]))
+    qdot = [if_then_else(finite, rate, 0.0)
+            for rate in base_command_to_joint_rates(command, yaw)]
+    x_next = [q + period * v for q, v in zip(x[:N], qdot, strict=True)] + qdot
+    output = [q + q_0 for q, q_0 in zip(x[:N], q0, strict=True)] + list(x[N:])
+    update = SymbolicVectorSystem(state=x, input=u, dynamics=x_next, output=output,
+                                  time_period=period)
+    sub = DiagramBuilder()
+    inputs = sub.AddNamedSystem("command_and_state", Multiplexer([N, 2 * N]))
+    integrator = sub.AddNamedSystem("integrate_command", update)
+    sub.Connect(inputs.get_output_port(), integrator.get_input_port())
+    sub.ExportInput(inputs.get_input_port(0), "velocity_command")
+    sub.ExportInput(inputs.get_input_port(1), "robot_state")
+    sub.ExportOutput(integrator.get_output_port(), "desired_state")
+    return sub.Build()
 
 
 def target_driver(trajectory: TargetTrajectory, duration_s: float) -> TrajectorySource:
@@ -201,7 +221,7 @@ class Station:
     scene_graph: SceneGraph
     robot: ModelInstanceIndex
     target: ModelInstanceIndex
-    velocity_interface: VelocityCommandInterface
+    velocity_interface: Diagram
     target_driver: TrajectorySource
     ground_truth: GroundTruth
     velocity_command: InputPort
@@ -250,22 +270,23 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     plant.SetDefaultPositions(target, trajectory.state(0.0).pose)
 
     interface = builder.AddNamedSystem(
-        "velocity_interface", VelocityCommandInterface(1.0 / scenario.control_rate_hz, q0))
+        "velocity_interface", velocity_interface(1.0 / scenario.control_rate_hz, q0))
     driver = builder.AddNamedSystem("target_driver", target_driver(
         trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
     robot_drives = add_drives(builder, plant, robot, BASE_JOINTS + ARM_JOINTS, robot_kp,
                               "robot_drives")
     target_drives = add_drives(builder, plant, target, TARGET_JOINTS, target_kp, "target_drives")
-    builder.Connect(plant.get_state_output_port(robot), interface.robot_state)
-    builder.Connect(interface.desired_state, robot_drives.GetInputPort("desired_state"))
+    builder.Connect(plant.get_state_output_port(robot), interface.GetInputPort("robot_state"))
+    builder.Connect(interface.GetOutputPort("desired_state"),
+                    robot_drives.GetInputPort("desired_state"))
     builder.Connect(driver.get_output_port(), target_drives.GetInputPort("desired_state"))
     builder.Connect(plant.get_body_poses_output_port(), truth.body_poses)
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     truth.body_spatial_velocities)
     return Station(plant=plant, scene_graph=scene_graph, robot=robot, target=target,
                    velocity_interface=interface, target_driver=driver, ground_truth=truth,
-                   velocity_command=interface.velocity_command,
+                   velocity_command=interface.GetInputPort("velocity_command"),
                    robot_state=plant.get_state_output_port(robot), q0=q0)
 
 

@@ -77,7 +77,7 @@ from dt2c_drake.kinematics import (
     mat_vec,
 )
 from dt2c_drake.measurement import TargetMeasurementInputs
-from dt2c_drake.models import N_BASE, N
+from dt2c_drake.models import BASE_YAW, N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -87,7 +87,6 @@ CONTROLLERS: tuple[str, ...] = ("dt2c", "hmc")
 
 N_SLACK = 6
 N_X = N + N_SLACK
-_YAW = 2  # index of the base yaw joint in qdot
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 _WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -385,7 +384,7 @@ class WholeBodyQp:
             c_q = [0.0] * N
         for i, J_m_i in enumerate(kin.J_m.tolist(), N_BASE):
             c_q[i] -= J_m_i  # J_m-hat = [0; -J_m]
-        c_q[_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
+        c_q[BASE_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
         self._c_q[:] = c_q
         self.G[:, :N] = J
         self.b[:] = B_v_E

@@ -172,7 +172,7 @@ def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
     assert dt2c(["profile", "static_target", "--camera", "projected", "--duration", "0.2"]) == 0
     out = capsys.readouterr().out
     for stage in ("WholeBodyController._update", "AdaptivePbvs._update",
-                  "TargetPredictor._update", "VelocityCommandInterface._update",
+                  "TargetPredictor._update",
                   "RunLogger._publish", "plant step and Drake"):
         assert stage in out
     assert WholeBodyController.__dict__["_update"] is original

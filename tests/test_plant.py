@@ -8,7 +8,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import ARM_HOME
-from dt2c_drake.plant import add_station, base_command_to_joint_rates
+from dt2c_drake.plant import add_station, base_command_to_joint_rates, velocity_interface
 from dt2c_drake.scenario import Scenario, load_scenario
 
 HOME_ARM = list(ARM_HOME)
@@ -40,6 +40,45 @@ def test_command_mapping_rotates_base_velocities_into_the_world():
     qdot = base_command_to_joint_rates(np.array([1.0, 0.0, 0.2, *range(6)]), np.pi / 2)
     np.testing.assert_allclose(qdot[:3], [0.0, 1.0, 0.2], atol=1e-12)
     np.testing.assert_allclose(qdot[3:], range(6))
+
+
+Q0 = np.arange(9.0)
+
+
+def _interface_after(command, yaw, updates, period=0.002):
+    """desired_state of the velocity interface (from Q0) after ``updates`` periodic updates."""
+    interface = velocity_interface(period, Q0)
+    context = interface.CreateDefaultContext()
+    interface.GetInputPort("velocity_command").FixValue(context, np.asarray(command, float))
+    robot_state = np.zeros(18)
+    robot_state[2] = yaw
+    interface.GetInputPort("robot_state").FixValue(context, robot_state)
+    if updates:
+        Simulator(interface, context).AdvanceTo((updates - 0.5) * period)  # at 0, period, ...
+    return interface.GetOutputPort("desired_state").Eval(context)
+
+
+def test_velocity_interface_starts_at_q0_and_integrates_the_rotated_command():
+    np.testing.assert_array_equal(_interface_after(np.ones(9), 0.3, 0), np.r_[Q0, np.zeros(9)])
+    command = [1.0, 0.5, 0.2, 1, 2, 3, 4, 5, 6]
+    desired = _interface_after(command, np.pi / 2, 3)
+    qdot = np.array(base_command_to_joint_rates(command, np.pi / 2))
+    np.testing.assert_allclose(qdot[:3], [-0.5, 1.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(desired[9:], qdot, atol=1e-12)
+    np.testing.assert_allclose(desired[:9], Q0 + 3 * 0.002 * qdot, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("where", ["command", "yaw"])
+def test_velocity_interface_stops_on_a_non_finite_command_or_yaw(bad, where):
+    command = np.array([1.0, 0.5, 0.2, 1, 2, 3, 4, 5, 6])
+    yaw = 0.3
+    if where == "command":
+        command[4] = bad
+    else:
+        yaw = bad
+    desired = _interface_after(command, yaw, 4)
+    np.testing.assert_array_equal(desired, np.r_[Q0, np.zeros(9)])
 
 
 @pytest.mark.parametrize("heading", [0.0, 0.8, 2.5, -2.0])
