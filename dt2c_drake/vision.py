@@ -485,13 +485,24 @@ class MarkerPoseEstimator:
        off (a locked-in wrong estimate thus heals itself: once the data excludes it, frames
        are rejected until the memory times out). Without a reference (the first frame, or
        after a gap) the best candidate is taken, unless the two candidates' normals differ
-       by more than ``max_normal_deviation_deg`` and either only one marker is seen or the
-       worse one fits less than ``acquisition_ratio`` times worse: then the frame is
-       rejected. Measured (projected corners, 0.3 px, 200 seeds each): one marker at 6 m /
-       45 deg and at 4.75 m / 30 deg after a 4-marker start, 0 flips in 2000 frames each
-       (4 % rejected); first frames at 4.75 and 6 m, 0 / 20 / 45 deg: 4 markers, 3, or 2
-       side by side 86-100 % accepted, none off by more than 20 deg; 2 one above the other
-       6-97 % accepted, 0-4.5 % off; one marker 9-69 % accepted, 2.5-8.5 % off.
+       by more than ``max_normal_deviation_deg`` and the worse one fits less than
+       ``acquisition_ratio`` times worse. Then a single marker's frame is rejected; for two
+       or more markers, the two poses' midpoint (rotation halfway along the geodesic, mean
+       position) is taken if their normals are within twice ``max_normal_deviation_deg``
+       of each other (it is then within that of both), else the frame is rejected. (A board
+       straight on, far away, is such a flip: both poses tilt by about the same angle to
+       either side of the line of sight; on GL-rendered images at the paper's 4.75 m start
+       they were 30.5 degrees apart, and every frame was rejected for 5.3 s before the
+       midpoint rule.) With projected corners (0.3 px, 300 seeds) the rule makes every
+       first frame of two markers at 6 m straight on (90 % before) and of the board at 6 m
+       and 20 degrees (94 % before) usable; the worst normal errors are 18 and 20 degrees
+       (18 and 4 before, of fewer frames). It changes no figure of ``bench_vision`` and no
+       projected run. Measured before it (projected corners, 0.3 px, 200 seeds each): one
+       marker at 6 m / 45 deg and at 4.75 m / 30 deg after a 4-marker start, 0 flips in
+       2000 frames each (4 % rejected); first frames at 4.75 and 6 m, 0 / 20 / 45 deg:
+       4 markers, 3, or 2 side by side 86-100 % accepted, none off by more than 20 deg; 2 one
+       above the other 6-97 % accepted, 0-4.5 % off; one marker 9-69 % accepted, 2.5-8.5 %
+       off.
     2. the distance-dependent low-pass (Sec. III): gain (weight of the new pose) 1 up to
        ``no_filter_below_m`` (the paper's 2.5 m), falling linearly to ``lowpass_gain_far`` at
        ``lowpass_far_m`` and constant beyond; positions blend linearly, rotations along the
@@ -611,13 +622,24 @@ class MarkerPoseEstimator:
                     > self.config.max_normal_deviation_deg):
                 return None
             return best
-        if (len(candidates) > 1
-                and _angle_between(candidates[0].R[:, 2], candidates[1].R[:, 2])
-                > self.config.max_normal_deviation_deg
-                and (len(points_P) == 4 or candidates[1].error_px
-                     < self.config.acquisition_ratio * candidates[0].error_px)):
-            return None  # a real flip, and nothing to tell the two poses apart
-        return candidates[0]
+        if len(candidates) == 1:
+            return candidates[0]
+        best, other = candidates
+        flip_deg = _angle_between(best.R[:, 2], other.R[:, 2])
+        if flip_deg <= self.config.max_normal_deviation_deg:
+            return best  # no flip
+        if len(points_P) == 4:
+            return None  # one marker: its reprojection errors cannot tell a flip apart
+        if other.error_px >= self.config.acquisition_ratio * best.error_px:
+            return best  # a flip the reprojection errors tell apart
+        # A flip of two or more markers that nothing tells apart (e.g. a board straight on,
+        # far away): the midpoint of the two poses is within half their angle of either, i.e.
+        # within max_normal_deviation_deg of both if they are within twice that of each other.
+        if flip_deg > 2.0 * self.config.max_normal_deviation_deg:
+            return None
+        R, p = _slerp(best.R, other.R, 0.5), 0.5 * (best.p + other.p)
+        error = self._rms_error(points_P, uv, cv2.Rodrigues(R)[0], p)
+        return _Pose(R, p, error) if error <= self.config.max_reprojection_error_px else None
 
     def _refine(self, points_P: np.ndarray, uv: np.ndarray, rvec: np.ndarray,
                 tvec: np.ndarray) -> _Pose:
@@ -626,9 +648,14 @@ class MarkerPoseEstimator:
         falls from 3.6 to 1.5 degrees median), with its RMS reprojection error (px)."""
         rvec, tvec = cv2.solvePnPRefineLM(points_P, uv, self._K, None, rvec.copy(),
                                           tvec.copy())
+        return _Pose(cv2.Rodrigues(rvec)[0], tvec.ravel(),
+                     self._rms_error(points_P, uv, rvec, tvec))
+
+    def _rms_error(self, points_P: np.ndarray, uv: np.ndarray, rvec: np.ndarray,
+                   tvec: np.ndarray) -> float:
+        """RMS reprojection error (px) of the pose (rvec, tvec) of frame P in {C}."""
         projected = cv2.projectPoints(points_P, rvec, tvec, self._K, None)[0].reshape(-1, 2)
-        error = float(np.sqrt(np.mean(np.sum((projected - uv) ** 2, axis=1))))
-        return _Pose(cv2.Rodrigues(rvec)[0], tvec.ravel(), error)
+        return float(np.sqrt(np.mean(np.sum((projected - uv) ** 2, axis=1))))
 
     def _fuse_markers(self, state: EstimatorState, corners: dict[int, np.ndarray], t: float,
                       board_normal: np.ndarray | None

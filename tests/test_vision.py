@@ -230,6 +230,24 @@ def test_a_far_single_marker_does_not_flip_after_a_board_start(method):
     assert accepted >= 0.8 * 30 * 5
 
 
+@pytest.mark.parametrize("ids, distance, yaw", [([1, 2], 6.0, 0.0), (None, 6.0, 20.0)])
+def test_an_ambiguous_first_board_frame_gives_the_midpoint_of_its_flips(ids, distance, yaw):
+    """Far away, a board's two IPPE poses can fit its noisy corners equally well with normals
+    more than max_normal_deviation_deg apart (measured: 10 % of first frames of two markers
+    at 6 m straight on, 6 % of the whole board at 6 m and 20 degrees). Such a frame gives the
+    poses' midpoint, whose normal is within max_normal_deviation_deg of either (were one of
+    them true) instead of being rejected: every first frame is accepted, none off by more."""
+    X = X_CT_at(distance, yaw)
+    e = estimator()
+    for seed in range(100):
+        estimate = e.update(e.new_state(), corners_of(X, ids, 0.3, np.random.default_rng(seed)),
+                            0.0)
+        assert estimate is not None, seed
+        normal_error = math.degrees(math.acos(np.clip(
+            estimate.R_CT[:, 2] @ X.rotation().matrix()[:, 2], -1.0, 1.0)))
+        assert normal_error < CONFIG.detector.max_normal_deviation_deg, seed
+
+
 def test_visibility_from_ground_truth():
     assert target_visibility(X_CT_at(3.0), INFO, LAYOUT) == (True, 4)
     assert target_visibility(X_CT_at(-3.0), INFO, LAYOUT) == (False, 0)  # behind

@@ -47,7 +47,9 @@ detector:
                                   # factor of the best one's is a candidate (flip handling)
   acquisition_ratio: 1.5          # without a reference pose, flipped candidates (normals more
                                   # than max_normal_deviation_deg apart) of two or more markers
-                                  # are told apart only beyond this error ratio (one marker: never)
+                                  # are told apart only beyond this error ratio (one marker:
+                                  # never); not told apart, their midpoint is taken if they are
+                                  # within twice max_normal_deviation_deg (else: rejected)
   max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
   max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
   latency_s: 0.0                  # delay from image capture to output (both camera modes)
