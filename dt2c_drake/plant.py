@@ -137,7 +137,8 @@ def velocity_interface(period: float, q0: np.ndarray) -> Diagram:
 
     A C++ sub-diagram (a ``SymbolicVectorSystem`` on the multiplexed inputs): its discrete
     state is x = [q_des - q0, v_des], zero at the start, so that no context needs setting.
-    It costs about a third of the same update in Python (measured, README: Speed)."""
+    It costs about 40 % of the same update in Python (7.6 against 18.4 us alone, measured;
+    README: Speed)."""
     q0 = np.asarray(q0, dtype=float)
     x = MakeVectorVariable(2 * N, "x")
     u = MakeVectorVariable(N + 2 * N, "u")  # [velocity_command, robot_state]
