@@ -9,7 +9,8 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``seed`` [0]: seeds image noise and the initial-pose perturbation of a run.
 - ``duration_s`` [30]: simulated time of the run.
 - ``plant_time_step_s`` [0.002]: discrete MultibodyPlant (SAP) step (the paper's control
-  period: one plant step per command; 1 ms gives the same responses, `dt2c bench plant`).
+  period: one plant step per command; at 1 ms the step responses are 2-3 ms quicker and the
+  projected Table IVs the same within 0.001 m, `dt2c bench plant --time-step`).
 - ``robot_target_contact`` [false]: simulate contact between the robot and the target (the
   robot's self-contact never is: the controller, like the paper's, does not avoid it).
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS, predictor and QP.

@@ -188,3 +188,20 @@ def test_drives_split_the_pd_into_joint_damping_and_actuation():
     drives.GetInputPort("desired_state").FixValue(context, x_d)
     np.testing.assert_allclose(drives.GetOutputPort("actuation").Eval(context),
                                kp * (x_d[:9] - x[:9]) + kd * x_d[9:], rtol=1e-12)
+
+
+def test_bench_plant_responses_do_not_depend_on_the_plant_step():
+    """The scenarios step the plant once per control period (2 ms); at 1 ms the base's step
+    response reaches 90 % 3 ms sooner (0.235 against 0.238 s, measured): within two steps."""
+    from dt2c_drake.commands.bench_plant import step_response
+
+    at_2ms, at_1ms = step_response(0, 1.0), step_response(0, 1.0, time_step_s=0.001)
+    assert abs(at_2ms["t90_s"] - at_1ms["t90_s"]) <= 2 * 0.002 + 1e-9
+    assert abs(at_2ms["overshoot_pct"] - at_1ms["overshoot_pct"]) < 0.5
+
+
+def test_bench_plant_rejects_a_bad_time_step(capsys):
+    from dt2c_drake.cli import main as dt2c
+
+    assert dt2c(["bench", "plant", "--time-step", "0.5"]) == 2
+    assert "plant_time_step_s" in capsys.readouterr().err
