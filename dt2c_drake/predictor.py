@@ -239,8 +239,7 @@ def measured_pose_error_rows(
 
 
 class TargetPredictor(LeafSystem):
-    """The Kalman predictor as a discrete system (Sec. V), polling its inputs at the control
-    rate.
+    """The Kalman predictor as a discrete system (Sec. V), updated at every camera frame.
 
     Inputs: ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1), ``measurement_time`` (1).
     Output (state read): ``xi`` (``ConstantAccelerationPredictor.MODEL_SIZE``) = the filter's
@@ -248,17 +247,22 @@ class TargetPredictor(LeafSystem):
     consumer evaluates the prediction at its own time with :func:`predict` (eq. 11), so the
     output changes only when a measurement is fused (t_last NaN before the first).
 
-    Every control period: if a valid measurement newer than the last one seen is on the
-    inputs, the filter fuses it and the output is updated; otherwise nothing is done (the
-    usual case: the camera runs at a fifteenth of the control rate). The filter lives in the
+    Every ``frame_period_s`` (the camera's), at the detector's frame events: if a valid
+    measurement newer than the last one seen is on the inputs, the filter fuses it and the
+    output is updated; otherwise nothing is done. At one time Drake's simulator applies
+    unrestricted updates (the detectors') before discrete ones, so this update sees the
+    frame's measurement, and a consumer at the control rate (the PBVS) reads the fused model
+    from its next period on: the same period in which it reads the measurement itself. (Polled
+    every control period instead, the filter fused one period later, and its system ran 15
+    times as often: about 3 % of the projected loop, measured.) The filter lives in the
     context (a discrete state group holding ``ConstantAccelerationPredictor.to_vector()``);
     the core object is only scratch.
     """
 
-    def __init__(self, control_rate_hz: float, params: KalmanParams | None = None) -> None:
+    def __init__(self, frame_period_s: float, params: KalmanParams | None = None) -> None:
         super().__init__()
-        if not control_rate_hz > 0.0:
-            raise ValueError(f"TargetPredictor: control_rate_hz must be > 0, got {control_rate_hz}")
+        if not frame_period_s > 0.0:
+            raise ValueError(f"TargetPredictor: frame_period_s must be > 0, got {frame_period_s}")
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
         self._X_TCstar = paper_params().frames.X_TCstar().tolist()
@@ -267,7 +271,7 @@ class TargetPredictor(LeafSystem):
         # measurement_time of the last measurement handed to the filter (accepted or not).
         self._last_seen_state = self.DeclareDiscreteState([-np.inf])
         self._model_state = self.DeclareDiscreteState(self._core.model())
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(frame_period_s, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.xi = self.DeclareStateOutputPort("xi", self._model_state)
         self._warned_nan = False

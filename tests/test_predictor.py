@@ -4,8 +4,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
 
 from dt2c_drake.params import paper_params
 from dt2c_drake.predictor import (
@@ -17,6 +20,7 @@ from dt2c_drake.predictor import (
     process_noise,
     transition_matrix,
 )
+from dt2c_drake.vision import ProjectedMarkerDetector, vision_config
 
 KP = paper_params().kalman
 CAMERA_PERIOD = 1.0 / 30.0
@@ -186,8 +190,8 @@ def _X_CT_for(C_t_Cstar: np.ndarray, X_CCstar_R: RollPitchYaw) -> RigidTransform
     return RigidTransform(X_CCstar_R, C_t_Cstar) @ X_TCstar.inverse()
 
 
-def _fixture(rate_hz: float = 500.0):
-    system = TargetPredictor(control_rate_hz=rate_hz)
+def _fixture():
+    system = TargetPredictor(frame_period_s=CAMERA_PERIOD)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     return system, simulator, context
@@ -252,6 +256,31 @@ def test_system_matches_the_core_on_a_30_hz_stream() -> None:
         np.testing.assert_allclose(v, v_core, atol=1e-9)
     # The held measurement is fused once, not at every control period.
     assert system.filter_state(context).num_rejected_time == 0
+
+
+def test_system_fuses_each_frame_at_the_frame_event() -> None:
+    """Behind the projected detector: Drake applies the detector's (unrestricted) update
+    before the predictor's (discrete) one at the same time, so each frame's measurement is
+    fused at that frame's event, and a bad period (not positive) is an error naming it."""
+    config = vision_config()
+    builder = DiagramBuilder()
+    detector = builder.AddSystem(ProjectedMarkerDetector(config.camera))
+    predictor = builder.AddSystem(TargetPredictor(config.camera.period_s))
+    X_CT = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 2.0])
+    for port, X in ((detector.X_WC, RigidTransform()), (detector.X_WT, X_CT)):
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X)))
+        builder.Connect(source.get_output_port(), port)
+    for name in ("X_CT", "valid", "measurement_time"):
+        builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = predictor.GetMyContextFromRoot(simulator.get_context())
+    for k in range(3):
+        simulator.AdvanceTo(k * config.camera.period_s + 1e-6)  # just past frame k's event
+        assert predictor.filter_state(context).t_last == pytest.approx(
+            k * config.camera.period_s, abs=1e-12)
+    with pytest.raises(ValueError, match="frame_period_s"):
+        TargetPredictor(0.0)
 
 
 def test_system_ignores_a_nan_measurement() -> None:
