@@ -3,8 +3,9 @@
 Core: :class:`ConstantAccelerationPredictor` (numpy + filterpy's KalmanFilter), fed with the
 measurement ``m = C_t_C*`` (the translation of ``X_CC* = X_CT X_TC*``) at the vision's
 irregular times and queried at any time for ``(C_t_C*,KF, C_v_C*,KF)``.
-System: :class:`TargetPredictor`, a thin LeafSystem that fuses each new measurement (polled at
-the control rate) and outputs the filter's model; :func:`predict` evaluates it at any time.
+System: :class:`TargetPredictor`, a thin LeafSystem that fuses each new measurement (at the
+camera's frame events) and outputs the filter's model; :func:`predict` evaluates it at any
+time.
 """
 
 import logging

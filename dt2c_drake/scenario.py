@@ -13,7 +13,8 @@ and the key. Schema (every key optional; defaults in brackets):
   projected Table IVs the same within 0.001 m, `dt2c bench plant --time-step`).
 - ``robot_target_contact`` [false]: simulate contact between the robot and the target (the
   robot's self-contact never is: the controller, like the paper's, does not avoid it).
-- ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS, predictor and QP.
+- ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS and the QP (the predictor
+  runs at the camera's frame events).
 - ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
