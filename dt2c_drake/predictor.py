@@ -253,9 +253,10 @@ class TargetPredictor(LeafSystem):
     output is updated; otherwise nothing is done. At one time Drake's simulator applies
     unrestricted updates (the detectors') before discrete ones, so this update sees the
     frame's measurement, and a consumer at the control rate (the PBVS) reads the fused model
-    from its next period on: the same period in which it reads the measurement itself. (Polled
-    every control period instead, the filter fused one period later, and its system ran 15
-    times as often: about 3 % of the projected loop, measured.) The filter lives in the
+    from its first period after the frame: where a frame falls between two periods, the
+    period in which it reads the measurement itself. (Polled every control period instead,
+    the filter fused one period later, and its system ran 15 times as often: about 3 % of
+    the projected loop, measured.) The filter lives in the
     context (a discrete state group holding ``ConstantAccelerationPredictor.to_vector()``);
     the core object is only scratch.
     """
