@@ -7,7 +7,6 @@
 name: dynamic_target
 seed: 0
 duration_s: 30.0
-plant_time_step_s: 0.002   # = the control period: one plant step per command (README: Measured figures)
 strategy: {servo: apvs, controller: dt2c}
 robot:
   base_pose: [0.0, 0.0, 0.0]

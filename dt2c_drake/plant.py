@@ -243,7 +243,7 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     # per-step checks cost about a third of a plant step. Output ports computed from the
     # state when read, not sampled at every step: the sampling computes every output (contact
     # results, reaction forces) each step; nothing here reads what differs.
-    config = MultibodyPlantConfig(time_step=scenario.plant_time_step_s,
+    config = MultibodyPlantConfig(time_step=scenario.plant_step_s,
                                   discrete_contact_approximation="sap", contact_model="point",
                                   use_sampled_output_ports=False)
     plant, scene_graph = AddMultibodyPlant(config, builder)
@@ -271,7 +271,7 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     plant.SetDefaultPositions(target, trajectory.state(0.0).pose)
 
     interface = builder.AddNamedSystem(
-        "velocity_interface", velocity_interface(1.0 / scenario.control_rate_hz, q0))
+        "velocity_interface", velocity_interface(scenario.control_period_s, q0))
     driver = builder.AddNamedSystem("target_driver", target_driver(
         trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))

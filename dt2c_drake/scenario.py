@@ -8,9 +8,10 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``name`` [""]: label for outputs.
 - ``seed`` [0]: seeds image noise and the initial-pose perturbation of a run.
 - ``duration_s`` [30]: simulated time of the run.
-- ``plant_time_step_s`` [0.002]: discrete MultibodyPlant (SAP) step (the paper's control
-  period: one plant step per command; at 1 ms the step responses are 2-3 ms quicker and the
-  projected Table IVs the same within 0.001 m, `dt2c bench plant --time-step`).
+- ``plant_time_step_s`` [null: the control period, 2 ms at the paper's rate]: discrete
+  MultibodyPlant (SAP) step, one plant step per command by default (at 1 ms the step
+  responses are 2-3 ms quicker and the projected Table IVs the same within 0.001 m,
+  `dt2c bench plant --time-step`); read it as :attr:`Scenario.plant_step_s`.
 - ``robot_target_contact`` [false]: simulate contact between the robot and the target (the
   robot's self-contact never is: the controller, like the paper's, does not avoid it).
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS and the QP (the predictor
@@ -98,7 +99,7 @@ class Scenario:
     name: str = ""
     seed: int = 0
     duration_s: float = 30.0
-    plant_time_step_s: float = 2e-3
+    plant_time_step_s: float | None = None  # None: the control period (plant_step_s)
     robot_target_contact: bool = False
     control_rate_hz: float = dataclasses.field(
         default_factory=lambda: paper_params().experiments.qp_rate_hz)
@@ -111,6 +112,15 @@ class Scenario:
         default_factory=lambda: vision_config().detector)
     projected: ProjectedCameraConfig = dataclasses.field(
         default_factory=lambda: vision_config().projected)
+
+    @property
+    def control_period_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def plant_step_s(self) -> float:
+        """The plant's time step: ``plant_time_step_s``, or the control period if unset."""
+        return self.control_period_s if self.plant_time_step_s is None else self.plant_time_step_s
 
     @property
     def renderer(self) -> str | None:
@@ -142,8 +152,8 @@ class Scenario:
         need(self.target.hold_s >= 0, "target.hold_s", "must be >= 0")
         need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
         need(self.duration_s > 0, "duration_s", "must be > 0")
-        need(0 < self.plant_time_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
         need(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
+        need(0 < self.plant_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
         self.vision().validate(source)
         try:
             self.target.trajectory()

@@ -59,6 +59,7 @@ def test_dynamic_scenario_matches_the_paper():
     ("target: {speed: 3}", "unknown key 'target.speed'"),
     ("durations: 3", "unknown key 'durations'"),
     ("duration_s: -1", "key 'duration_s': must be > 0"),
+    ("plant_time_step_s: 0.05", "key 'plant_time_step_s': must be in (0, 0.01]"),
     ("robot: [1, 2]", "key 'robot': expected a mapping"),
     ("{{{", "not valid YAML"),
 ])
@@ -69,6 +70,16 @@ def test_bad_scenario_files_name_the_file_and_the_key(tmp_path, text, message):
         load_scenario(path)
     assert str(path) in str(error.value)
     assert message in str(error.value)
+
+
+def test_the_plant_steps_once_per_control_period_unless_set(tmp_path):
+    scenario = load_scenario("dynamic_target")
+    assert scenario.plant_step_s == 1.0 / paper_params().experiments.qp_rate_hz
+    path = tmp_path / "rates.yaml"
+    path.write_text("control_rate_hz: 250.0\n")
+    assert load_scenario(path).plant_step_s == 1.0 / 250.0
+    path.write_text("plant_time_step_s: 0.001\n")
+    assert load_scenario(path).plant_step_s == 0.001
 
 
 def test_missing_scenario_file_is_named(tmp_path):

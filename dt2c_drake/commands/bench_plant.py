@@ -46,7 +46,7 @@ def step_response(axis: int, value: float, duration_s: float = 1.5,
     command[axis] = value
     source = builder.AddSystem(ConstantVectorSource(command))
     builder.Connect(source.get_output_port(), station.velocity_command)
-    logger = LogVectorOutput(station.robot_state, builder, scenario.plant_time_step_s)
+    logger = LogVectorOutput(station.robot_state, builder, scenario.plant_step_s)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(duration_s)
     log = logger.FindLog(simulator.get_context())
@@ -83,10 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c bench plant", description=__doc__)
     parser.add_argument("--json", help="also write the figures to this JSON file")
     parser.add_argument("--time-step", type=float,
-                        help="plant step (s) instead of the scenarios' plant_time_step_s")
+                        help="plant step (s) instead of the scenarios' (the control period)")
     args = parser.parse_args(argv)
     step = args.time_step
-    print(f"plant step {_scenario('static_target', step).plant_time_step_s * 1e3:g} ms")
+    print(f"plant step {_scenario('static_target', step).plant_step_s * 1e3:g} ms")
     results: dict[str, object] = {}
     for name, (axis, value) in _STEPS.items():
         r = step_response(axis, value, time_step_s=step)
