@@ -34,7 +34,7 @@ class TargetMeasurementInputs:
         t_meas = self.measurement_time.Eval(context)[0]  # first: usually the one seen
         if t_meas == last_seen or (t_meas != t_meas and last_seen != last_seen):
             return None
-        return t_meas if self.valid.Eval(context)[0] > 0.5 else None
+        return t_meas if self.is_valid(context) else None
 
     def X_CT_rows(self, context: Context) -> list[list[float]]:
         """X_CT's 4 x 4 matrix as rows of floats."""

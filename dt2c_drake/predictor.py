@@ -256,9 +256,8 @@ class TargetPredictor(LeafSystem):
     from its first period after the frame: where a frame falls between two periods, the
     period in which it reads the measurement itself. (Polled every control period instead,
     the filter fused one period later, and its system ran 15 times as often: about 3 % of
-    the projected loop, measured.) The filter lives in the
-    context (a discrete state group holding ``ConstantAccelerationPredictor.to_vector()``);
-    the core object is only scratch.
+    the projected loop, measured.) The filter lives in the context (a discrete state group
+    holding ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
     """
 
     def __init__(self, frame_period_s: float, params: KalmanParams | None = None) -> None:
