@@ -100,9 +100,10 @@ Rows3 = tuple[Vec3, Vec3, Vec3]
 
 
 def all_finite(x: np.ndarray | Sequence[float]) -> bool:
-    """No NaN or inf in ``x``, an array or a list of floats (a finite sum settles it in one
-    call; else the exact test, e.g. when the sum overflows)."""
-    total = x.sum() if isinstance(x, np.ndarray) else sum(x)
+    """No NaN or inf in ``x``, an array or a list of floats (a finite sum settles it; else
+    the exact test, e.g. when the sum overflows). An array's sum is taken over its
+    ``tolist()``: for the small arrays of the control loop half the cost of ``x.sum()``."""
+    total = sum(x.ravel().tolist()) if isinstance(x, np.ndarray) else sum(x)
     return math.isfinite(total) or bool(np.isfinite(x).all())
 
 
