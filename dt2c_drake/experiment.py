@@ -8,6 +8,7 @@ plus the Meshcat visualizer and a :class:`RunLogger` of every signal the metrics
 
 import dataclasses
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -182,10 +183,21 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
 
 @dataclasses.dataclass
 class RunResult:
+    """A simulated run: its log, the wall-clock time and the process's CPU time (every thread:
+    with the rendered camera the renderer's threads too) of the simulation itself, the
+    simulated time reached, and the error that ended it early (None: it ran to the end)."""
+
     log: dict[str, np.ndarray]
     wall_s: float
     sim_s: float
     error: str | None = None
+    cpu_s: float = math.nan
+
+    @property
+    def cores_used(self) -> float:
+        """CPU time per wall-clock second: about 1 for a single-threaded run that had a core
+        to itself; less when the process waited for a core (a loaded machine)."""
+        return self.cpu_s / self.wall_s
 
 
 def simulate(experiment: Experiment, duration_s: float | None = None,
@@ -199,17 +211,18 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
     simulator.set_target_realtime_rate(realtime_rate)
     simulator.Initialize()
     error = None
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     try:
         simulator.AdvanceTo(duration_s)
     except RuntimeError as exc:
         error = f"simulation stopped at t = {simulator.get_context().get_time():.3f} s: {exc}"
         log.error(error.splitlines()[0])
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     if record is not None and experiment.playback is not None:
         path = experiment.playback.save(record)
         log.info("playback saved to %s", path)
-    return RunResult(experiment.logger.arrays(), wall, simulator.get_context().get_time(), error)
+    return RunResult(experiment.logger.arrays(), wall, simulator.get_context().get_time(), error,
+                     cpu)
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
@@ -236,12 +249,14 @@ def configure(scenario: Scenario, strategy: str | None = None, seed: int | None 
 def run(scenario: Scenario, meshcat: Meshcat | None = None,
         record: str | Path | None = None) -> tuple[RunResult, dict]:
     """Builds, simulates and scores one run; returns the result and its summary (the
-    :func:`dt2c_drake.metrics.run_summary` figures plus wall and simulated time)."""
+    :func:`dt2c_drake.metrics.run_summary` figures plus wall-clock, CPU and simulated
+    time)."""
     experiment = build_experiment(scenario, meshcat=meshcat, visualize=record is not None)
     result = simulate(experiment, record=record)
     summary = run_summary(result.log)
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
-                   camera=scenario.camera_mode, wall_s=result.wall_s, sim_s=result.sim_s,
+                   camera=scenario.camera_mode, wall_s=result.wall_s, cpu_s=result.cpu_s,
+                   sim_s=result.sim_s,
                    renderer=scenario.renderer,
                    error=result.error)
     if result.error:

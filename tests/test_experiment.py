@@ -95,6 +95,8 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     for key in SUMMARY_KEYS:
         assert key in summary
     assert summary["sim_s"] == pytest.approx(1.0, abs=0.03) and summary["seed"] == 2
+    # the simulation's CPU time: one thread with the projected camera, so at most its wall time
+    assert 0.0 < summary["cpu_s"] <= summary["wall_s"] + 0.05
     assert summary["success"] is False  # one second is not enough to reach {C*}
     with np.load(out / "timeseries.npz") as data:
         assert data["t"].shape[0] >= 50 and data["R_WC"].shape[1:] == (3, 3)

@@ -66,7 +66,8 @@ def format_summary(summary: dict) -> str:
             f"  RMSE e_p* {summary['rmse_position_m']:.3f} m, yaw {summary['rmse_yaw_deg']:.2f} "
             f"deg (whole run)\n"
             f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
-            f"({summary['sim_s'] / summary['wall_s']:.2f}x real time)")
+            f"({summary['sim_s'] / summary['wall_s']:.2f}x real time; CPU "
+            f"{summary['cpu_s']:.1f} s)")
 
 
 def example_main(scenario: str, strategy: str, argv: list[str]) -> int:
