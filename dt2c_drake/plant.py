@@ -50,6 +50,7 @@ from pydrake.systems.framework import (
     OutputPort,
 )
 from pydrake.systems.primitives import (
+    AffineSystem,
     MatrixGain,
     Multiplexer,
     SymbolicVectorSystem,
@@ -135,27 +136,35 @@ def velocity_interface(period: float, q0: np.ndarray) -> Diagram:
     joints whose kp > 0: the arm). A command or yaw with a NaN or inf stops the robot
     (v_des = 0, q_des held) rather than poisoning q_des.
 
-    A C++ sub-diagram (a ``SymbolicVectorSystem`` on the multiplexed inputs): its discrete
-    state is x = [q_des - q0, v_des], zero at the start, so that no context needs setting.
-    It costs about 40 % of the same update in Python (7.6 against 18.4 us alone, measured;
-    README: Speed)."""
+    A C++ sub-diagram: a ``MatrixGain`` picks the yaw out of ``robot_state``, a stateless
+    ``SymbolicVectorSystem`` maps [command, yaw] to the joint rates, and a discrete
+    ``AffineSystem`` holds x = [q_des - q0, v_des] (zero at the start, so that no context
+    needs setting): x_next = [x_q + period qdot; qdot], output [x_q + q0; x_v]. Only the
+    rotation is symbolic (Drake evaluates a symbolic system through a hash map of its
+    variables): 6 us per control period alone, against 9.5 with the whole update symbolic
+    and 18.4 in Python (measured; README: Speed)."""
     q0 = np.asarray(q0, dtype=float)
-    x = MakeVectorVariable(2 * N, "x")
-    u = MakeVectorVariable(N + 2 * N, "u")  # [velocity_command, robot_state]
-    command, yaw = u[:N], u[N + BASE_YAW]
+    u = MakeVectorVariable(N + 1, "u")  # [velocity_command, yaw]
+    command, yaw = u[:N], u[N]
     finite = logical_and(*(abs(value) < math.inf for value in [*command, yaw]))
     qdot = [if_then_else(finite, rate, 0.0)
             for rate in base_command_to_joint_rates(command, yaw)]
-    x_next = [q + period * v for q, v in zip(x[:N], qdot, strict=True)] + qdot
-    output = [q + q_0 for q, q_0 in zip(x[:N], q0, strict=True)] + list(x[N:])
-    update = SymbolicVectorSystem(state=x, input=u, dynamics=x_next, output=output,
-                                  time_period=period)
+    identity, zero = np.eye(N), np.zeros((N, N))
+    yaw_row = np.zeros((1, 2 * N))
+    yaw_row[0, BASE_YAW] = 1.0
     sub = DiagramBuilder()
-    inputs = sub.AddNamedSystem("command_and_state", Multiplexer([N, 2 * N]))
-    integrator = sub.AddNamedSystem("integrate_command", update)
-    sub.Connect(inputs.get_output_port(), integrator.get_input_port())
+    yaw_of_state = sub.AddNamedSystem("yaw", MatrixGain(yaw_row))
+    inputs = sub.AddNamedSystem("command_and_yaw", Multiplexer([N, 1]))
+    rates = sub.AddNamedSystem("joint_rates", SymbolicVectorSystem(input=u, output=qdot))
+    integrator = sub.AddNamedSystem("integrate_command", AffineSystem(
+        A=np.block([[identity, zero], [zero, zero]]), B=np.vstack([period * identity, identity]),
+        f0=np.zeros(2 * N), C=np.eye(2 * N), D=np.zeros((2 * N, N)),
+        y0=np.concatenate([q0, np.zeros(N)]), time_period=period))
+    sub.Connect(yaw_of_state.get_output_port(), inputs.get_input_port(1))
+    sub.Connect(inputs.get_output_port(), rates.get_input_port())
+    sub.Connect(rates.get_output_port(), integrator.get_input_port())
     sub.ExportInput(inputs.get_input_port(0), "velocity_command")
-    sub.ExportInput(inputs.get_input_port(1), "robot_state")
+    sub.ExportInput(yaw_of_state.get_input_port(), "robot_state")
     sub.ExportOutput(integrator.get_output_port(), "desired_state")
     return sub.Build()
 
