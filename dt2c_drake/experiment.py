@@ -228,7 +228,13 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
               camera: str | None = None, duration_s: float | None = None,
               renderer: str | None = None) -> Scenario:
-    """A copy of ``scenario`` with the command line's overrides (None: keep)."""
+    """A copy of ``scenario`` with the command line's overrides (None: keep); an override
+    out of range raises ValueError naming it (the scenario's own values were checked when it
+    was loaded)."""
+    if seed is not None and seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if duration_s is not None and not duration_s > 0.0:
+        raise ValueError(f"duration must be > 0 s, got {duration_s}")
     scenario = dataclasses.replace(scenario)
     if renderer is not None:
         scenario.camera = dataclasses.replace(scenario.camera, renderer=renderer)

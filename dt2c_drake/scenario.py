@@ -152,6 +152,7 @@ class Scenario:
         need(self.target.hold_s >= 0, "target.hold_s", "must be >= 0")
         need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
         need(self.duration_s > 0, "duration_s", "must be > 0")
+        need(self.seed >= 0, "seed", "must be >= 0")
         need(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
         need(0 < self.plant_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
         self.vision().validate(source)

@@ -112,6 +112,13 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     (["run", "no_such_scenario"], "no_such_scenario: no such file"),
     (["run", "static_target", "--strategy", "pbvs+mpc"], "unknown strategy 'pbvs+mpc'"),
     (["benchmark", "static_target", "--strategies", "avs+qp"], "unknown strategy 'avs+qp'"),
+    (["run", "static_target", "--seed", "-1"], "seed must be >= 0, got -1"),
+    (["run", "static_target", "--duration", "0"], "duration must be > 0 s, got 0.0"),
+    (["profile", "static_target", "--duration", "0"], "duration must be > 0 s, got 0.0"),
+    (["bench", "speed", "static_target", "--duration", "-1"], "duration must be > 0 s"),
+    (["benchmark", "static_target", "--duration", "nan"], "duration must be > 0 s, got nan"),
+    (["sweep", "--duration", "-2"], "duration must be > 0 s, got -2.0"),
+    (["bench", "vision", "--frames", "0"], "--frames and --projected must be at least 1"),
 ])
 def test_bad_input_gives_one_clear_line_and_a_non_zero_exit(argv, message, capsys):
     assert dt2c(argv) == 2

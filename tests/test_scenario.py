@@ -59,6 +59,7 @@ def test_dynamic_scenario_matches_the_paper():
     ("target: {speed: 3}", "unknown key 'target.speed'"),
     ("durations: 3", "unknown key 'durations'"),
     ("duration_s: -1", "key 'duration_s': must be > 0"),
+    ("seed: -3", "key 'seed': must be >= 0"),
     ("plant_time_step_s: 0.05", "key 'plant_time_step_s': must be in (0, 0.01]"),
     ("robot: [1, 2]", "key 'robot': expected a mapping"),
     ("{{{", "not valid YAML"),

@@ -173,6 +173,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="Drake's renderer (gl: needs an X display)")
     parser.add_argument("--json", help="also write the rendered cases' figures to this file")
     args = parser.parse_args(argv)
+    if args.frames < 1 or args.projected < 1 or args.seed < 0:
+        raise ValueError(f"--frames and --projected must be at least 1 and --seed >= 0, got "
+                         f"{args.frames}, {args.projected} and {args.seed}")
     camera = dataclasses.replace(config.camera, width=args.width, height=args.height,
                                  renderer=args.renderer)
     scene = TargetScene(camera)

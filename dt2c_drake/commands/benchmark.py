@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--runs and --jobs must be at least 1")
 
     # fail here, not in every worker
-    scenario = configure(load_scenario(args.scenario), renderer=args.renderer)
+    scenario = configure(load_scenario(args.scenario), camera=args.camera,
+                         duration_s=args.duration, renderer=args.renderer)
     strategies = parse_strategies(args.strategies)
     out = Path(args.out or f"out/benchmark_{scenario.name}")
     (out / "runs").mkdir(parents=True, exist_ok=True)

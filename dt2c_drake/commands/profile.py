@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c")
     args = parser.parse_args(argv)
     scenario = configure(load_scenario(args.scenario), args.strategy, camera=args.camera,
-                         duration_s=args.duration or 6.0, renderer=args.renderer)
+                         duration_s=6.0 if args.duration is None else args.duration,
+                         renderer=args.renderer)
     totals: collections.Counter = collections.Counter()
     calls: collections.Counter = collections.Counter()
     with timed_callbacks(totals, calls):

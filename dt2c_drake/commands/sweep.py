@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/sweep")
     args = parser.parse_args(argv)
-    load_scenario(args.scenario)  # fail here, not in every worker
+    # fail here, not in every worker
+    configure(load_scenario(args.scenario), camera=args.camera, duration_s=args.duration)
     speeds = [float(s) for s in args.speeds.split(",")]
     if any(s <= 0 for s in speeds) or args.paths < 1 or args.jobs < 1:
         raise ValueError("--speeds must be positive, --paths and --jobs at least 1")
