@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
             command = importlib.import_module(f"dt2c_drake.commands.{module}")
             try:
                 return int(command.main(argv[len(words):]) or 0)
-            except (ConfigError, ValueError, FileNotFoundError) as exc:
+            except (ConfigError, ValueError, OSError) as exc:  # OSError: a file or folder
                 print(f"dt2c {' '.join(words)}: error: {exc}", file=sys.stderr)
                 return 2
     if argv and argv[0] not in ("-h", "--help"):

@@ -192,6 +192,7 @@ class RunResult:
     sim_s: float
     error: str | None = None
     cpu_s: float = math.nan
+    playback: Path | None = None  # the playback HTML written (None: not asked for, or failed)
 
     @property
     def cores_used(self) -> float:
@@ -205,7 +206,9 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
     """Simulates the experiment for ``duration_s`` (default: the scenario's).
 
     A failure inside the simulation (e.g. the physics solver) ends the run early; the log up
-    to there is kept and the error is reported in the result, never lost."""
+    to there is kept and the error is reported in the result, never lost. A playback that
+    cannot be written (``record``) is logged and left out of the result (``playback`` None);
+    the run is kept."""
     duration_s = experiment.scenario.duration_s if duration_s is None else duration_s
     simulator = Simulator(experiment.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
@@ -218,11 +221,15 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
         error = f"simulation stopped at t = {simulator.get_context().get_time():.3f} s: {exc}"
         log.error(error.splitlines()[0])
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    playback = None
     if record is not None and experiment.playback is not None:
-        path = experiment.playback.save(record)
-        log.info("playback saved to %s", path)
+        try:
+            playback = experiment.playback.save(record)
+            log.info("playback saved to %s", playback)
+        except OSError as exc:  # the run itself is kept
+            log.error("could not save the playback to %s: %s", record, exc)
     return RunResult(experiment.logger.arrays(), wall, simulator.get_context().get_time(), error,
-                     cpu)
+                     cpu, playback)
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,

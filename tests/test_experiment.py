@@ -11,6 +11,7 @@ from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
 from dt2c_drake.metrics import pose_errors
 from dt2c_drake.scenario import load_scenario
+from dt2c_drake.visualization import Playback
 
 SUMMARY_KEYS = ("success", "lost_max_s", "final_position_error_m", "final_yaw_error_deg",
                 "rmse_position_m", "rmse_yaw_deg", "wall_s", "sim_s")
@@ -124,6 +125,31 @@ def test_bad_input_gives_one_clear_line_and_a_non_zero_exit(argv, message, capsy
     assert dt2c(argv) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_unusable_output_places_fail_before_the_run(tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    assert dt2c(["run", "static_target", "--out", str(a_file)]) == 2
+    err = capsys.readouterr().err
+    assert str(a_file) in err and len(err.strip().splitlines()) == 1
+    assert dt2c(["run", "static_target", "--out", str(tmp_path / "out"),
+                 "--record", str(tmp_path)]) == 2
+    assert f"--record {tmp_path}: is a folder" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "summary.json").exists()  # nothing ran
+
+
+def test_a_playback_that_cannot_be_written_keeps_the_run(tmp_path, capsys, monkeypatch):
+    def disk_full(self, filename):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Playback, "save", disk_full)
+    out = tmp_path / "run"
+    assert dt2c(["run", "static_target", "--camera", "projected", "--duration", "0.2",
+                 "--out", str(out), "--record", str(tmp_path / "playback.html")]) == 1
+    assert json.loads((out / "summary.json").read_text())["sim_s"] == pytest.approx(0.2)
+    assert (out / "timeseries.npz").exists() and (out / "run.png").exists()
+    assert "the playback could not be written" in capsys.readouterr().err
 
 
 def test_bad_scenario_file_is_named(tmp_path, capsys):

@@ -7,6 +7,7 @@ top-view paths, e_p* and yaw error against time); ``--record`` saves the Meshcat
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,12 @@ def main(argv: list[str] | None = None) -> int:
     scenario = configure(load_scenario(args.scenario), args.strategy, args.seed, args.camera,
                          args.duration, args.renderer)
     out = Path(args.out or f"out/{scenario.name}_{scenario.strategy.name}_seed{scenario.seed}")
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)  # both output places before the run: fail now
+    if args.record:
+        record = Path(args.record)
+        record.parent.mkdir(parents=True, exist_ok=True)
+        if record.is_dir():
+            raise ValueError(f"--record {record}: is a folder, expected an HTML file name")
     meshcat = start_meshcat() if args.meshcat else None
     if meshcat is not None:
         print(f"Meshcat: {meshcat.web_url()}")
@@ -50,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
              title=f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_label} camera)")
     print(format_summary(summary))
     print(f"wrote {out}/summary.json, timeseries.npz, run.png"
-          + (f"; playback {args.record}" if args.record else ""))
+          + (f"; playback {result.playback}" if result.playback else ""))
+    if args.record and result.playback is None:
+        print(f"dt2c run: error: the playback could not be written to {args.record} (the "
+              "run's other outputs are written)", file=sys.stderr)
+        return 1
     return 0
 
 
