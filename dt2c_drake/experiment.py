@@ -196,8 +196,9 @@ class RunResult:
 
     @property
     def cores_used(self) -> float:
-        """CPU time per wall-clock second: about 1 for a single-threaded run that had a core
-        to itself; less when the process waited for a core (a loaded machine)."""
+        """CPU time per wall-clock second: about 1 for a single-threaded run (the projected
+        camera) that had a core to itself, also when the host's other tenants slowed that
+        core; less when it waited for a core; more with the renderer's threads."""
         return self.cpu_s / self.wall_s
 
 
