@@ -221,8 +221,9 @@ def test_bench_speed_prints_every_run_and_the_median(capsys):
     assert len(factors) == 2 and all(f > 0 for f in factors)
     median = float(re.search(r"median ([\d.]+)x", out).group(1))
     assert min(factors) - 0.01 <= median <= max(factors) + 0.01
-    # each run's CPU time: single-threaded with the projected camera, so at most one core
-    cores = [float(x) for x in re.findall(r"CPU [\d.]+ s \([\d.]+x, ([\d.]+) cores\)", out)]
-    assert len(cores) == 2 and all(0.0 < c <= 1.05 for c in cores)
+    # each run's CPU time: single-threaded with the projected camera, so at most its wall time
+    times = re.findall(r"simulated in ([\d.]+) s .*; CPU ([\d.]+) s \([\d.]+x, [\d.]+ cores\)",
+                       out)
+    assert len(times) == 2 and all(0.0 < float(cpu) <= float(wall) + 0.05 for wall, cpu in times)
     assert "simulated time per CPU second: median" in out
     assert dt2c(["bench", "speed", "static_target", "--runs", "0"]) == 2
