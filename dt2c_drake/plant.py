@@ -22,7 +22,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from pydrake import symbolic
+from pydrake import math as pydrake_math
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
 from pydrake.math import RigidTransform
@@ -33,13 +33,7 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.symbolic import (
-    Expression,
-    MakeVectorVariable,
-    Variable,
-    if_then_else,
-    logical_and,
-)
+from pydrake.symbolic import Expression, MakeVectorVariable, if_then_else, logical_and
 from pydrake.systems.framework import (
     BasicVector,
     Context,
@@ -116,11 +110,9 @@ class DriveGains:
 def base_command_to_joint_rates(command: Sequence, yaw: float | Expression) -> list:
     """Maps a command [v_x^B, v_y^B, yaw rate, arm rates] to joint rates of the plant's
     world-frame virtual joints: [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]. Floats, or pydrake
-    symbolic expressions (:func:`velocity_interface` is built from it)."""
-    if isinstance(yaw, Expression | Variable):
-        c, s = symbolic.cos(yaw), symbolic.sin(yaw)
-    else:
-        c, s = math.cos(yaw), math.sin(yaw)
+    symbolic expressions (:func:`velocity_interface` is built from it; pydrake.math's cos
+    and sin take both)."""
+    c, s = pydrake_math.cos(yaw), pydrake_math.sin(yaw)
     v_x, v_y, *rest = command
     return [c * v_x - s * v_y, s * v_x + c * v_y, *rest]
 

@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from dt2c_drake.models import ARM_HOME
+from dt2c_drake.models import ARM_HOME, BASE_YAW
 from dt2c_drake.plant import add_station, base_command_to_joint_rates, velocity_interface
 from dt2c_drake.scenario import Scenario, load_scenario
 
@@ -51,7 +51,7 @@ def _interface_after(command, yaw, updates, period=0.002):
     context = interface.CreateDefaultContext()
     interface.GetInputPort("velocity_command").FixValue(context, np.asarray(command, float))
     robot_state = np.zeros(18)
-    robot_state[2] = yaw
+    robot_state[BASE_YAW] = yaw
     interface.GetInputPort("robot_state").FixValue(context, robot_state)
     if updates:
         Simulator(interface, context).AdvanceTo((updates - 0.5) * period)  # at 0, period, ...
