@@ -236,17 +236,12 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
               camera: str | None = None, duration_s: float | None = None,
               renderer: str | None = None) -> Scenario:
-    """A copy of ``scenario`` with the command line's overrides (None: keep); an override
-    out of range raises ValueError naming it (the scenario's own values were checked when it
-    was loaded)."""
-    if seed is not None and seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    if duration_s is not None and not duration_s > 0.0:
-        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    """A copy of ``scenario`` with the command line's overrides (None: keep), checked as a
+    scenario file is (:meth:`Scenario.validate`): an override out of range raises ConfigError
+    naming its key and value."""
     scenario = dataclasses.replace(scenario)
     if renderer is not None:
         scenario.camera = dataclasses.replace(scenario.camera, renderer=renderer)
-        scenario.camera.validate()
     if strategy is not None:
         scenario.strategy = parse_strategy(strategy)
     if seed is not None:
@@ -257,6 +252,7 @@ def configure(scenario: Scenario, strategy: str | None = None, seed: int | None 
         scenario.camera_mode = camera
     if duration_s is not None:
         scenario.duration_s = duration_s
+    scenario.validate("command line")
     return scenario
 
 
@@ -269,9 +265,8 @@ def run(scenario: Scenario, meshcat: Meshcat | None = None,
     result = simulate(experiment, record=record)
     summary = run_summary(result.log)
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
-                   camera=scenario.camera_mode, wall_s=result.wall_s, cpu_s=result.cpu_s,
-                   sim_s=result.sim_s,
-                   renderer=scenario.renderer,
+                   camera=scenario.camera_mode, renderer=scenario.renderer,
+                   wall_s=result.wall_s, cpu_s=result.cpu_s, sim_s=result.sim_s,
                    error=result.error)
     if result.error:
         summary["success"] = False
