@@ -2,13 +2,21 @@
 
 :func:`camera_info` is the one place the intrinsics are computed from a :class:`CameraConfig`;
 the rendered camera, the detector and the projected-camera mode all use it (never retype
-intrinsics). The camera is attached to {C} (``CAMERA_FRAME``): Drake's RgbdSensor sensor frame
-is x right, y down, z forward, the same convention as {C} and as OpenCV.
+intrinsics). The camera is attached to {C} (``CAMERA_FRAME``): its frame is x right, y down,
+z forward, the same convention as Drake's render cameras and as OpenCV.
 
-Only the colour image is used. RgbdSensor's constructor also needs a depth camera; its depth
-ports are left unconnected and are never evaluated, so depth is never rendered. The colour
-port is pulled: only the detector's camera-rate periodic event evaluates it, so the scene is
-rendered once per camera frame (connect nothing else to it).
+:class:`EyeInHandCamera` renders the colour image through SceneGraph's query object when an
+output is pulled: only the detector's camera-rate event evaluates it, so the scene is rendered
+once per camera frame (connect nothing else to it). Besides the whole frame (``color_image``)
+it renders a region of interest of that frame alone (``roi_image``, the region :class:`Roi`
+on its ``roi`` input): the same camera with its principal point moved into the region
+(:func:`region_camera_info`). That gives the whole frame's pixels there, but for a few near
+the region's edge (VTK's FXAA pass reads across it) and rare one-grey-level differences
+(``tests/test_camera.py``); the markers found in a region and their corners are the whole
+frame's, to float32 rounding (``dt2c bench vision``, both renderers). It costs what its
+pixels cost (VTK here: 14.6 ms for the 848 x 480 frame, 3.3 ms for a 250 x 180 region).
+Drake's cameras need the principal point strictly inside the image, so a region always
+contains it (:meth:`Roi.around`).
 
 Two of Drake's renderers (``CameraConfig.renderer``): ``vtk`` (default; RenderEngineVtk on
 EGL, headless) and ``gl`` (RenderEngineGl: it needs an X display, e.g. Xvfb on a headless
@@ -26,13 +34,13 @@ import dataclasses
 import math
 import os
 
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
-    DepthRange,
-    DepthRenderCamera,
     MakeRenderEngineGl,
     MakeRenderEngineVtk,
+    QueryObject,
     RenderCameraCore,
     RenderEngine,
     RenderEngineGlParams,
@@ -42,8 +50,8 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
+from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from dt2c_drake.config import ConfigError
 from dt2c_drake.models import CAMERA_FRAME
@@ -139,23 +147,113 @@ def _make_render_engine(renderer: str) -> RenderEngine:
     return MakeRenderEngineGl(RenderEngineGlParams())
 
 
+@dataclasses.dataclass(frozen=True)
+class Roi:
+    """A region of interest of the image: the pixels [x0, x0 + width) x [y0, y0 + height)."""
+
+    x0: int
+    y0: int
+    width: int
+    height: int
+
+    @classmethod
+    def whole(cls, info: CameraInfo) -> "Roi":
+        return cls(0, 0, info.width(), info.height())
+
+    @classmethod
+    def around(cls, u_min: float, v_min: float, u_max: float, v_max: float,
+               info: CameraInfo) -> "Roi":
+        """The smallest region of ``info``'s image that contains the pixel box [u_min, u_max]
+        x [v_min, v_max] (clipped to the image) and, strictly inside, the principal point
+        (Drake's cameras need it there)."""
+        cx, cy = info.center_x(), info.center_y()
+        x0 = max(0, min(math.floor(u_min), math.ceil(cx) - 1))
+        y0 = max(0, min(math.floor(v_min), math.ceil(cy) - 1))
+        x1 = min(info.width(), max(math.ceil(u_max) + 1, math.floor(cx) + 1))
+        y1 = min(info.height(), max(math.ceil(v_max) + 1, math.floor(cy) + 1))
+        return cls(x0, y0, x1 - x0, y1 - y0)
+
+    def is_whole(self, info: CameraInfo) -> bool:
+        return self == Roi.whole(info)
+
+    def as_vector(self) -> list[float]:
+        return [float(self.x0), float(self.y0), float(self.width), float(self.height)]
+
+    @classmethod
+    def from_vector(cls, v: list[float]) -> "Roi":
+        x0, y0, width, height = (round(x) for x in v)
+        return cls(x0, y0, width, height)
+
+
+def region_camera_info(info: CameraInfo, roi: Roi) -> CameraInfo:
+    """The intrinsics of the camera ``info`` that images only the region ``roi`` of its
+    frame: the same focal lengths, the principal point moved by (-x0, -y0). Raises
+    ValueError if the region is not inside the image or does not contain the principal
+    point strictly (Drake's cameras need it inside their image)."""
+    cx, cy = info.center_x() - roi.x0, info.center_y() - roi.y0
+    if not (roi.x0 >= 0 and roi.y0 >= 0 and roi.width > 0 and roi.height > 0
+            and roi.x0 + roi.width <= info.width() and roi.y0 + roi.height <= info.height()):
+        raise ValueError(f"roi {roi} is not inside the {info.width()} x {info.height()} image")
+    if not (0.0 < cx < roi.width and 0.0 < cy < roi.height):
+        raise ValueError(f"roi {roi} does not contain the principal point "
+                         f"({info.center_x()}, {info.center_y()}) strictly")
+    return CameraInfo(roi.width, roi.height, info.focal_x(), info.focal_y(), cx, cy)
+
+
+class EyeInHandCamera(LeafSystem):
+    """The colour camera fixed to the frame ``X_PC`` of the SceneGraph frame ``parent``.
+
+    Input ``query_object`` (SceneGraph's); ``roi`` (4) = [x0, y0, width, height] (a
+    :class:`Roi`; needed only by ``roi_image``). Outputs, rendered when pulled (see the module
+    docstring): ``color_image`` (ImageRgba8U, the whole frame) and ``roi_image`` (ImageRgba8U
+    of the region ``roi``: the whole frame's pixels in it)."""
+
+    def __init__(self, renderer_name: str, config: CameraConfig, parent: object,
+                 X_PC: RigidTransform) -> None:
+        super().__init__()
+        self.info = camera_info(config)
+        self._renderer_name = renderer_name
+        self._clipping = ClippingRange(config.near_m, config.far_m)
+        self._parent = parent
+        self._X_PC = X_PC
+        self._whole = self._camera(self.info)
+        self.query_object = self.DeclareAbstractInputPort(
+            "query_object", AbstractValue.Make(QueryObject()))
+        self.roi = self.DeclareVectorInputPort("roi", 4)
+        image = AbstractValue.Make(ImageRgba8U(self.info.width(), self.info.height()))
+        self.color_image = self.DeclareAbstractOutputPort(
+            "color_image", lambda: image.Clone(), self._calc_color_image)
+        self.roi_image = self.DeclareAbstractOutputPort(
+            "roi_image", lambda: image.Clone(), self._calc_roi_image)
+
+    def _camera(self, info: CameraInfo) -> ColorRenderCamera:
+        return ColorRenderCamera(RenderCameraCore(self._renderer_name, info, self._clipping,
+                                                  RigidTransform()), show_window=False)
+
+    def _render(self, context: Context, camera: ColorRenderCamera) -> ImageRgba8U:
+        return self.query_object.Eval(context).RenderColorImage(camera, self._parent, self._X_PC)
+
+    def _calc_color_image(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._render(context, self._whole))
+
+    def _calc_roi_image(self, context: Context, output: AbstractValue) -> None:
+        roi = Roi.from_vector(self.roi.Eval(context).tolist())
+        output.set_value(self._render(context, self._camera(region_camera_info(self.info, roi))))
+
+
 def add_eye_in_hand_camera(builder: DiagramBuilder, plant: MultibodyPlant,
-                           scene_graph: SceneGraph, config: CameraConfig) -> RgbdSensor:
+                           scene_graph: SceneGraph, config: CameraConfig) -> EyeInHandCamera:
     """Adds the renderer ``config.renderer`` (once per SceneGraph) and the colour camera
-    fixed to {C}, named ``eye_in_hand_camera``; connects its geometry query input. Returns
-    the sensor; its ``color_image`` output (ImageRgba8U) feeds
+    fixed to {C}, named ``eye_in_hand_camera``; connects its query input. Returns the camera;
+    its ``color_image`` and ``roi_image`` outputs feed
     :class:`dt2c_drake.vision.MarkerDetector`."""
     config.validate()
     name = f"dt2c_{config.renderer}"
     if not scene_graph.HasRenderer(name):
         scene_graph.AddRenderer(name, _make_render_engine(config.renderer))
     frame_C = plant.GetFrameByName(CAMERA_FRAME)
-    core = RenderCameraCore(name, camera_info(config),
-                            ClippingRange(config.near_m, config.far_m), RigidTransform())
-    sensor = builder.AddNamedSystem(CAMERA_SYSTEM_NAME, RgbdSensor(
-        plant.GetBodyFrameIdOrThrow(frame_C.body().index()),
-        frame_C.GetFixedPoseInBodyFrame(),
-        ColorRenderCamera(core, show_window=False),
-        DepthRenderCamera(core, DepthRange(config.near_m, config.far_m))))
-    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    return sensor
+    camera = builder.AddNamedSystem(CAMERA_SYSTEM_NAME, EyeInHandCamera(
+        name, config, plant.GetBodyFrameIdOrThrow(frame_C.body().index()),
+        frame_C.GetFixedPoseInBodyFrame()))
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object)
+    return camera

@@ -193,6 +193,7 @@ class RunResult:
     error: str | None = None
     cpu_s: float = math.nan
     playback: Path | None = None  # the playback HTML written (None: not asked for, or failed)
+    context: Context | None = None  # the diagram's context at the end (its final state)
 
     @property
     def cores_used(self) -> float:
@@ -229,8 +230,9 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
             log.info("playback saved to %s", playback)
         except OSError as exc:  # the run itself is kept
             log.error("could not save the playback to %s: %s", record, exc)
-    return RunResult(experiment.logger.arrays(), wall, simulator.get_context().get_time(), error,
-                     cpu, playback)
+    context = simulator.get_context()
+    return RunResult(experiment.logger.arrays(), wall, context.get_time(), error, cpu, playback,
+                     context)
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,

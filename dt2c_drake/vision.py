@@ -45,6 +45,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 from dt2c_drake.camera import (
     RENDERED_PIXEL_OFFSET_PX,
     CameraConfig,
+    Roi,
     add_eye_in_hand_camera,
     camera_info,
 )
@@ -60,6 +61,13 @@ CAMERA_MODES = ("rendered", "projected")
 DETECTOR_SYSTEM_NAME = "marker_detector"
 
 _BOARD = -1  # key of the board pose's moving-average window in EstimatorState.windows
+
+# Around a marker the detector reads the pixels within ArUco's largest adaptive-threshold
+# window (23 px: 11 px each way), its minimum distance to the image border (3 px) and the
+# edge fit's profiles (2 px outside the marker): a region of interest's margin must be at
+# least this, or the region's edge would change what is read. With the default margins the
+# corners are the whole frame's to float32 rounding (``dt2c bench vision``).
+ROI_MIN_MARGIN_PX = 16.0
 
 
 # --------------------------------------------------------------------------- configuration
@@ -80,6 +88,9 @@ class DetectorConfig:
     max_normal_deviation_deg: float = math.nan
     max_reprojection_error_px: float = math.nan
     latency_s: float = math.nan
+    region_of_interest: bool = False
+    roi_margin_px: float = math.nan
+    roi_margin_fraction: float = math.nan
 
     def validate(self, source: str = "detector") -> None:
         if self.method not in ("board", "markers"):
@@ -105,6 +116,13 @@ class DetectorConfig:
                                   f"{getattr(self, name)}")
         if not self.latency_s >= 0.0:
             raise ConfigError(f"{source}: latency_s must be >= 0, got {self.latency_s}")
+        if not self.roi_margin_px >= ROI_MIN_MARGIN_PX:
+            raise ConfigError(f"{source}: roi_margin_px must be >= {ROI_MIN_MARGIN_PX} (the "
+                              f"pixels the detector reads around a marker), got "
+                              f"{self.roi_margin_px}")
+        if not self.roi_margin_fraction >= 0.0:
+            raise ConfigError(f"{source}: roi_margin_fraction must be >= 0, got "
+                              f"{self.roi_margin_fraction}")
 
 
 @dataclasses.dataclass
@@ -248,14 +266,30 @@ class CornerDetector:
         self._ids = set(layout.ids)
         self._cells = layout.aruco_dictionary().markerSize + 2
         self._refine_edges = corner_refinement == "edges"
-        self._detector = cv2.aruco.ArucoDetector(layout.aruco_dictionary(),
-                                                 _detector_parameters(corner_refinement))
+        self._parameters = _detector_parameters(corner_refinement)
+        self._perimeter_rates = (self._parameters.minMarkerPerimeterRate,
+                                 self._parameters.maxMarkerPerimeterRate)
+        self._detector = cv2.aruco.ArucoDetector(layout.aruco_dictionary(), self._parameters)
+        self._scale = 1.0  # of the perimeter rates the detector has now
 
-    def detect(self, image: np.ndarray) -> dict[int, np.ndarray]:
+    def detect(self, image: np.ndarray, whole_size_px: int | None = None
+               ) -> dict[int, np.ndarray]:
         """Corners (4 x 2 float, OpenCV order TL, TR, BR, BL) of the layout's markers found
         in ``image``: grey (H x W) or RGB / RGBA (H x W x 3|4), uint8. Other ids are ignored;
-        a marker id found twice is dropped. Raises ValueError on an unusable image."""
+        a marker id found twice is dropped. Raises ValueError on an unusable image.
+
+        ``whole_size_px``: ``image`` is a region of a larger image whose largest side this is
+        (corners in the region's pixels). ArUco's marker size limits are fractions of the
+        image's largest side; they are rescaled so that the region finds the markers the
+        whole image would."""
         gray = _to_gray(image)
+        scale = 1.0 if whole_size_px is None else whole_size_px / max(gray.shape)
+        if scale != self._scale:
+            low, high = self._perimeter_rates
+            self._parameters.minMarkerPerimeterRate = low * scale
+            self._parameters.maxMarkerPerimeterRate = high * scale
+            self._detector.setDetectorParameters(self._parameters)
+            self._scale = scale
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
             return {}
@@ -358,15 +392,20 @@ class SensorNoise:
         for field in self._bank:
             cv2.randn(field, 0.0, float(sigma))
 
-    def __call__(self, image: np.ndarray, frame: int) -> np.ndarray:
+    def __call__(self, image: np.ndarray, frame: int, roi: Roi | None = None) -> np.ndarray:
+        """``roi``: ``image`` is this region of the frame; it gets the frame's noise there."""
         gray = _to_gray(image)
-        if gray.shape != self._shape:
-            raise ValueError(f"image: expected {self._shape[1]} x {self._shape[0]} for the "
-                             f"sensor noise, got {gray.shape[1]} x {gray.shape[0]}")
+        height, width = self._shape
+        x0, y0 = (0, 0) if roi is None else (roi.x0, roi.y0)
+        if not (x0 >= 0 and y0 >= 0 and y0 + gray.shape[0] <= height
+                and x0 + gray.shape[1] <= width and (roi is not None or gray.shape == self._shape)):
+            raise ValueError(f"image: expected {width} x {height} or a region of it for the "
+                             f"sensor noise, got {gray.shape[1]} x {gray.shape[0]} at "
+                             f"({x0}, {y0})")
         index, dy, dx = np.random.default_rng([self._seed, int(frame)]).integers(
             0, [len(self._bank), 2 * self._margin + 1, 2 * self._margin + 1])
-        height, width = self._shape
-        window = self._bank[index, dy:dy + height, dx:dx + width]
+        dy, dx = dy + y0, dx + x0
+        window = self._bank[index, dy:dy + gray.shape[0], dx:dx + gray.shape[1]]
         return cv2.add(gray, window, dtype=cv2.CV_8U)  # saturates: clipped, not wrapped
 
 
@@ -537,18 +576,38 @@ class MarkerPoseEstimator:
     def new_state() -> EstimatorState:
         return EstimatorState()
 
-    def detect_corners(self, image: np.ndarray, pixel_offset_px: float = 0.0
-                       ) -> dict[int, np.ndarray]:
+    def detect_corners(self, image: np.ndarray, pixel_offset_px: float = 0.0,
+                       roi: Roi | None = None) -> dict[int, np.ndarray]:
         """The layout's marker corners in ``image`` (see CornerDetector.detect), shifted by
-        ``pixel_offset_px`` (the rendered camera's pixel convention, see camera.py). Raises
-        ValueError if the image is unusable or its size is not the camera's."""
-        if np.ndim(image) >= 2 and np.shape(image)[:2] != (self.info.height(),
-                                                           self.info.width()):
-            raise ValueError(f"image: expected {self.info.width()} x {self.info.height()} "
-                             f"(the camera's), got {np.shape(image)[1]} x "
-                             f"{np.shape(image)[0]}")
-        corners = self._corner_detector.detect(image)
-        return {k: c + pixel_offset_px for k, c in corners.items()}
+        ``pixel_offset_px`` (the rendered camera's pixel convention, see camera.py), in the
+        camera's pixels. ``roi``: ``image`` is that region of the camera's image (None: the
+        whole image). Raises ValueError if the image is unusable or its size is not the
+        camera's (or the region's)."""
+        info = self.info
+        roi = roi or Roi.whole(info)
+        if np.ndim(image) >= 2 and np.shape(image)[:2] != (roi.height, roi.width):
+            raise ValueError(f"image: expected {roi.width} x {roi.height} (the camera's"
+                             f"{'' if roi.is_whole(info) else f' region at ({roi.x0}, {roi.y0})'}"
+                             f"), got {np.shape(image)[1]} x {np.shape(image)[0]}")
+        corners = self._corner_detector.detect(
+            image, None if roi.is_whole(info) else max(info.width(), info.height()))
+        offset = np.array([roi.x0 + pixel_offset_px, roi.y0 + pixel_offset_px])
+        return {k: c + offset for k, c in corners.items()}
+
+    def detection_roi(self, corners: dict[int, np.ndarray]) -> Roi:
+        """Where to look for the markers in the next frame, from this frame's ``corners``
+        (the camera's pixels): the whole image unless every marker of the layout is in
+        ``corners``; else their bounding box grown on every side by the larger of
+        ``roi_margin_px`` and ``roi_margin_fraction`` times its larger side (what the target
+        may move in a frame), with the principal point (:meth:`Roi.around`)."""
+        if len(corners) < len(self.layout.ids):
+            return Roi.whole(self.info)
+        uv = np.concatenate(list(corners.values()))
+        (u_min, v_min), (u_max, v_max) = uv.min(axis=0).tolist(), uv.max(axis=0).tolist()
+        margin = max(self.config.roi_margin_px,
+                     self.config.roi_margin_fraction * max(u_max - u_min, v_max - v_min))
+        return Roi.around(u_min - margin, v_min - margin, u_max + margin, v_max + margin,
+                          self.info)
 
     def update(self, state: EstimatorState, corners: dict[int, np.ndarray], t: float
                ) -> TargetEstimate | None:
@@ -762,9 +821,10 @@ class _TargetSensing(LeafSystem):
         """Frames that could not be used (wrong image, non-finite ground truth)."""
         return context.get_abstract_state(self._estimator_state).get_value().bad_frames
 
-    def _capture(self, context: Context, estimator_state: EstimatorState
+    def _capture(self, context: Context, state: State, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray] | None:
-        """This frame's corners ({} if none seen), or None if the frame is dropped."""
+        """This frame's corners ({} if none seen), or None if the frame is dropped (``state``:
+        the update's, for a subclass's own state)."""
         raise NotImplementedError
 
     def _bad_frame(self, estimator_state: EstimatorState, t: float, why: str) -> None:
@@ -778,7 +838,7 @@ class _TargetSensing(LeafSystem):
         t = context.get_time()
         estimator_state = context.get_abstract_state(self._estimator_state).get_value().copy()
         pending = context.get_abstract_state(self._pending_state).get_value().copy()
-        corners = self._capture(context, estimator_state)
+        corners = self._capture(context, state, estimator_state)
         if corners is not None:
             pending.frames.append((t, corners))
         ready = [f for f in pending.frames if f[0] + self._latency_s <= t + 1e-9]
@@ -800,10 +860,19 @@ class _TargetSensing(LeafSystem):
 
 
 class MarkerDetector(_TargetSensing):
-    """The detector on the rendered colour image (input ``color_image``, ImageRgba8U from
-    :func:`dt2c_drake.camera.add_eye_in_hand_camera`), evaluated only in its camera-rate
-    event. An image of the wrong size or unusable pixels counts as a frame with no marker.
-    With ``camera.noise_sigma`` > 0 each frame gets seeded sensor noise (:class:`SensorNoise`):
+    """The detector on the rendered colour image, evaluated only in its camera-rate event.
+
+    Inputs (ImageRgba8U, from :class:`dt2c_drake.camera.EyeInHandCamera`): ``color_image``,
+    the whole frame; ``roi_image`` (optional), the region on the ``roi`` output. Extra output
+    ``roi`` (4, state): where the next frame is looked at (a :class:`~dt2c_drake.camera.Roi`
+    as [x0, y0, width, height]). With ``detector.region_of_interest`` and ``roi_image``
+    connected, a frame that follows one with every marker found is rendered and searched in
+    the region around them only (:meth:`MarkerPoseEstimator.detection_roi`); if the region
+    misses a marker, the whole frame is rendered and searched too, at the same instant, so
+    the region never loses what the whole frame shows (it gives the whole frame's corners:
+    ``tests/test_vision.py``). Otherwise every frame is the whole image. An image of the
+    wrong size or unusable pixels counts as a frame with no marker. With
+    ``camera.noise_sigma`` > 0 each frame gets seeded sensor noise (:class:`SensorNoise`):
     the renderer itself is noise-free, so this is what makes seeded runs differ."""
 
     def __init__(self, camera: CameraConfig, detector: DetectorConfig | None = None,
@@ -811,19 +880,49 @@ class MarkerDetector(_TargetSensing):
         super().__init__(camera, detector or vision_config().detector, layout)
         self._noise = (SensorNoise((camera.height, camera.width), camera.noise_sigma, seed)
                        if camera.noise_sigma > 0.0 else None)
-        self.color_image = self.DeclareAbstractInputPort(
-            "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
+        self._whole = Roi.whole(self._info)
+        image = AbstractValue.Make(ImageRgba8U(camera.width, camera.height))
+        self.color_image = self.DeclareAbstractInputPort("color_image", image)
+        self.roi_image = self.DeclareAbstractInputPort("roi_image", image)
+        self._roi_state = self.DeclareDiscreteState(self._whole.as_vector())
+        self._counts_state = self.DeclareDiscreteState(2)  # see region_counts
+        self.roi = self.DeclareStateOutputPort("roi", self._roi_state)
 
-    def _capture(self, context: Context, estimator_state: EstimatorState
+    def region_counts(self, context: Context) -> tuple[int, int]:
+        """(frames searched in a region of interest, of them also searched whole because the
+        region missed a marker)."""
+        regions, wholes = context.get_discrete_state(self._counts_state).value().tolist()
+        return int(regions), int(wholes)
+
+    def _capture(self, context: Context, state: State, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray]:
-        image = self.color_image.Eval(context).data
+        use_roi = (self._estimator.config.region_of_interest
+                   and self.roi_image.HasValue(context))
+        roi = Roi.from_vector(context.get_discrete_state(self._roi_state).value().tolist())
+        frame = round(context.get_time() / self._period_s)
+        corners: dict[int, np.ndarray] = {}
         try:
-            if self._noise is not None:
-                image = self._noise(image, round(context.get_time() / self._period_s))
-            return self._estimator.detect_corners(image, RENDERED_PIXEL_OFFSET_PX)
+            if use_roi and not roi.is_whole(self._info):
+                corners = self._detect(self.roi_image.Eval(context).data, frame, roi)
+                counts = state.get_mutable_discrete_state(self._counts_state)
+                counts.SetAtIndex(0, counts.GetAtIndex(0) + 1.0)
+                if len(corners) < len(self._estimator.layout.ids):  # a marker left the region
+                    counts.SetAtIndex(1, counts.GetAtIndex(1) + 1.0)
+                    roi = self._whole
+            if roi.is_whole(self._info) or not use_roi:
+                corners = self._detect(self.color_image.Eval(context).data, frame, self._whole)
         except (ValueError, cv2.error) as exc:
             self._bad_frame(estimator_state, context.get_time(), str(exc))
-            return {}
+            corners = {}
+        if use_roi:
+            state.get_mutable_discrete_state(self._roi_state).set_value(
+                self._estimator.detection_roi(corners).as_vector())
+        return corners
+
+    def _detect(self, image: np.ndarray, frame: int, roi: Roi) -> dict[int, np.ndarray]:
+        if self._noise is not None:
+            image = self._noise(image, frame, roi)
+        return self._estimator.detect_corners(image, RENDERED_PIXEL_OFFSET_PX, roi)
 
 
 class ProjectedMarkerDetector(_TargetSensing):
@@ -843,7 +942,7 @@ class ProjectedMarkerDetector(_TargetSensing):
         self.X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
         self.X_WT = self.DeclareAbstractInputPort("X_WT", AbstractValue.Make(RigidTransform()))
 
-    def _capture(self, context: Context, estimator_state: EstimatorState
+    def _capture(self, context: Context, state: State, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray] | None:
         t = context.get_time()
         cfg = self._projected
@@ -900,7 +999,9 @@ def add_target_sensing(builder: DiagramBuilder, mode: str, config: VisionConfig,
         camera = add_eye_in_hand_camera(builder, plant, scene_graph, config.camera)
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, MarkerDetector(
             config.camera, config.detector, layout, seed=config.projected.seed))
-        builder.Connect(camera.color_image_output_port(), detector.color_image)
+        builder.Connect(camera.color_image, detector.color_image)
+        builder.Connect(camera.roi_image, detector.roi_image)
+        builder.Connect(detector.roi, camera.roi)
     elif mode == "projected":
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, ProjectedMarkerDetector(
             config.camera, config.projected, config.detector, layout))

@@ -6,15 +6,19 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pydrake.geometry import kHasRenderEngineGl
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.camera import (
     CameraConfig,
+    Roi,
     add_eye_in_hand_camera,
     camera_info,
     fov_y_rad,
+    region_camera_info,
 )
 from dt2c_drake.commands.bench_vision import TargetScene
 from dt2c_drake.config import ConfigError
@@ -73,7 +77,7 @@ def test_camera_adds_the_renderer_and_connects_itself():
     assert sensor.get_name() == "eye_in_hand_camera"
     diagram = builder.Build()  # the query input is connected: the image can be evaluated
     context = diagram.CreateDefaultContext()
-    image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
+    image = sensor.color_image.Eval(sensor.GetMyContextFromRoot(context))
     assert (image.width(), image.height()) == (320, 200)
 
 
@@ -162,3 +166,44 @@ def test_sensor_noise_is_seeded_gaussian_independent_and_clipped():
     assert white.max() == 255 and white.min() < 255  # clipped, not wrapped
     with pytest.raises(ValueError, match="expected 160 x 120"):
         noise(np.zeros((100, 100), dtype=np.uint8), 0)
+
+
+@pytest.mark.parametrize("roi", [Roi(100, 60, 90, 70), Roi(0, 0, 200, 120),
+                                 Roi(150, 90, 170, 110), Roi(0, 0, 320, 200)])
+def test_a_region_renders_the_whole_frames_pixels(scene, roi):
+    """``roi_image`` is the whole frame's region: the same pixels, but for a few at the
+    region's edge (VTK's FXAA reads across it) and, rarely, one grey level (the moved
+    projection rounds differently)."""
+    scene.place(1.2, 25.0, 0.1)
+    whole = scene.render()
+    region = scene.render(roi)
+    assert region.shape == (roi.height, roi.width, 4)
+    crop = whole[roi.y0:roi.y0 + roi.height, roi.x0:roi.x0 + roi.width]
+    assert crop[..., :3].min() < 60  # a marker's border is in every region tested
+    diff = np.abs(region.astype(int) - crop.astype(int)).max(axis=2)
+    inner = diff[24:-24, 24:-24]  # away from the edge
+    assert inner.max() <= 1 and np.mean(inner > 0) < 0.005
+    assert np.count_nonzero(diff) < 2 * (roi.width + roi.height)  # under one ring of edge pixels
+
+
+def test_a_region_without_the_principal_point_is_a_clear_error(scene):
+    info = camera_info(small_camera())  # principal point (159.5, 99.5)
+    with pytest.raises(ValueError, match="principal point"):
+        region_camera_info(info, Roi(170, 0, 100, 100))
+    with pytest.raises(ValueError, match="not inside"):
+        region_camera_info(info, Roi(100, 50, 300, 100))
+    with pytest.raises(ValueError, match="principal point"):
+        scene.render(Roi(0, 0, 100, 100))
+
+
+@given(u=st.floats(-50.0, 400.0), v=st.floats(-50.0, 300.0), w=st.floats(0.0, 400.0),
+       h=st.floats(0.0, 300.0))
+def test_roi_around_contains_its_box_and_the_principal_point(u, v, w, h):
+    info = camera_info(small_camera())
+    roi = Roi.around(u, v, u + w, v + h, info)
+    region = region_camera_info(info, roi)  # valid: inside the image, principal point inside
+    assert region.focal_x() == info.focal_x()
+    assert roi.x0 <= max(u, 0.0) and roi.y0 <= max(v, 0.0)
+    assert roi.x0 + roi.width >= min(u + w, info.width())
+    assert roi.y0 + roi.height >= min(v + h, info.height())
+    assert Roi.from_vector(roi.as_vector()) == roi

@@ -9,7 +9,7 @@ import pytest
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
-from dt2c_drake.metrics import pose_errors
+from dt2c_drake.metrics import pose_errors, run_summary
 from dt2c_drake.scenario import load_scenario
 from dt2c_drake.visualization import Playback
 
@@ -76,12 +76,17 @@ def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs
 def test_rendered_camera_detects_the_target_in_closed_loop():
     scenario = configure(load_scenario("dynamic_target"), "avs+dt2c", camera="rendered",
                          duration_s=1.0)
-    result, summary = run(scenario)
+    experiment = build_experiment(scenario)
+    result = simulate(experiment)
     assert result.error is None
     log = result.log
     assert np.mean(log["detection_valid"][log["t"] > 0.1]) > 0.9
     assert np.max(log["markers_used"]) == 4
-    assert summary["lost_max_s"] < 0.2
+    assert run_summary(log)["lost_max_s"] < 0.2
+    # the camera renders the region of interest the detector asks for: all 29 frames after
+    # the first of the 30 in [0, 1) s (every marker is seen from the start), none missed one
+    detector = experiment.detector
+    assert detector.region_counts(detector.GetMyContextFromRoot(result.context)) == (29, 0)
     e = pose_errors(log)["position_m"]
     assert e[-1] < e[0] - 0.3  # it has started to move toward {C*}
 

@@ -38,6 +38,14 @@ def test_gl_renders_the_markers_with_the_same_pixel_convention(gl_vision):
     assert max(c["corner_rms_px"] for c in near) < 0.8
 
 
+def test_gl_renders_a_region_of_interest_as_the_whole_frame(gl_vision):
+    """The region around the markers (the camera's principal point moved into it) gives the
+    whole frame's markers and corners (float32 rounding apart), as with VTK."""
+    assert gl_vision["region_frames"] >= 12
+    assert gl_vision["region_same_markers"] == gl_vision["region_frames"]
+    assert gl_vision["region_corner_max_diff_px"] < 1e-3
+
+
 @pytest.mark.parametrize("distance, angle, pos_pct, rot_deg", [
     (1.0, 0.0, 0.5, 1.0),
     (2.5, 45.0, 0.5, 1.5),

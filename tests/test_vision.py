@@ -24,13 +24,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, camera_info
+from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, Roi, camera_info
 from dt2c_drake.commands.bench_vision import TargetScene, pose_errors
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import add_robot, add_target
 from dt2c_drake.params import paper_params
 from dt2c_drake.vision import (
+    VISION_CONFIG_FILE,
     EstimatorState,
     MarkerDetector,
     MarkerPoseEstimator,
@@ -292,6 +293,15 @@ def test_bad_vision_yaml_names_the_key(tmp_path):
     bad.write_text("detector: {method: magic}\n")
     with pytest.raises(ConfigError, match="method"):
         load_vision_config(bad)
+    shipped = VISION_CONFIG_FILE.read_text()
+    for good, wrong, message in [("roi_margin_px: 32.0", "roi_margin_px: 4.0",
+                                  r"detector: roi_margin_px must be >= 16.*got 4.0"),
+                                 ("roi_margin_fraction: 0.1", "roi_margin_fraction: -0.1",
+                                  r"detector: roi_margin_fraction must be >= 0, got -0.1")]:
+        assert good in shipped
+        bad.write_text(shipped.replace(good, wrong))
+        with pytest.raises(ConfigError, match=message):
+            load_vision_config(bad)
 
 
 # --------------------------------------------------------------------------- rendered
@@ -380,6 +390,61 @@ def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     assert outputs()[0] == 0.0 and detector.bad_frame_count(context) == 1
     with pytest.raises(TypeError, match="Rgba8U"):
         detector.color_image.FixValue(context, ImageDepth32F(10, 10))
+
+
+def image_value(pixels: np.ndarray) -> ImageRgba8U:
+    value = ImageRgba8U(pixels.shape[1], pixels.shape[0])
+    value.mutable_data[:] = pixels
+    return value
+
+
+def detect_frames(scene: TargetScene, poses, region_of_interest: bool = True):
+    """A MarkerDetector (sensor noise on) fed by the scene's camera as the diagram wires
+    them: every frame, the whole image and the region on the detector's ``roi`` output.
+    Returns per frame (X_CT, markers used, the region the frame was rendered in) and the
+    detector's region counts."""
+    detector = MarkerDetector(CONFIG.camera, dataclasses.replace(
+        CONFIG.detector, region_of_interest=region_of_interest), seed=1)
+    context = detector.CreateDefaultContext()
+    simulator = Simulator(detector, context)
+    frames = []
+    for k, pose in enumerate(poses):
+        scene.place(*pose)
+        roi = Roi.from_vector(detector.roi.Eval(context).tolist())
+        detector.color_image.FixValue(context, image_value(scene.render()))
+        detector.roi_image.FixValue(context, image_value(scene.render(roi)))
+        simulator.AdvanceTo(k * PERIOD + 1e-9)
+        frames.append((detector.X_CT.Eval(context), detector.num_markers.Eval(context)[0], roi))
+    return frames, detector.region_counts(context)
+
+
+def assert_same_estimates(frames, reference):
+    for (X, n, _), (X_ref, n_ref, _) in zip(frames, reference, strict=True):
+        assert n == n_ref
+        assert np.abs(X.GetAsMatrix4() - X_ref.GetAsMatrix4()).max() < 1e-6
+
+
+def test_region_of_interest_gives_the_whole_frames_estimates(scene):
+    poses = [(2.0, 10.0, 0.0), (2.0, 12.0, 0.02), (1.95, 14.0, 0.04), (1.9, 16.0, 0.06)]
+    frames, counts = detect_frames(scene, poses)
+    whole, no_regions = detect_frames(scene, poses, region_of_interest=False)
+    assert counts == (3, 0) and no_regions == (0, 0)
+    assert frames[0][2].is_whole(INFO)  # the first frame is searched whole
+    for _, _, roi in frames[1:]:
+        assert roi.width * roi.height < 0.25 * INFO.width() * INFO.height()
+    assert_same_estimates(frames, whole)
+
+
+def test_a_region_that_misses_a_marker_is_followed_by_the_whole_frame(scene):
+    """The target jumps out of the region planned from the last frame: the same instant's
+    whole frame finds it, so nothing is lost; the next region is around its new place."""
+    poses = [(2.0, 10.0, 0.0), (2.0, 10.0, 0.0), (2.0, 10.0, 0.8), (2.0, 10.0, 0.8)]
+    frames, counts = detect_frames(scene, poses)
+    whole, _ = detect_frames(scene, poses, region_of_interest=False)
+    assert counts == (3, 1)
+    assert [n for _, n, _ in frames] == [4.0] * 4
+    assert frames[3][2].x0 < frames[2][2].x0  # moved left with the target
+    assert_same_estimates(frames, whole)
 
 
 def test_no_measurement_before_the_first_frame():
@@ -519,8 +584,10 @@ def test_add_target_sensing_modes_have_the_same_outputs(mode):
                                   X_WT=pose_source(builder, X_CT_at(2.0)), plant=plant,
                                   scene_graph=scene_graph)
     assert detector.get_name() == "marker_detector"
+    # the same measurement outputs; the rendered one also tells its camera where to look
     assert [detector.get_output_port(i).get_name()
-            for i in range(detector.num_output_ports())] == PORTS
+            for i in range(detector.num_output_ports())] == PORTS + (
+                ["roi"] if mode == "rendered" else [])
     diagram = builder.Build()
     Simulator(diagram).AdvanceTo(PERIOD)
 

@@ -34,6 +34,7 @@ from dt2c_drake.camera import (
     RENDERED_PIXEL_OFFSET_PX,
     RENDERERS,
     CameraConfig,
+    Roi,
     add_eye_in_hand_camera,
 )
 from dt2c_drake.markers import MarkerLayout, marker_layout
@@ -89,9 +90,13 @@ class TargetScene:
         self.plant.SetPositions(self._plant_context, self.target, [p_WV[0], p_WV[1], yaw])
         return self.X_WC.inverse() @ self._frame_T.CalcPoseInWorld(self._plant_context)
 
-    def render(self) -> np.ndarray:
-        """The colour image (H x W x 4 uint8) at the current poses."""
-        return self.camera.color_image_output_port().Eval(self._camera_context).data.copy()
+    def render(self, roi: Roi | None = None) -> np.ndarray:
+        """The colour image (H x W x 4 uint8) at the current poses, or its region ``roi``
+        (the camera's ``roi_image``)."""
+        if roi is None:
+            return self.camera.color_image.Eval(self._camera_context).data.copy()
+        self.camera.roi.FixValue(self._camera_context, roi.as_vector())
+        return self.camera.roi_image.Eval(self._camera_context).data.copy()
 
 
 def pose_errors(X_true: RigidTransform, R_CT: np.ndarray, p_CT: np.ndarray
@@ -137,8 +142,29 @@ def _jittered(rng: np.random.Generator, distance: float, angle: float, k: int
             distance * rng.uniform(-0.05, 0.05))
 
 
+@dataclasses.dataclass
+class _Regions:
+    """The regions of interest rendered (one per frame with every marker found, around
+    them, as the detector would look at the next frame) and how their corners compare with
+    the whole frame's."""
+
+    render_s: list[float] = dataclasses.field(default_factory=list)
+    pixels: list[int] = dataclasses.field(default_factory=list)
+    max_diff_px: float = 0.0
+    same_markers: int = 0
+
+    def compare(self, roi: Roi, whole: dict[int, np.ndarray],
+                region: dict[int, np.ndarray]) -> None:
+        self.pixels.append(roi.width * roi.height)
+        if sorted(region) == sorted(whole):
+            self.same_markers += 1
+            self.max_diff_px = max([self.max_diff_px] + [
+                float(np.abs(region[k] - whole[k]).max()) for k in whole])
+
+
 def _rendered_figures(camera: CameraConfig, cases: dict[tuple[float, float], _Case],
-                      render_s: list[float], detect_s: list[float]) -> dict:
+                      render_s: list[float], detect_s: list[float], regions: _Regions
+                      ) -> dict:
     """The rendered cases as ``--json`` writes them."""
     figures = []
     for (distance, angle), case in cases.items():
@@ -154,7 +180,11 @@ def _rendered_figures(camera: CameraConfig, cases: dict[tuple[float, float], _Ca
             "board_rotation_deg_median": float(np.median(board[:, 1]))})
     return {"renderer": camera.renderer, "width": camera.width, "height": camera.height,
             "render_ms_median": 1e3 * float(np.median(render_s)),
-            "detect_ms_median": 1e3 * float(np.median(detect_s)), "cases": figures}
+            "detect_ms_median": 1e3 * float(np.median(detect_s)),
+            "region_frames": len(regions.render_s), "region_same_markers": regions.same_markers,
+            "region_corner_max_diff_px": regions.max_diff_px,
+            "region_render_ms_median": 1e3 * float(np.median(regions.render_s or [math.nan])),
+            "cases": figures}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -184,13 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         detector = dataclasses.replace(config.detector, method=method,
                                        corner_refinement=args.corners)
         estimators[method] = MarkerPoseEstimator(
-            scene.camera.default_color_render_camera().core().intrinsics(), marker_layout(),
-            detector)
+            scene.camera.info, marker_layout(), detector)
     default = estimators[config.detector.method]
     rng = np.random.default_rng(args.seed)
     scene.place(DISTANCES_M[0])
     scene.render()  # the first render builds the renderer's pipeline (about 0.1-0.5 s)
-    render_s, detect_s = [], []
+    render_s, detect_s, regions = [], [], _Regions()
     cases: dict[tuple[float, float], _Case] = {}
     for distance in DISTANCES_M:
         for angle in ANGLES_DEG:
@@ -204,6 +233,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 default.update(default.new_state(), corners, 0.0)
                 detect_s.append(time.perf_counter() - t0 - (t1 - t0))
                 render_s.append(t1 - t0)
+                roi = default.detection_roi(corners)
+                if not roi.is_whole(default.info):  # every marker found: the next frame's region
+                    t0 = time.perf_counter()
+                    region = scene.render(roi)
+                    regions.render_s.append(time.perf_counter() - t0)
+                    regions.compare(roi, corners,
+                                    default.detect_corners(region, RENDERED_PIXEL_OFFSET_PX, roi))
                 case.markers.append(len(corners))
                 case.corner_errors.append(corner_errors(X_true, corners, default))
                 for method, estimator in estimators.items():
@@ -224,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{case.pose_cells(args.frames)}")
     if args.json:
         Path(args.json).write_text(json.dumps(_rendered_figures(
-            camera, cases, render_s, detect_s), indent=2))
+            camera, cases, render_s, detect_s, regions), indent=2))
     sigma = config.projected.pixel_noise_px
     print(f"projected corners, Gaussian noise sigma {sigma:g} px; {args.projected} poses "
           "per case; median / max")
@@ -249,6 +285,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{case.pose_cells(args.projected)}")
     print(f"render   per frame: median {1e3 * np.median(render_s):5.1f} ms, "
           f"p99 {1e3 * np.percentile(render_s, 99):5.1f} ms")
+    if regions.render_s:
+        share = 100.0 * np.median(regions.pixels) / (camera.width * camera.height)
+        print(f"region of interest (frames with every marker found, {len(regions.render_s)} of "
+              f"{len(render_s)}; median {share:.0f} % of the frame): render median "
+              f"{1e3 * np.median(regions.render_s):5.1f} ms, p99 "
+              f"{1e3 * np.percentile(regions.render_s, 99):5.1f} ms; its corners against the "
+              f"whole frame's: max difference {regions.max_diff_px:.1e} px, the same markers "
+              f"in {regions.same_markers} of {len(regions.render_s)}")
     print(f"detector per frame: median {1e3 * np.median(detect_s):5.1f} ms, "
           f"p99 {1e3 * np.percentile(detect_s, 99):5.1f} ms "
           f"(method {config.detector.method}, corners {args.corners})")

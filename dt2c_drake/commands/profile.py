@@ -17,6 +17,7 @@ from pydrake.systems.framework import LeafSystem
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.experiment import build_experiment, configure, simulate
 from dt2c_drake.scenario import load_scenario
+from dt2c_drake.vision import MarkerDetector
 
 _EVENT_CALLBACKS = ("_update", "_publish")
 
@@ -80,4 +81,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{1e6 * seconds / calls[label]:7.1f} us each)")
     rest = result.wall_s - sum(totals.values())
     print(f"  {'plant step and Drake (the rest)':34s} {1e3 * rest / sim_s:7.1f} ms")
+    if isinstance(experiment.detector, MarkerDetector):
+        regions, wholes = experiment.detector.region_counts(
+            experiment.detector.GetMyContextFromRoot(result.context))
+        frames = calls["_TargetSensing._update"]
+        print(f"rendered frames: {frames}, {regions} of them in a region of interest "
+              f"({wholes} of those also rendered whole: the region missed a marker)")
     return 0

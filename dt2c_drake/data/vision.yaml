@@ -53,6 +53,16 @@ detector:
   max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
   max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
   latency_s: 0.0                  # delay from image capture to output (both camera modes)
+  # Rendered camera: after a frame with every marker found, render and search only the region
+  # around them (the renderer's cost grows with the pixels: 14.6 ms for the whole 848 x 480
+  # frame against 3.3 ms for 250 x 180, VTK, measured); a region that misses a marker is
+  # followed by the whole frame at the same instant, so nothing the whole frame shows is lost.
+  # The margin on every side of the markers' bounding box is the larger of roi_margin_px
+  # (at least 16: the pixels the detector reads around a marker) and roi_margin_fraction of
+  # the box's larger side (how far the target may move in the image in one frame).
+  region_of_interest: true
+  roi_margin_px: 32.0
+  roi_margin_fraction: 0.1
 projected:
   pixel_noise_px: 0.3             # corner noise sigma (px)
   drop_probability: 0.0           # a frame is lost with this probability
