@@ -90,7 +90,6 @@ class DetectorConfig:
     latency_s: float = math.nan
     region_of_interest: bool = False
     roi_margin_px: float = math.nan
-    roi_margin_fraction: float = math.nan
 
     def validate(self, source: str = "detector") -> None:
         if self.method not in ("board", "markers"):
@@ -120,9 +119,6 @@ class DetectorConfig:
             raise ConfigError(f"{source}: roi_margin_px must be >= {ROI_MIN_MARGIN_PX} (the "
                               f"pixels the detector reads around a marker), got "
                               f"{self.roi_margin_px}")
-        if not self.roi_margin_fraction >= 0.0:
-            raise ConfigError(f"{source}: roi_margin_fraction must be >= 0, got "
-                              f"{self.roi_margin_fraction}")
 
 
 @dataclasses.dataclass
@@ -597,15 +593,13 @@ class MarkerPoseEstimator:
     def detection_roi(self, corners: dict[int, np.ndarray]) -> Roi:
         """Where to look for the markers in the next frame, from this frame's ``corners``
         (the camera's pixels): the whole image unless every marker of the layout is in
-        ``corners``; else their bounding box grown on every side by the larger of
-        ``roi_margin_px`` and ``roi_margin_fraction`` times its larger side (what the target
-        may move in a frame), with the principal point (:meth:`Roi.around`)."""
+        ``corners``; else their bounding box grown by ``roi_margin_px`` on every side, with
+        the principal point (:meth:`Roi.around`)."""
         if len(corners) < len(self.layout.ids):
             return Roi.whole(self.info)
         uv = np.concatenate(list(corners.values()))
         (u_min, v_min), (u_max, v_max) = uv.min(axis=0).tolist(), uv.max(axis=0).tolist()
-        margin = max(self.config.roi_margin_px,
-                     self.config.roi_margin_fraction * max(u_max - u_min, v_max - v_min))
+        margin = self.config.roi_margin_px
         return Roi.around(u_min - margin, v_min - margin, u_max + margin, v_max + margin,
                           self.info)
 

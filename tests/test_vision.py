@@ -294,14 +294,10 @@ def test_bad_vision_yaml_names_the_key(tmp_path):
     with pytest.raises(ConfigError, match="method"):
         load_vision_config(bad)
     shipped = VISION_CONFIG_FILE.read_text()
-    for good, wrong, message in [("roi_margin_px: 32.0", "roi_margin_px: 4.0",
-                                  r"detector: roi_margin_px must be >= 16.*got 4.0"),
-                                 ("roi_margin_fraction: 0.1", "roi_margin_fraction: -0.1",
-                                  r"detector: roi_margin_fraction must be >= 0, got -0.1")]:
-        assert good in shipped
-        bad.write_text(shipped.replace(good, wrong))
-        with pytest.raises(ConfigError, match=message):
-            load_vision_config(bad)
+    assert "roi_margin_px: 32.0" in shipped
+    bad.write_text(shipped.replace("roi_margin_px: 32.0", "roi_margin_px: 4.0"))
+    with pytest.raises(ConfigError, match=r"detector: roi_margin_px must be >= 16.*got 4.0"):
+        load_vision_config(bad)
 
 
 # --------------------------------------------------------------------------- rendered

@@ -57,12 +57,12 @@ detector:
   # around them (the renderer's cost grows with the pixels: 14.6 ms for the whole 848 x 480
   # frame against 3.3 ms for 250 x 180, VTK, measured); a region that misses a marker is
   # followed by the whole frame at the same instant, so nothing the whole frame shows is lost.
-  # The margin on every side of the markers' bounding box is the larger of roi_margin_px
-  # (at least 16: the pixels the detector reads around a marker) and roi_margin_fraction of
-  # the box's larger side (how far the target may move in the image in one frame).
+  # roi_margin_px on every side of the markers' bounding box: the 16 px the detector reads
+  # around a marker (the least allowed) plus how far the markers may move between frames
+  # (measured on the dynamic and static scenarios, rendered: at most 7 px a frame, 3.5 px
+  # when the board is over 200 px across; no region missed a marker).
   region_of_interest: true
   roi_margin_px: 32.0
-  roi_margin_fraction: 0.1
 projected:
   pixel_noise_px: 0.3             # corner noise sigma (px)
   drop_probability: 0.0           # a frame is lost with this probability
