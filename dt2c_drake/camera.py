@@ -141,6 +141,14 @@ def _make_render_engine(renderer: str) -> RenderEngine:
                           f"{other.pop()!r} renderer, and the two renderers' OpenGL contexts "
                           "cannot share a process (run them in separate processes)")
     _RENDERERS_MADE.add(renderer)
+    # Mesa's llvmpipe (the OpenGL of a machine without a GPU, as here; a GPU driver ignores
+    # this) rasterises in a thread per core by default. For the small regions of interest
+    # the hand-offs cost more than they save, and those threads share the caches with the
+    # control loop: rendered in the calling thread, the dynamic scenario ran 1.59x and 1.63x
+    # real time against 1.49x and 1.36x, on 1.1 cores instead of 1.2 (interleaved runs,
+    # 2026-12-15). Read when Mesa makes its first context, i.e. after this; a value already
+    # in the environment is kept.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     if renderer == "vtk":
         # EGL renders headless (no X display); GLX fails here.
         return MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL"))

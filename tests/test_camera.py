@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import os
 
 import cv2
 import numpy as np
@@ -207,3 +208,15 @@ def test_roi_around_contains_its_box_and_the_principal_point(u, v, w, h):
     assert roi.x0 + roi.width >= min(u + w, info.width())
     assert roi.y0 + roi.height >= min(v + h, info.height())
     assert Roi.from_vector(roi.as_vector()) == roi
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "0"), ("3", "3")])
+def test_llvmpipe_renders_in_the_calling_thread_unless_told_otherwise(monkeypatch, preset,
+                                                                      expected):
+    if preset is None:
+        monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("LP_NUM_THREADS", preset)
+    builder, plant, scene_graph = robot_and_target()
+    add_eye_in_hand_camera(builder, plant, scene_graph, small_camera())
+    assert os.environ["LP_NUM_THREADS"] == expected
