@@ -20,10 +20,12 @@ contains it (:meth:`Roi.around`).
 
 Two of Drake's renderers (``CameraConfig.renderer``): ``vtk`` (default; RenderEngineVtk on
 EGL, headless) and ``gl`` (RenderEngineGl: it needs an X display, e.g. Xvfb on a headless
-machine). On this machine's software rasteriser (llvmpipe) an 848 x 480 frame of the target
-costs 14-17 ms with VTK and 1.5-3.7 ms with GL alone, about 17 and 7 ms in the simulation
-loop (measured): VTK's colour pipeline runs a full-screen FXAA pass, which pydrake cannot
-turn off. Both image pixel (i, j) along the same ray (``RENDERED_PIXEL_OFFSET_PX``); GL's
+machine). On this machine's software rasteriser (llvmpipe, on its two threads) a whole
+848 x 480 frame of the target cost 14-17 ms with VTK and 1.5-3.7 ms with GL alone, about 17
+and 7 ms in the simulation loop (measured): VTK's colour pipeline runs a full-screen FXAA
+pass, which pydrake cannot turn off. With the regions of interest, rendered in the calling
+thread (``_make_render_engine``), the two renderers run the scenarios about as fast. Both
+image pixel (i, j) along the same ray (``RENDERED_PIXEL_OFFSET_PX``); GL's
 edges are aliased, VTK's smoothed, which gives the same corner and pose errors out to 4.75 m
 and worse corners at 6 m straight on (``dt2c bench vision --renderer gl``: 1.4 against
 0.4 px RMS). One process renders with one of them only (their OpenGL contexts conflict: see
