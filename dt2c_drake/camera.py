@@ -40,6 +40,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
+    FrameId,
     MakeRenderEngineGl,
     MakeRenderEngineVtk,
     QueryObject,
@@ -218,7 +219,7 @@ class EyeInHandCamera(LeafSystem):
     docstring): ``color_image`` (ImageRgba8U, the whole frame) and ``roi_image`` (ImageRgba8U
     of the region ``roi``: the whole frame's pixels in it)."""
 
-    def __init__(self, renderer_name: str, config: CameraConfig, parent: object,
+    def __init__(self, renderer_name: str, config: CameraConfig, parent: FrameId,
                  X_PC: RigidTransform) -> None:
         super().__init__()
         self.info = camera_info(config)
