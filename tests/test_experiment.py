@@ -217,6 +217,14 @@ def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
                   "RunLogger._publish", "plant step and Drake"):
         assert stage in out
     assert WholeBodyController.__dict__["_update"] is original
+    assert "rendered frames" not in out  # projected: no images
+
+
+def test_profile_of_the_rendered_camera_counts_its_regions_of_interest(capsys):
+    assert dt2c(["profile", "dynamic_target", "--duration", "0.3"]) == 0
+    out = capsys.readouterr().out
+    # frames at 0, 1/30, ..., 8/30 s: the first whole, the others in a region
+    assert re.search(r"rendered frames: 9, 8 of them in a region of interest \(0 of those", out)
 
 
 def test_bench_speed_prints_every_run_and_the_median(capsys):
