@@ -857,10 +857,11 @@ class MarkerDetector(_TargetSensing):
     """The detector on the rendered colour image, evaluated only in its camera-rate event.
 
     Inputs (ImageRgba8U, from :class:`dt2c_drake.camera.EyeInHandCamera`): ``color_image``,
-    the whole frame; ``roi_image`` (optional), the region on the ``roi`` output. Extra output
-    ``roi`` (4, state): where the next frame is looked at (a :class:`~dt2c_drake.camera.Roi`
-    as [x0, y0, width, height]). With ``detector.region_of_interest`` and ``roi_image``
-    connected, a frame that follows one with every marker found is rendered and searched in
+    the whole frame; ``roi_image``, the region on the ``roi`` output (read only with
+    ``detector.region_of_interest``). Extra output ``roi`` (4, state): where the next frame
+    is looked at (a :class:`~dt2c_drake.camera.Roi` as [x0, y0, width, height]). With
+    ``detector.region_of_interest``, a frame that follows one with every marker found is
+    rendered and searched in
     the region around them only (:meth:`MarkerPoseEstimator.detection_roi`); if the region
     misses a marker, the whole frame is rendered and searched too, at the same instant, so
     the region never loses what the whole frame shows (it gives the whole frame's corners:
@@ -890,8 +891,8 @@ class MarkerDetector(_TargetSensing):
 
     def _capture(self, context: Context, state: State, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray]:
-        use_roi = (self._estimator.config.region_of_interest
-                   and self.roi_image.HasValue(context))
+        # (Not roi_image.HasValue: that evaluates the port, i.e. renders.)
+        use_roi = self._estimator.config.region_of_interest
         roi = Roi.from_vector(context.get_discrete_state(self._roi_state).value().tolist())
         frame = round(context.get_time() / self._period_s)
         corners: dict[int, np.ndarray] = {}

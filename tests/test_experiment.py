@@ -6,6 +6,7 @@ import re
 import numpy as np
 import pytest
 
+from dt2c_drake.camera import EyeInHandCamera
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
@@ -73,11 +74,16 @@ def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs
     assert rmse["apvs+dt2c"] > 1.2 * rmse["apvs+hmc"]
 
 
-def test_rendered_camera_detects_the_target_in_closed_loop():
+def test_rendered_camera_detects_the_target_in_closed_loop(monkeypatch):
     scenario = configure(load_scenario("dynamic_target"), "avs+dt2c", camera="rendered",
                          duration_s=1.0)
+    renders = []
+    render = EyeInHandCamera._render
+    monkeypatch.setattr(EyeInHandCamera, "_render",
+                        lambda self, *args: renders.append(1) or render(self, *args))
     experiment = build_experiment(scenario)
     result = simulate(experiment)
+    assert len(renders) == 30  # one per frame
     assert result.error is None
     log = result.log
     assert np.mean(log["detection_valid"][log["t"] > 0.1]) > 0.9

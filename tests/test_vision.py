@@ -350,10 +350,13 @@ def paint_out(image: np.ndarray, X: RigidTransform, ids) -> np.ndarray:
     return image
 
 
+WHOLE_FRAMES = dataclasses.replace(CONFIG.detector, region_of_interest=False)
+
+
 def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     X = scene.place(2.5, 20.0)
     image = scene.render()
-    detector = MarkerDetector(CONFIG.camera)
+    detector = MarkerDetector(CONFIG.camera, WHOLE_FRAMES)  # only color_image is fixed
     context = detector.CreateDefaultContext()
     simulator = Simulator(detector, context)
 
