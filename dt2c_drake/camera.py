@@ -187,6 +187,11 @@ class Roi:
     def is_whole(self, info: CameraInfo) -> bool:
         return self == Roi.whole(info)
 
+    def fits(self, width: int, height: int) -> bool:
+        """Non-empty and inside a ``width`` x ``height`` image."""
+        return (self.x0 >= 0 and self.y0 >= 0 and self.width > 0 and self.height > 0
+                and self.x0 + self.width <= width and self.y0 + self.height <= height)
+
     def as_vector(self) -> list[float]:
         return [float(self.x0), float(self.y0), float(self.width), float(self.height)]
 
@@ -202,8 +207,7 @@ def region_camera_info(info: CameraInfo, roi: Roi) -> CameraInfo:
     ValueError if the region is not inside the image or does not contain the principal
     point strictly (Drake's cameras need it inside their image)."""
     cx, cy = info.center_x() - roi.x0, info.center_y() - roi.y0
-    if not (roi.x0 >= 0 and roi.y0 >= 0 and roi.width > 0 and roi.height > 0
-            and roi.x0 + roi.width <= info.width() and roi.y0 + roi.height <= info.height()):
+    if not roi.fits(info.width(), info.height()):
         raise ValueError(f"roi {roi} is not inside the {info.width()} x {info.height()} image")
     if not (0.0 < cx < roi.width and 0.0 < cy < roi.height):
         raise ValueError(f"roi {roi} does not contain the principal point "

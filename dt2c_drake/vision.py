@@ -274,10 +274,10 @@ class CornerDetector:
         in ``image``: grey (H x W) or RGB / RGBA (H x W x 3|4), uint8. Other ids are ignored;
         a marker id found twice is dropped. Raises ValueError on an unusable image.
 
-        ``whole_size_px``: ``image`` is a region of a larger image whose largest side this is
-        (corners in the region's pixels). ArUco's marker size limits are fractions of the
-        image's largest side; they are rescaled so that the region finds the markers the
-        whole image would."""
+        ``whole_size_px``: the largest side of the image ``image`` is a region of (None: it
+        is the whole image; corners in ``image``'s pixels). ArUco's marker size limits are
+        fractions of the image's largest side; they are rescaled so that the region finds
+        the markers the whole image would."""
         gray = _to_gray(image)
         scale = 1.0 if whole_size_px is None else whole_size_px / max(gray.shape)
         if scale != self._scale:
@@ -389,19 +389,18 @@ class SensorNoise:
             cv2.randn(field, 0.0, float(sigma))
 
     def __call__(self, image: np.ndarray, frame: int, roi: Roi | None = None) -> np.ndarray:
-        """``roi``: ``image`` is this region of the frame; it gets the frame's noise there."""
+        """``roi``: ``image`` is this region of the frame (None: the whole frame); it gets
+        the frame's noise there."""
         gray = _to_gray(image)
         height, width = self._shape
-        x0, y0 = (0, 0) if roi is None else (roi.x0, roi.y0)
-        if not (x0 >= 0 and y0 >= 0 and y0 + gray.shape[0] <= height
-                and x0 + gray.shape[1] <= width and (roi is not None or gray.shape == self._shape)):
+        roi = roi or Roi(0, 0, width, height)
+        if not (roi.fits(width, height) and gray.shape == (roi.height, roi.width)):
             raise ValueError(f"image: expected {width} x {height} or a region of it for the "
-                             f"sensor noise, got {gray.shape[1]} x {gray.shape[0]} at "
-                             f"({x0}, {y0})")
+                             f"sensor noise, got {gray.shape[1]} x {gray.shape[0]} as {roi}")
         index, dy, dx = np.random.default_rng([self._seed, int(frame)]).integers(
             0, [len(self._bank), 2 * self._margin + 1, 2 * self._margin + 1])
-        dy, dx = dy + y0, dx + x0
-        window = self._bank[index, dy:dy + gray.shape[0], dx:dx + gray.shape[1]]
+        dy, dx = dy + roi.y0, dx + roi.x0
+        window = self._bank[index, dy:dy + roi.height, dx:dx + roi.width]
         return cv2.add(gray, window, dtype=cv2.CV_8U)  # saturates: clipped, not wrapped
 
 
@@ -585,8 +584,7 @@ class MarkerPoseEstimator:
             raise ValueError(f"image: expected {roi.width} x {roi.height} (the camera's"
                              f"{'' if roi.is_whole(info) else f' region at ({roi.x0}, {roi.y0})'}"
                              f"), got {np.shape(image)[1]} x {np.shape(image)[0]}")
-        corners = self._corner_detector.detect(
-            image, None if roi.is_whole(info) else max(info.width(), info.height()))
+        corners = self._corner_detector.detect(image, max(info.width(), info.height()))
         offset = np.array([roi.x0 + pixel_offset_px, roi.y0 + pixel_offset_px])
         return {k: c + offset for k, c in corners.items()}
 
@@ -891,25 +889,25 @@ class MarkerDetector(_TargetSensing):
 
     def _capture(self, context: Context, state: State, estimator_state: EstimatorState
                  ) -> dict[int, np.ndarray]:
-        # (Not roi_image.HasValue: that evaluates the port, i.e. renders.)
-        use_roi = self._estimator.config.region_of_interest
+        # The region stays the whole frame unless region_of_interest (then roi_image is read;
+        # not roi_image.HasValue: that evaluates the port, i.e. renders).
         roi = Roi.from_vector(context.get_discrete_state(self._roi_state).value().tolist())
         frame = round(context.get_time() / self._period_s)
         corners: dict[int, np.ndarray] = {}
         try:
-            if use_roi and not roi.is_whole(self._info):
+            if not roi.is_whole(self._info):
                 corners = self._detect(self.roi_image.Eval(context).data, frame, roi)
                 counts = state.get_mutable_discrete_state(self._counts_state)
                 counts.SetAtIndex(0, counts.GetAtIndex(0) + 1.0)
                 if len(corners) < len(self._estimator.layout.ids):  # a marker left the region
                     counts.SetAtIndex(1, counts.GetAtIndex(1) + 1.0)
                     roi = self._whole
-            if roi.is_whole(self._info) or not use_roi:
-                corners = self._detect(self.color_image.Eval(context).data, frame, self._whole)
+            if roi.is_whole(self._info):
+                corners = self._detect(self.color_image.Eval(context).data, frame, roi)
         except (ValueError, cv2.error) as exc:
             self._bad_frame(estimator_state, context.get_time(), str(exc))
             corners = {}
-        if use_roi:
+        if self._estimator.config.region_of_interest:
             state.get_mutable_discrete_state(self._roi_state).set_value(
                 self._estimator.detection_roi(corners).as_vector())
         return corners
