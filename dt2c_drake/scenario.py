@@ -153,8 +153,10 @@ class Scenario:
         need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
         need(self.duration_s > 0, "duration_s", f"must be > 0, got {self.duration_s}")
         need(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
-        need(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
-        need(0 < self.plant_step_s <= 0.01, "plant_time_step_s", "must be in (0, 0.01]")
+        need(self.control_rate_hz > 0, "control_rate_hz",
+             f"must be > 0, got {self.control_rate_hz}")
+        need(0 < self.plant_step_s <= 0.01, "plant_time_step_s",
+             f"must be in (0, 0.01], got {self.plant_time_step_s}")
         self.vision().validate(source)
         try:
             self.target.trajectory()
