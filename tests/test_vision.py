@@ -350,6 +350,12 @@ def paint_out(image: np.ndarray, X: RigidTransform, ids) -> np.ndarray:
     return image
 
 
+def image_value(pixels: np.ndarray) -> ImageRgba8U:
+    value = ImageRgba8U(pixels.shape[1], pixels.shape[0])
+    value.mutable_data[:] = pixels
+    return value
+
+
 WHOLE_FRAMES = dataclasses.replace(CONFIG.detector, region_of_interest=False)
 
 
@@ -361,9 +367,7 @@ def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     simulator = Simulator(detector, context)
 
     def frame(pixels: np.ndarray, k: int) -> None:
-        value = ImageRgba8U(pixels.shape[1], pixels.shape[0])
-        value.mutable_data[:] = pixels
-        detector.color_image.FixValue(context, value)
+        detector.color_image.FixValue(context, image_value(pixels))
         simulator.AdvanceTo(k * PERIOD + 1e-9)
 
     def outputs():
@@ -389,12 +393,6 @@ def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     assert outputs()[0] == 0.0 and detector.bad_frame_count(context) == 1
     with pytest.raises(TypeError, match="Rgba8U"):
         detector.color_image.FixValue(context, ImageDepth32F(10, 10))
-
-
-def image_value(pixels: np.ndarray) -> ImageRgba8U:
-    value = ImageRgba8U(pixels.shape[1], pixels.shape[0])
-    value.mutable_data[:] = pixels
-    return value
 
 
 def detect_frames(scene: TargetScene, poses, region_of_interest: bool = True):
@@ -474,9 +472,7 @@ def test_projected_and_rendered_modes_agree(scene, distance, angle, pos_pct, rot
     X_CT = scene.place(distance, angle)
     rendered = MarkerDetector(CONFIG.camera)
     r_context = rendered.CreateDefaultContext()
-    image = ImageRgba8U(INFO.width(), INFO.height())
-    image.mutable_data[:] = scene.render()
-    rendered.color_image.FixValue(r_context, image)
+    rendered.color_image.FixValue(r_context, image_value(scene.render()))
     Simulator(rendered, r_context).AdvanceTo(1e-9)
     detector, p_context, simulator = projected(X_CT)
     simulator.AdvanceTo(1e-9)
