@@ -128,6 +128,7 @@ class ProjectedCameraConfig:
     pixel_noise_px: float = math.nan
     drop_probability: float = math.nan
     min_marker_side_px: float = math.nan
+    max_view_angle_deg: float = math.nan
     seed: int = 0
 
     def validate(self, source: str = "projected") -> None:
@@ -140,6 +141,9 @@ class ProjectedCameraConfig:
         if not self.min_marker_side_px >= 0.0:
             raise ConfigError(f"{source}: min_marker_side_px must be >= 0, got "
                               f"{self.min_marker_side_px}")
+        if not 0.0 < self.max_view_angle_deg <= 90.0:
+            raise ConfigError(f"{source}: max_view_angle_deg must be in (0, 90], got "
+                              f"{self.max_view_angle_deg}")
 
 
 @dataclasses.dataclass

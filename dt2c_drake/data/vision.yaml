@@ -70,4 +70,6 @@ projected:
   drop_probability: 0.0           # a frame is lost with this probability
   min_marker_side_px: 10.0        # markers with a shorter side are not seen: the rendered
                                   # camera finds ~50 % of 10 px markers, all of 12 px ones
+  max_view_angle_deg: 90.0        # markers seen more obliquely (angle between a marker's
+                                  # normal and its line of sight) are not seen (90: facing)
   seed: 0                         # seeds the camera noise of both modes (a scenario: its seed)
