@@ -139,11 +139,14 @@ def rmse(err: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(err))))
 
 
-def rmse_until(t: np.ndarray, err: np.ndarray, t_end: float) -> float:
-    """RMSE over the samples with t <= t_end (from the start of the run up to t_end)."""
+def rmse_until(t: np.ndarray, err: np.ndarray, t_end: float) -> float | None:
+    """RMSE over the samples with t <= t_end (from the start of the run up to t_end); None
+    when that window holds one sample or none (a signal settled from its first sample has
+    no approach to take an RMSE of)."""
     t = np.asarray(t, dtype=float)
     keep = t <= t_end
-    keep[0] = True  # at least the first sample, even if t_end precedes it
+    if np.count_nonzero(keep) < 2:
+        return None
     return rmse(np.asarray(err, dtype=float)[keep])
 
 
@@ -268,7 +271,8 @@ def _metric_entry(runs: Sequence[RunErrors], metric: str, tol: float) -> dict[st
     settle = [settling_time(r.t, r.errors[metric], tol) for r in runs]
     ok = [r for r in runs if r.success]
     settle_ok = max((s for s, r in zip(settle, runs, strict=True) if r.success), default=None)
-    settled_rmse = [rmse_until(r.t, r.errors[metric], settle_ok) for r in ok]
+    windows = [rmse_until(r.t, r.errors[metric], settle_ok) for r in ok]
+    settled_rmse = [value for value in windows if value is not None]
     whole_ok = [rmse(r.errors[metric]) for r in ok]
     whole_all = [rmse(r.errors[metric]) for r in runs]
     mean, sd = _mean_sd(settled_rmse)
@@ -277,6 +281,8 @@ def _metric_entry(runs: Sequence[RunErrors], metric: str, tol: float) -> dict[st
     return {
         "settling_time_s": settle_ok,
         "settling_time_all_runs_s": max(settle, default=None),
+        # every successful run within tolerance from its first sample: no RMSE to report
+        "settled_at_start": bool(ok) and not settled_rmse,
         "mean": mean,
         "sd": sd,
         "whole_run_mean": whole_mean,
@@ -299,7 +305,10 @@ def strategy_table(runs: Mapping[str, Sequence["RunErrors | Log"]],
     - ``mean``, ``sd``: over the successful runs, of each run's RMSE from t = 0 up to
       ``settling_time_s`` (None if no successful run). The paper says its RMSEs are "computed
       starting from a defined settling time"; its magnitudes (1.88 m from a 4.75 m start) only
-      fit an RMSE that includes the approach, i.e. up to the settling time, which is used here;
+      fit an RMSE that includes the approach, i.e. up to the settling time, which is used here.
+      A window of a single sample has no RMSE: if the metric was within tolerance from the
+      first sample in every successful run, ``mean`` and ``sd`` are None and
+      ``settled_at_start`` is True;
     - ``whole_run_mean``, ``whole_run_sd``: the whole-run RMSE over the successful runs;
       ``whole_run_all_mean``, ``whole_run_all_sd``: the same over all runs.
 

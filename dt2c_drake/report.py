@@ -31,6 +31,11 @@ _TABLE_KINDS = {
 }
 
 
+# Table IV's cell for a metric within tolerance from the first sample of every successful
+# run: its settling time is 0 and there is no approach to take an RMSE of.
+SETTLED_AT_START = "settled at 0 s"
+
+
 def display_name(strategy: str) -> str:
     """'apvs+dt2c' -> 'APVS + DT2C'."""
     return " + ".join(part.strip().upper() for part in strategy.split("+"))
@@ -51,8 +56,9 @@ def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 def markdown_table(table: Mapping[str, Mapping[str, Any]], kind: str = "settling") -> str:
     """Table IV's layout for a :func:`dt2c_drake.metrics.strategy_table` result.
 
-    ``kind="settling"``: the RMSE up to the settling time (Table IV); ``"whole_run"``: the
-    whole-run RMSE. Means and SDs are over successful runs; "-" where there is none.
+    ``kind="settling"``: the RMSE up to the settling time (Table IV; a metric settled from
+    the first sample shows :data:`SETTLED_AT_START`); ``"whole_run"``: the whole-run RMSE.
+    Means and SDs are over successful runs; "-" where there is none.
     """
     if kind not in _TABLE_KINDS:
         raise ValueError(f"markdown_table kind must be one of {sorted(_TABLE_KINDS)}, got {kind!r}")
@@ -65,7 +71,10 @@ def markdown_table(table: Mapping[str, Mapping[str, Any]], kind: str = "settling
     for strategy, entry in table.items():
         row = [display_name(strategy), f"{entry['successes']}/{entry['runs']}"]
         for metric in METRICS:
-            row += [_fmt(entry[metric][mean_key]), _fmt(entry[metric][sd_key])]
+            if kind == "settling" and entry[metric].get("settled_at_start"):
+                row += [SETTLED_AT_START, "-"]
+            else:
+                row += [_fmt(entry[metric][mean_key]), _fmt(entry[metric][sd_key])]
         rows.append(row)
     return _markdown(header, rows)
 

@@ -15,6 +15,7 @@ from dt2c_drake.metrics import (
     longest_detection_gap,
     pose_errors,
     rmse,
+    rmse_until,
     run_summary,
     settling_time,
     strategy_table,
@@ -386,10 +387,29 @@ def test_settling_time_is_the_largest_over_runs_and_rmse_runs_up_to_it():
     assert pos["whole_run_mean"] == pytest.approx((hand_rmse(RUN_A) + hand_rmse(RUN_B)) / 2)
     assert pos["whole_run_sd"] == pytest.approx(statistics.stdev([hand_rmse(RUN_A),
                                                                   hand_rmse(RUN_B)]))
-    for metric in ("roll_deg", "pitch_deg", "yaw_deg"):
+    assert pos["settled_at_start"] is False
+    for metric in ("roll_deg", "pitch_deg", "yaw_deg"):  # zero throughout: no approach
         assert entry[metric]["settling_time_s"] == 0.0
-        assert entry[metric]["mean"] == 0.0
+        assert entry[metric]["settled_at_start"] is True
+        assert entry[metric]["mean"] is None and entry[metric]["sd"] is None
+        assert entry[metric]["whole_run_mean"] == 0.0
     json.dumps(table)
+
+
+def test_a_metric_settled_at_start_in_one_run_only_takes_the_others_rmse():
+    late = [4.0, 3.0, 1.0, 0.001, 0.0, 0.0]  # settles at t = 3: the window t = 0..3
+    settled = [0.001] * 6  # within tolerance throughout
+    pos = strategy_table({"s": [record(TS, late), record(TS, settled)]})["s"]["position_m"]
+    assert pos["settling_time_s"] == 3.0
+    assert pos["settled_at_start"] is False
+    assert pos["mean"] == pytest.approx((hand_rmse(late[:4]) + hand_rmse(settled[:4])) / 2)
+
+
+def test_rmse_until_needs_two_samples():
+    assert rmse_until(TS, np.ones(6), 0.0) is None
+    assert rmse_until(TS, np.ones(6), -1.0) is None
+    assert rmse_until(TS, np.array([3.0, 4.0, 9.0, 9.0, 9.0, 9.0]), 1.0) == pytest.approx(
+        math.sqrt(12.5))
 
 
 def test_failed_runs_are_left_out_of_the_mean_sd_and_settling_time():

@@ -6,6 +6,7 @@ from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
 
 from dt2c_drake.metrics import strategy_table
 from dt2c_drake.report import (
+    SETTLED_AT_START,
     display_name,
     markdown_report,
     markdown_table,
@@ -44,8 +45,10 @@ def test_markdown_table_has_table_iv_columns_and_dashes_without_successes():
     assert len(header) == 10
     assert good[:2] == ["APVS + DT2C", "2/2"]
     assert float(good[2]) == pytest.approx(table["apvs+dt2c"]["position_m"]["mean"], abs=5e-4)
-    assert good[4:] == ["0.000"] * 6  # zero angle errors
+    assert good[4:] == [SETTLED_AT_START, "-"] * 3  # zero angle errors: settled from t = 0
     assert failed == ["APVS + HMC", "0/2"] + ["-"] * 8
+    whole = rows(markdown_table(table, "whole_run"))[2]
+    assert whole[4:] == ["0.000"] * 6
 
 
 def test_whole_run_table_and_report():
