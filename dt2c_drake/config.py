@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydrake.common.yaml import yaml_load, yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 
 T = TypeVar("T")
 
@@ -25,12 +26,17 @@ class ConfigError(ValueError):
     """A configuration file is missing or does not match its schema."""
 
 
-def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None) -> T:
+def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None,
+               overrides: Sequence[str] = ()) -> T:
     """Loads ``filename`` into the dataclass ``schema`` or raises ConfigError.
 
-    With ``defaults``, keys the file leaves out keep the defaults' values (nested too). A
-    schema with a ``validate(source)`` method has it called on the result (the checks the
-    types cannot express: lengths, ranges), ``source`` being the file's name."""
+    With ``defaults``, keys the file leaves out keep the defaults' values (nested too).
+    ``overrides``: ``"dotted.key=value"`` strings (the value in YAML, e.g.
+    ``detector.method=markers``, ``robot.arm_q=[0, -1.5, 1.4, 0, 1.3, 0]``), applied to the
+    file's document before it is checked, so that a bad override is named like a bad key.
+    A schema with a ``validate(source)`` method has it called on the result (the checks the
+    types cannot express: lengths, ranges), ``source`` being the file's name (and the
+    overrides)."""
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
@@ -40,20 +46,47 @@ def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None)
         raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
     if raw is None:
         raw = {}
+    source = str(path)
+    if overrides:
+        source = f"{path} with --set {' '.join(overrides)}"
+        for override in overrides:
+            _apply_override(raw, override, source)
     problem = _check(schema, raw, "")
     if problem:
-        raise ConfigError(f"{path}: {problem}")
+        raise ConfigError(f"{source}: {problem}")
     try:
         if defaults is None:
-            result = yaml_load_typed(schema=schema, filename=str(path))
+            result = yaml_load_typed(schema=schema, data=yaml_dump(raw))
         else:
-            result = yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
+            result = yaml_load_typed(schema=schema, data=yaml_dump(raw), defaults=defaults)
     except (RuntimeError, TypeError, ValueError) as exc:  # pragma: no cover - caught above
-        raise ConfigError(f"{path}: {exc}") from exc
+        raise ConfigError(f"{source}: {exc}") from exc
     validate = getattr(result, "validate", None)
     if callable(validate):
-        validate(str(path))
+        validate(source)
     return result
+
+
+def _apply_override(raw: dict, override: str, source: str) -> None:
+    """Sets ``raw[a][b]... = value`` for ``override`` = ``"a.b...=value"`` (value in YAML)."""
+    key, sep, text = override.partition("=")
+    names = key.strip().split(".")
+    if not sep or not all(names):
+        raise ConfigError(f"{source}: override {override!r}: expected key=value, e.g. "
+                          "detector.method=markers")
+    try:
+        value = yaml_load(data=f"value: {text.strip()}")["value"]
+    except Exception as exc:  # the YAML parser's own error types vary
+        raise ConfigError(f"{source}: override {override!r}: value is not YAML ({exc})"
+                          ) from exc
+    node = raw
+    for i, name in enumerate(names[:-1]):
+        child = node.setdefault(name, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{source}: override {override!r}: key "
+                              f"'{'.'.join(names[:i + 1])}' is not a mapping")
+        node = child
+    node[names[-1]] = value
 
 
 def _check(tp: Any, value: Any, key: str) -> str | None:

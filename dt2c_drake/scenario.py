@@ -33,6 +33,7 @@ and the key. Schema (every key optional; defaults in brackets):
 """
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -172,12 +173,14 @@ class Scenario:
         return pose + rng.normal(0.0, 1.0, 3) * np.asarray(self.robot.initial_perturbation)
 
 
-def load_scenario(filename: str | Path) -> Scenario:
-    """Loads and validates a scenario file (see the module docstring for the schema)."""
+def load_scenario(filename: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Loads and validates a scenario file (see the module docstring for the schema), with
+    ``overrides`` (``"dotted.key=value"``, e.g. ``detector.method=markers``) applied to it
+    first (:func:`~dt2c_drake.config.load_typed`)."""
     path = Path(filename)
     if not path.exists() and not path.suffix and (DIAGRAMS_DIR / f"{path}.yaml").exists():
         path = DIAGRAMS_DIR / f"{path}.yaml"  # ``dynamic_target`` names the shipped file
-    scenario = load_typed(Scenario, path, defaults=Scenario())  # validated there
+    scenario = load_typed(Scenario, path, defaults=Scenario(), overrides=overrides)
     if not scenario.name:
         scenario.name = path.stem
     return scenario

@@ -132,6 +132,8 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     (["benchmark", "static_target", "--duration", "nan"], "key 'duration_s': must be > 0, got nan"),
     (["sweep", "--duration", "-2"], "key 'duration_s': must be > 0, got -2.0"),
     (["bench", "vision", "--frames", "0"], "--frames and --projected must be at least 1"),
+    (["benchmark", "static_target", "--set", "detector.method=foo"],
+     "key 'detector.method': expected one of ['board', 'markers'], got 'foo'"),
 ])
 def test_bad_input_gives_one_clear_line_and_a_non_zero_exit(argv, message, capsys):
     assert dt2c(argv) == 2
@@ -175,10 +177,11 @@ def test_benchmark_writes_results_table_and_plot(tmp_path):
     out = tmp_path / "bench"
     code = dt2c(["benchmark", "static_target", "--strategies", "apvs+dt2c,avs+hmc", "--runs",
                  "1", "--jobs", "2", "--camera", "projected", "--duration", "0.5",
-                 "--out", str(out)])
+                 "--set", "detector.method=markers", "--out", str(out)])
     assert code == 0
     results = json.loads((out / "results.json").read_text())
     assert results["complete"] is True
+    assert results["overrides"] == ["detector.method=markers"]
     for strategy in ("apvs+dt2c", "avs+hmc"):
         entry = results[strategy]
         assert entry["runs"] == 1 and entry["successes"] == 0  # half a second: not there yet

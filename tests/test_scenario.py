@@ -83,6 +83,33 @@ def test_the_plant_steps_once_per_control_period_unless_set(tmp_path):
     assert load_scenario(path).plant_step_s == 0.001
 
 
+def test_overrides_set_nested_keys_and_keep_the_rest():
+    shipped = load_scenario("dynamic_target")
+    scenario = load_scenario("dynamic_target", ["detector.method=markers",
+                                                "robot.arm_q=[0, -1.5, 1.4, 0, 1.3, 0.5]",
+                                                "duration_s=12"])
+    assert scenario.detector.method == "markers"
+    assert scenario.robot.arm_q == [0.0, -1.5, 1.4, 0.0, 1.3, 0.5]
+    assert scenario.duration_s == 12.0
+    assert scenario.detector.roi_margin_px == shipped.detector.roi_margin_px  # vision.yaml's
+    assert scenario.target.waypoints == shipped.target.waypoints
+
+
+@pytest.mark.parametrize("override, message", [
+    ("detector.methd=markers", "unknown key 'detector.methd'"),
+    ("detector.method=foo", "key 'detector.method': expected one of ['board', 'markers']"),
+    ("duration_s=-1", "key 'duration_s': must be > 0"),
+    ("seed", "override 'seed': expected key=value"),
+    ("name.x=1", "key 'name' is not a mapping"),
+    ("robot.arm_q=[1, 2", "value is not YAML"),
+])
+def test_a_bad_override_is_named(override, message):
+    with pytest.raises(ConfigError) as error:
+        load_scenario("dynamic_target", [override])
+    assert f"with --set {override}" in str(error.value)
+    assert message in str(error.value)
+
+
 def test_missing_scenario_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"no_such\.yaml: no such file"):
         load_scenario(tmp_path / "no_such.yaml")

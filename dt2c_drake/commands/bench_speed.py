@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.runs < 1:
         raise ValueError("--runs must be at least 1")
-    scenario = configure(load_scenario(args.scenario), args.strategy, camera=args.camera,
+    scenario = configure(load_scenario(args.scenario, args.set), args.strategy, camera=args.camera,
                          duration_s=args.duration, renderer=args.renderer)
     factors, cpu_factors, cores = [], [], []
     for k in range(args.runs):

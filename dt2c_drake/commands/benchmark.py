@@ -3,8 +3,9 @@ seeded runs each, in parallel worker processes.
 
 Writes into ``--out`` (default ``out/benchmark_<scenario>``): ``runs/<strategy>_seed<k>.json``
 and ``.npz`` as each run finishes (an interrupted benchmark keeps them and still writes the
-tables of what it has), ``results.json`` (per strategy: ``runs``, ``successes`` and, per
-metric, the settling-time RMSE ``mean``/``sd`` and the whole-run RMSE), ``table.md`` (Table
+tables of what it has), ``results.json`` (``complete``, the ``--set`` ``overrides``, and per
+strategy: ``runs``, ``successes`` and, per metric, the settling-time RMSE ``mean``/``sd``
+(or ``settled_at_start``) and the whole-run RMSE), ``table.md`` (Table
 IV's layout) and ``strategies.png`` (one representative run per strategy, like Fig. 5).
 The runs of a strategy differ by seed: initial-pose perturbation and projected-camera noise.
 """
@@ -12,6 +13,7 @@ The runs of a strategy differ by seed: initial-pose perturbation and projected-c
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,12 +34,12 @@ def parse_strategies(text: str) -> list[str]:
     return [parse_strategy(s).name for s in text.split(",")]
 
 
-def run_one(scenario_file: str, strategy: str, seed: int, camera: str | None,
-            duration_s: float | None, renderer: str | None
+def run_one(scenario_file: str, overrides: list[str], strategy: str, seed: int,
+            camera: str | None, duration_s: float | None, renderer: str | None
             ) -> tuple[dict, dict[str, np.ndarray]]:
     """One run in a worker process: its summary and its log."""
-    scenario = configure(load_scenario(scenario_file), strategy, seed, camera, duration_s,
-                         renderer)
+    scenario = configure(load_scenario(scenario_file, overrides), strategy, seed, camera,
+                         duration_s, renderer)
     result, summary = run(scenario)
     return summary, result.log
 
@@ -65,10 +67,11 @@ def load_finished_runs(folder: Path) -> tuple[dict[str, list[RunErrors]], dict[s
     return runs, {s: log for s, (_, log) in representative.items()}
 
 
-def write_report(out: Path, strategies: list[str], complete: bool) -> dict:
+def write_report(out: Path, strategies: list[str], complete: bool,
+                 overrides: Sequence[str] = ()) -> dict:
     runs, representative = load_finished_runs(out / "runs")
     table = strategy_table({s: runs[s] for s in strategies if s in runs})
-    results = {"complete": complete, **table}
+    results = {"complete": complete, "overrides": list(overrides), **table}
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "table.md").write_text(markdown_report(table))
     if representative:
@@ -90,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--runs and --jobs must be at least 1")
 
     # fail here, not in every worker
-    scenario = configure(load_scenario(args.scenario), camera=args.camera,
+    scenario = configure(load_scenario(args.scenario, args.set), camera=args.camera,
                          duration_s=args.duration, renderer=args.renderer)
     strategies = parse_strategies(args.strategies)
     out = Path(args.out or f"out/benchmark_{scenario.name}")
@@ -108,11 +111,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'ok' if summary['success'] else 'fail'}")
 
     complete = run_in_processes(
-        run_one, [(scenario_file, s, seed, args.camera, args.duration, args.renderer)
+        run_one, [(scenario_file, args.set, s, seed, args.camera, args.duration, args.renderer)
                   for s, seed in tasks],
         args.jobs, save, desc="runs",
         interrupt_message="interrupted: writing the tables of the finished runs")
-    table = write_report(out, strategies, complete)
+    table = write_report(out, strategies, complete, args.set)
     print((out / "table.md").read_text())
     print(f"{sum(e['runs'] for e in table.values())} runs in "
           f"{time.perf_counter() - start:.0f} s with {args.jobs} jobs; wrote {out}/results.json, "

@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     add_common_arguments(parser)
     parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c")
     args = parser.parse_args(argv)
-    scenario = configure(load_scenario(args.scenario), args.strategy, camera=args.camera,
+    scenario = configure(load_scenario(args.scenario, args.set), args.strategy, camera=args.camera,
                          duration_s=6.0 if args.duration is None else args.duration,
                          renderer=args.renderer)
     totals: collections.Counter = collections.Counter()

@@ -25,6 +25,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--renderer", choices=RENDERERS,
                         help="override the rendered camera's renderer (gl: needs an X display)")
     parser.add_argument("--duration", type=float, help="override the simulated time (s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a scenario key (YAML value; repeatable), e.g. --set "
+                             "detector.method=markers --set controller.loss_policy=hold_fov")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="output folder")
     args = parser.parse_args(argv)
 
-    scenario = configure(load_scenario(args.scenario), args.strategy, args.seed, args.camera,
+    scenario = configure(load_scenario(args.scenario, args.set), args.strategy, args.seed, args.camera,
                          args.duration, args.renderer)
     out = Path(args.out or f"out/{scenario.name}_{scenario.strategy.name}_seed{scenario.seed}")
     out.mkdir(parents=True, exist_ok=True)  # both output places before the run: fail now
