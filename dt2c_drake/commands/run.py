@@ -40,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="output folder")
     args = parser.parse_args(argv)
 
-    scenario = configure(load_scenario(args.scenario, args.set), args.strategy, args.seed, args.camera,
-                         args.duration, args.renderer)
+    scenario = configure(load_scenario(args.scenario, args.set), args.strategy, args.seed,
+                         args.camera, args.duration, args.renderer)
     out = Path(args.out or f"out/{scenario.name}_{scenario.strategy.name}_seed{scenario.seed}")
     out.mkdir(parents=True, exist_ok=True)  # both output places before the run: fail now
     if args.record:
