@@ -185,6 +185,33 @@ def manipulability_and_gradient(Jv: np.ndarray, H: np.ndarray) -> tuple[float, n
     return m, H.reshape(n, 3 * n) @ (adj @ Jv).ravel() / m
 
 
+def angular_hessian(J: np.ndarray) -> np.ndarray:
+    """Angular rows of the manipulator Hessian of a revolute serial chain (Haviland & Corke):
+    ``H[j] = d w / d q_j`` (n, 3, n), column i being w_j x w_i for j < i and zero otherwise
+    (a joint turns the axes after it, not those before). ``J`` as for
+    :func:`translational_hessian`."""
+    w = J[3:].T  # (n, 3): the joint axes
+    n = w.shape[0]
+    H = np.cross(w[:, None, :], w[None, :, :])  # (j, i, 3): w_j x w_i
+    H[np.tril_indices(n)] = 0.0  # i <= j
+    return H.transpose(0, 2, 1)
+
+
+def manipulability(J: np.ndarray) -> tuple[float, np.ndarray]:
+    """Yoshikawa's manipulability of all six rows, m = sqrt(det(J J^T)), and its gradient J_m
+    (n) through the whole manipulator Hessian (Haviland & Corke): J_m[j] = m vec(J H_j^T) .
+    vec((J J^T)^-1). ``J`` (6 x n) as for :func:`translational_hessian`. At a singularity
+    (m below 1e-9) the gradient is zeros. (HMC's public code takes this measure; the paper's
+    DT²C, the translational one: :func:`translational_manipulability`.)"""
+    A = J @ J.T
+    det = float(np.linalg.det(A))
+    m = math.sqrt(det) if det > 0.0 else 0.0
+    if m < _SINGULAR_M_T:
+        return m, np.zeros(J.shape[1])
+    H = np.concatenate([translational_hessian(J), angular_hessian(J)], axis=1)  # (n, 6, n)
+    return m, m * np.einsum("ab,jab->j", np.linalg.solve(A, J), H)
+
+
 def translational_manipulability(J: np.ndarray | Sequence[Sequence[float]]
                                  ) -> tuple[float, np.ndarray]:
     """m = sqrt(det(A)), A = Jv Jv^T, and its gradient J_m (n) of a revolute chain, in O(n).

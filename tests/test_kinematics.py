@@ -14,7 +14,9 @@ from scipy.spatial.transform import Rotation
 from dt2c_drake.kinematics import (
     RobotKinematics,
     all_finite,
+    angular_hessian,
     axis_angle,
+    manipulability,
     manipulability_and_gradient,
     mat_vec,
     quaternion,
@@ -127,6 +129,26 @@ def test_hessian_and_manipulability_gradient_match_finite_differences(kinematics
         dJv = (plus.B_J_E[:3, N_BASE:] - minus.B_J_E[:3, N_BASE:]) / (2 * h)
         np.testing.assert_allclose(H[j], dJv, atol=1e-7, err_msg=f"H[{j}]")
         assert r.J_m[j] == pytest.approx((plus.m_t - minus.m_t) / (2 * h), abs=1e-7)
+
+
+@pytest.mark.parametrize("q", QS)
+def test_all_axes_manipulability_and_its_gradient_match_finite_differences(kinematics, q):
+    """HMC's public code's measure: sqrt(det(J J^T)) of the arm's six rows."""
+    def arm_jacobian(q: np.ndarray) -> np.ndarray:
+        return kinematics.compute(q).B_J_E[:, N_BASE:]
+
+    J = arm_jacobian(q)
+    m, J_m = manipulability(J)
+    assert m == pytest.approx(abs(np.linalg.det(J)), rel=1e-9)  # square: |det J|
+    H_w = angular_hessian(J)
+    h = 1e-6
+    for j in range(N - N_BASE):
+        plus = arm_jacobian(_base_frame_step(q, N_BASE + j, h))
+        minus = arm_jacobian(_base_frame_step(q, N_BASE + j, -h))
+        np.testing.assert_allclose(H_w[j], (plus[3:] - minus[3:]) / (2 * h), atol=1e-7,
+                                   err_msg=f"angular H[{j}]")
+        fd = (abs(np.linalg.det(plus)) - abs(np.linalg.det(minus))) / (2 * h)
+        assert J_m[j] == pytest.approx(fd, abs=1e-7)
 
 
 def test_a_step_along_the_manipulability_gradient_increases_m_t(kinematics):
