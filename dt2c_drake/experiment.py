@@ -151,8 +151,10 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         for name in ("X_CT", "valid", "measurement_time"):
             builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
         builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
-    controller = builder.AddNamedSystem(
-        "whole_body_controller", WholeBodyController(strategy.controller, rate))
+    controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
+        strategy.controller, rate, loss_policy=scenario.loss_policy,
+        reference_scaling=scenario.whole_body.reference_scaling,
+        hmc_form=scenario.whole_body.hmc_form))
     for name in ("X_CT", "valid", "measurement_time"):
         builder.Connect(detector.GetOutputPort(name), pbvs.GetInputPort(name))
     for name in ("X_CT", "valid"):
@@ -160,6 +162,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(station.robot_state, pbvs.GetInputPort("robot_state"))
     builder.Connect(station.robot_state, controller.GetInputPort("robot_state"))
     builder.Connect(pbvs.GetOutputPort("B_v_E"), controller.GetInputPort("B_v_E"))
+    builder.Connect(pbvs.GetOutputPort("tracking"), controller.GetInputPort("tracking"))
     builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
 
     logger = builder.AddNamedSystem("run_logger", RunLogger(scenario))

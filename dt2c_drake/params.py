@@ -64,6 +64,14 @@ class WholeBodyQpParams:
     qp_eps_abs: float = _NAN
     qp_eps_primal_inf: float = _NAN
     qp_max_iter: int = 0
+    # Ours: the linear program of the largest feasible reference factor (reference_scaling
+    # "exact"): ProxQP's tolerances, iteration cap and the regularisation of its variables.
+    scale_lp_eps_abs: float = _NAN
+    scale_lp_eps_infeasible: float = _NAN
+    scale_lp_max_iter: int = 0
+    scale_lp_regularization: float = _NAN
+    scale_lp_certificate: float = _NAN
+    scale_margin: float = _NAN
 
 
 @dataclasses.dataclass
@@ -79,6 +87,10 @@ class HmcParams:
     rho_i: float = _NAN
     slack_bound: float = _NAN
     e_floor: float = _NAN
+    # The public example's post-solve rescale of qdot (hmc_form "public_code" only).
+    rescale_far_m: float = _NAN
+    rescale_far_gain: float = _NAN
+    rescale_near_factor: float = _NAN
 
 
 @dataclasses.dataclass

@@ -187,7 +187,9 @@ class AdaptivePbvs(LeafSystem):
     APVS mode also ``xi``, the Kalman predictor's model (:class:`~dt2c_drake.predictor.
     TargetPredictor`), evaluated at the current time for (C_t_C*,KF, C_v_C*,KF).
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
-    k_o] used for it.
+    k_o] used for it, ``tracking`` (1): 1.0 while ``B_v_E`` is a servo command from a live
+    measurement, 0.0 while the outputs are zero because the target is lost (or not yet
+    seen, or the predictor not ready, or an input was non-finite).
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
@@ -241,10 +243,12 @@ class AdaptivePbvs(LeafSystem):
         self._memory = self.DeclareDiscreteState(memory)
         self._B_v_E_state = self.DeclareDiscreteState(6)
         self._gains_state = self.DeclareDiscreteState(3)
+        self._tracking_state = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
         self.DeclareStateOutputPort("gains", self._gains_state)
+        self.DeclareStateOutputPort("tracking", self._tracking_state)
         self._warned = False
 
     def num_rejected(self, context: Context) -> int:
@@ -273,13 +277,14 @@ class AdaptivePbvs(LeafSystem):
                 memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
             else:
                 self._reject(memory, "measurement", t)
-        B_V_E, used_gains = _ZEROS_6, _ZEROS_3
+        B_V_E, used_gains, tracking = _ZEROS_6, _ZEROS_3, 0.0
         if t - memory[_T_LAST] <= self._lost_timeout_s:  # False when NaN: never seen
             command = self._command(context, memory, t)
             if command is not None:
-                B_V_E, used_gains = command
+                (B_V_E, used_gains), tracking = command, 1.0
         discrete_state.set_value(self._B_v_E_state, B_V_E)
         discrete_state.set_value(self._gains_state, used_gains)
+        discrete_state.get_mutable_vector(self._tracking_state).SetAtIndex(0, tracking)
 
     def _command(
         self, context: Context, memory: np.ndarray, t: float

@@ -17,6 +17,13 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS and the QP (the predictor
   runs at the camera's frame events).
 - ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
+- ``loss_policy`` [stop]: once the servo has lost the target, ``stop`` (the paper's: the
+  command is zero and the robot stops) or ``hold_fov`` (ours: the QP runs on with a zero
+  reference, DT²C's FoV term turning the camera toward the last pose seen).
+- ``whole_body``: ``reference_scaling`` [exact] (``exact``: an unreachable reference is
+  scaled, its direction kept, only as far as the bounds need; ``slack_box``: until the slack
+  alone could realise it) and ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
+  public example code forms it). See :mod:`dt2c_drake.wholebody`.
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
@@ -44,6 +51,7 @@ from dt2c_drake.models import N_ARM
 from dt2c_drake.params import paper_params
 from dt2c_drake.trajectory import TargetTrajectory
 from dt2c_drake.vision import DetectorConfig, ProjectedCameraConfig, VisionConfig, vision_config
+from dt2c_drake.wholebody import HMC_FORMS, LOSS_POLICIES, REFERENCE_SCALINGS
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 
@@ -78,6 +86,15 @@ def parse_strategy(text: str) -> StrategyConfig:
 
 
 @dataclasses.dataclass
+class WholeBodyConfig:
+    """Modelling choices of the whole-body controllers (:mod:`dt2c_drake.wholebody`)."""
+
+    reference_scaling: str = dataclasses.field(default="exact",
+                                               metadata={"choices": REFERENCE_SCALINGS})
+    hmc_form: str = dataclasses.field(default="paper", metadata={"choices": HMC_FORMS})
+
+
+@dataclasses.dataclass
 class RobotConfig:
     base_pose: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     arm_q: list[float] = dataclasses.field(default_factory=lambda: [0.0] * N_ARM)
@@ -105,6 +122,8 @@ class Scenario:
     control_rate_hz: float = dataclasses.field(
         default_factory=lambda: paper_params().experiments.qp_rate_hz)
     strategy: StrategyConfig = dataclasses.field(default_factory=StrategyConfig)
+    loss_policy: str = dataclasses.field(default="stop", metadata={"choices": LOSS_POLICIES})
+    whole_body: WholeBodyConfig = dataclasses.field(default_factory=WholeBodyConfig)
     robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
     target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
     camera_mode: str = dataclasses.field(default="rendered", metadata={"choices": CAMERA_MODES})

@@ -74,6 +74,7 @@ from dt2c_drake.kinematics import (
     Vec3,
     all_finite,
     axis_angle,
+    manipulability,
     mat_vec,
 )
 from dt2c_drake.measurement import TargetMeasurementInputs
@@ -84,6 +85,17 @@ _log = logging.getLogger(__name__)
 
 ControllerName = Literal["dt2c", "hmc"]
 CONTROLLERS: tuple[str, ...] = ("dt2c", "hmc")
+# How an unreachable reference is scaled (see WholeBodyQp.reference_factor): "exact", the
+# largest factor the bounds allow; "slack_box", until the slack alone could realise it.
+REFERENCE_SCALINGS: tuple[str, ...] = ("exact", "slack_box")
+# HMC as the HMC paper writes it (with this robot's bounds and the paper's PBVS reference) or
+# as its public example code forms it (hmc_policy).
+HMC_FORMS: tuple[str, ...] = ("paper", "public_code")
+# What the controller does once the servo has lost the target (WholeBodyController): "stop",
+# the paper's (Sec. VI-B: the servo outputs zero and the robot stops), or "hold_fov", ours
+# (the QP runs on with the servo's zero reference, DT²C's FoV term turning the camera toward
+# the last pose seen, held in {W}).
+LOSS_POLICIES: tuple[str, ...] = ("stop", "hold_fov")
 
 N_SLACK = 6
 N_X = N + N_SLACK
@@ -91,6 +103,7 @@ _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 _WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 STATUS_NONFINITE_INPUT = -1  # qp_info status when the solver was not run (non-finite input)
+STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, "stop")
 _SUCCEEDED = EventStatus.Succeeded()
 
 
@@ -146,6 +159,7 @@ class TrackingErrors:
     B_e_p: Vec3  # p_T - p_C, in {B}
     B_e_p_star: Vec3  # p_C* - p_C, in {B}
     C_p_Cstar: Vec3  # p_C* - p_C, in {C} (the translation of X_CC*)
+    E_p_Estar: Vec3 | None = None  # the flange's goal in {E}, if the policy asks for it
 
 
 @dataclasses.dataclass(slots=True)
@@ -160,19 +174,34 @@ class CostWeights:
     h: float
 
 
+def translational_J_m(kin: KinematicsResult) -> np.ndarray:
+    """The paper's J_m: the gradient of the arm's translational manipulability."""
+    return kin.J_m
+
+
+def all_axes_J_m(kin: KinematicsResult) -> np.ndarray:
+    """HMC's public code's J_m: the gradient of the arm's manipulability of all six rows."""
+    return manipulability(kin.B_J_E[:, N_BASE:])[1]
+
+
 @dataclasses.dataclass(frozen=True)
 class CostPolicy:
     """What distinguishes the controllers: the weights, the alignment gain, dampers, bounds."""
 
     name: ControllerName
     weights: Callable[[TrackingErrors], CostWeights]
-    eps_gain: float  # w_eps (DT²C) or k_eps (HMC): c[yaw] = -eps_gain theta_eps
+    eps_gain: float  # w_eps (DT²C) or k_eps (HMC): c[eps_index] = -eps_gain theta_eps
     eta: float  # damper gain
     rho_s: float  # damper: minimum distance to a limit
     rho_i: float  # damper: influence distance
     x_lower: np.ndarray  # (15) bounds (1d)
     x_upper: np.ndarray
     fov_gain: float  # k_fov (DT²C); 0 for HMC (no FoV reference)
+    J_m: Callable[[KinematicsResult], np.ndarray] = translational_J_m  # c = [0; -J_m] on q
+    eps_index: int = BASE_YAW  # the joint the alignment term epsilon acts on
+    flange_error: bool = False  # the weights read TrackingErrors.E_p_Estar
+    # A factor on qdot after the solve (None: none), from the step's errors.
+    rescale: Callable[[TrackingErrors], float] | None = None
 
 
 def dt2c_policy(params: PaperParams) -> CostPolicy:
@@ -198,31 +227,55 @@ def dt2c_policy(params: PaperParams) -> CostPolicy:
         x_upper=np.asarray(p.kappa_plus, dtype=float), fov_gain=p.k_fov)
 
 
-def hmc_policy(params: PaperParams) -> CostPolicy:
-    """HMC: Q = blockdiag(w_base/e (base), w_arm (arm), w_slack/e (slack)), e = ||C_p_C*||_1."""
+def hmc_policy(params: PaperParams, form: str = "paper") -> CostPolicy:
+    """HMC: Q = blockdiag(w_base/e (base), w_arm (arm), w_slack/e (slack)), e = ||X_p_X*||_1.
+
+    ``form`` "paper": X = {C}, the camera; J_m translational; epsilon on the yaw joint; no
+    rescale (see the module docstring). "public_code": as ``examples/holistic_mm_omni.py``
+    of robotics-toolbox-python forms it: X = {E}, the flange (e of the flange-to-goal
+    transform); J_m of all six rows; epsilon written to index 0, the base's x joint; and qdot
+    scaled after the solve by ``rescale_far_gain / e`` when e > ``rescale_far_m``, else by
+    ``rescale_near_factor`` (which can break the bounds: the controller clips the command).
+    Both forms take this robot's bounds kappa and the paper's PBVS reference."""
+    if form not in HMC_FORMS:
+        raise ValueError(f"hmc form must be one of {HMC_FORMS}, got {form!r}")
     p = params.hmc
     kappa_minus = np.asarray(params.whole_body_qp.kappa_minus, dtype=float)
     kappa_plus = np.asarray(params.whole_body_qp.kappa_plus, dtype=float)
     x_lower = np.concatenate([kappa_minus[:N], np.full(N_SLACK, -p.slack_bound)])
     x_upper = np.concatenate([kappa_plus[:N], np.full(N_SLACK, p.slack_bound)])
+    public = form == "public_code"
+
+    def l1_error(errors: TrackingErrors) -> float:
+        x, y, z = errors.E_p_Estar if public else errors.C_p_Cstar
+        return max(abs(x) + abs(y) + abs(z), p.e_floor)
 
     def weights(errors: TrackingErrors) -> CostWeights:
-        x, y, z = errors.C_p_Cstar
-        e = max(abs(x) + abs(y) + abs(z), p.e_floor)
+        e = l1_error(errors)
         return CostWeights(base=p.w_base / e, arm=p.w_arm, delta_linear=p.w_slack / e,
                            delta_angular=p.w_slack / e, h=0.0)
 
+    def rescale(errors: TrackingErrors) -> float:
+        e = l1_error(errors)
+        return p.rescale_far_gain / e if e > p.rescale_far_m else p.rescale_near_factor
+
+    if not public:
+        return CostPolicy(
+            name="hmc", weights=weights, eps_gain=p.k_eps, eta=p.eta, rho_s=p.rho_s,
+            rho_i=p.rho_i, x_lower=x_lower, x_upper=x_upper, fov_gain=0.0)
     return CostPolicy(
         name="hmc", weights=weights, eps_gain=p.k_eps, eta=p.eta, rho_s=p.rho_s,
-        rho_i=p.rho_i, x_lower=x_lower, x_upper=x_upper, fov_gain=0.0)
+        rho_i=p.rho_i, x_lower=x_lower, x_upper=x_upper, fov_gain=0.0, J_m=all_axes_J_m,
+        eps_index=0, flange_error=True, rescale=rescale)
 
 
-def make_policy(controller: ControllerName, params: PaperParams) -> CostPolicy:
-    """The policy called ``controller`` ("dt2c" or "hmc")."""
+def make_policy(controller: ControllerName, params: PaperParams,
+                hmc_form: str = "paper") -> CostPolicy:
+    """The policy called ``controller`` ("dt2c" or "hmc"; HMC in ``hmc_form``)."""
     if controller == "dt2c":
         return dt2c_policy(params)
     if controller == "hmc":
-        return hmc_policy(params)
+        return hmc_policy(params, hmc_form)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
 
 
@@ -272,17 +325,32 @@ def _release_solvers() -> None:
 
 
 class _WarmStartedQp:
-    """One ProxQP dense solver (equalities and a box, no other inequalities): ``init`` at
-    the first solve (and after a failed one), then ``update`` + a solve warm-started from its
-    previous result."""
+    """One ProxQP dense solver of ``n`` variables (``n_eq`` equalities and a box, no other
+    inequalities): ``init`` at the first solve (and after a failed one), then ``update`` + a
+    solve warm-started from its previous result."""
 
-    def __init__(self, params: PaperParams) -> None:
-        self.qp = proxsuite.proxqp.dense.QP(N_X, N_SLACK, 0, True)
+    def __init__(self, n: int, n_eq: int, eps_abs: float, eps_infeasible: float,
+                 max_iter: int) -> None:
+        self.qp = proxsuite.proxqp.dense.QP(n, n_eq, 0, True)
         _LIVE_SOLVERS.add(self)
-        self.qp.settings.eps_abs = params.whole_body_qp.qp_eps_abs
-        self.qp.settings.eps_primal_inf = params.whole_body_qp.qp_eps_primal_inf
-        self.qp.settings.max_iter = params.whole_body_qp.qp_max_iter
+        self.qp.settings.eps_abs = eps_abs
+        self.qp.settings.eps_primal_inf = eps_infeasible
+        self.qp.settings.eps_dual_inf = eps_infeasible
+        self.qp.settings.max_iter = max_iter
         self.needs_init = True
+
+    def solve_or_restart(self, problem: tuple[np.ndarray, ...], box_changed: bool
+                         ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+        """:meth:`solve`; if that does not converge (a problem far from the last one can
+        exhaust the iteration cap), once more from a cold start. The iterations of both."""
+        status, iterations = self.solve(problem, box_changed)
+        if status != _SOLVED:
+            self.needs_init = True
+            status, more = self.solve(problem, True)
+            iterations += more
+        if status != _SOLVED:
+            self.needs_init = True
+        return status, iterations
 
     def solve(self, problem: tuple[np.ndarray, ...], box_changed: bool
               ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
@@ -308,19 +376,94 @@ class _WarmStartedQp:
         return info.status, info.iter
 
 
+class _LargestFeasibleScale:
+    """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible: with alpha the
+    largest for which G x = alpha b has a solution x in the box [x_lower, x_upper], the
+    factor is 1 if alpha >= 1, else alpha (1 - ``scale_margin``). alpha: the linear program
+    max alpha s.t. [G  -b] [x; alpha] = 0, the box and 0 <= alpha <= 1 / (1 - margin),
+    solved by ProxQP (warm-started, with a tiny regularisation of every variable and strict
+    infeasibility tolerances, from the YAML); the same alpha as HiGHS's simplex to 1e-9
+    (tests)."""
+
+    def __init__(self, params: PaperParams) -> None:
+        p = params.whole_body_qp
+        n = N_X + 1
+        self._solver = _WarmStartedQp(n, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
+                                      p.scale_lp_max_iter)
+        settings = self._solver.qp.settings
+        settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
+        settings.eps_duality_gap_abs = p.scale_lp_eps_abs
+        self._H = np.eye(n) * p.scale_lp_regularization
+        self._g = np.zeros(n)
+        self._g[N_X] = -1.0  # maximise alpha
+        self._e_alpha = -self._g
+        self._tolerance = p.scale_lp_certificate
+        self._A = np.zeros((N_SLACK, n))
+        self._rhs = np.zeros(N_SLACK)
+        self._margin = p.scale_margin
+        self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
+
+    def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray
+              ) -> float | None:
+        """The factor, or None if the solver failed. (The margin: at alpha itself the
+        feasible set of (1b)-(1d) is a single face of the box, on which ProxQP's strict
+        infeasibility test fires.)
+
+        A warm start can stop at a point whose residuals pass ProxQP's tests while alpha is
+        short of the optimum: the result is certified by weak duality (for any multipliers
+        y of the equalities, max alpha <= sum_i max(d_i l_i, d_i u_i), d = e_alpha - A^T y,
+        with ProxQP's y), and solved again from a cold start if the bound is further than
+        ``scale_lp_certificate`` above the alpha found."""
+        self._A[:, :N_X] = G
+        self._A[:, N_X] = -b
+        inset = (0.5 * self._margin) * (x_upper - x_lower)
+        self._lower[:N_X] = x_lower + inset
+        self._upper[:N_X] = x_upper - inset
+        problem = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        for _ in range(2):
+            status, _ = self._solver.solve_or_restart(problem, True)
+            if status != _SOLVED:
+                return None
+            results = self._solver.qp.results
+            alpha = float(results.x[N_X])
+            if not math.isfinite(alpha):
+                return None
+            if self._dual_bound(results.y) - alpha <= self._tolerance:
+                break
+            self._solver.needs_init = True
+        return min(max(alpha, 0.0), 1.0)
+
+    def _dual_bound(self, y: np.ndarray) -> float:
+        """An upper bound of the largest alpha from equality multipliers ``y`` (either sign
+        convention: the smaller bound)."""
+        bounds = []
+        for sign in (1.0, -1.0):
+            d = self._e_alpha - sign * (self._A.T @ y)
+            bounds.append(float(np.maximum(d * self._lower, d * self._upper).sum()))
+        return min(bounds)
+
+
 class WholeBodyQp:
     """The whole-body QP of one controller (``policy``), on ProxQP dense solvers reused
     every step (``update`` + warm-started ``solve``; see :meth:`solve_built`).
 
-    :meth:`step` = ``kinematics.compute`` + :meth:`build` + :meth:`solve_built`. The arrays
-    of the last step's QP are kept: ``W``, ``c``, ``G``, ``b`` and the box ``x_lower``,
-    ``x_upper``: ``policy.x_lower/upper`` with the active dampers (1c) folded in.
+    :meth:`step` = ``kinematics.compute`` + :meth:`build` + :meth:`reference_factor` (B_v_E
+    scaled, its direction kept, where (1b)-(1d) cannot realise it) + :meth:`solve_built`.
+    The arrays of the last step's QP are kept: ``W``, ``c``, ``G``, ``b`` and the box
+    ``x_lower``, ``x_upper``: ``policy.x_lower/upper`` with the active dampers (1c) folded in.
+    ``reference_scaling`` (:data:`REFERENCE_SCALINGS`) and ``hmc_form`` (:data:`HMC_FORMS`):
+    see :meth:`reference_factor` and :func:`hmc_policy`.
     """
 
     def __init__(self, controller: ControllerName = "dt2c",
-                 params: PaperParams | None = None) -> None:
+                 params: PaperParams | None = None, reference_scaling: str = "exact",
+                 hmc_form: str = "paper") -> None:
         P = params or paper_params()
-        self.policy = make_policy(controller, P)
+        if reference_scaling not in REFERENCE_SCALINGS:
+            raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
+                             f"{reference_scaling!r}")
+        self.reference_scaling = reference_scaling
+        self.policy = make_policy(controller, P, hmc_form)
         self.kinematics = RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]
@@ -343,18 +486,30 @@ class WholeBodyQp:
         self._box_changed = True  # since the last solve
         self._q_lower_list = self._q_lower.tolist()
         self._q_upper_list = self._q_upper.tolist()
-        self._solver = _WarmStartedQp(P)
+        p = P.whole_body_qp
+        self._solver = _WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
+                                      p.qp_max_iter)
+        self._largest_scale = _LargestFeasibleScale(P) if reference_scaling == "exact" else None
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
         self._slack_bound_list = self._slack_bound.tolist()
+        self._zero_in_box = True  # qdot = 0 within the box (a damper beyond rho_s excludes it)
         self._T_p_Cstar = tuple(self._X_TCstar[:3, 3].tolist())
+        self._X_CE = self.kinematics.compute(np.zeros(N)).X_CE
 
     def errors(self, kin: KinematicsResult, X_CT: np.ndarray) -> TrackingErrors:
-        """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*."""
+        """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*; and, for
+        a policy that asks, E_p_E*, the flange's goal X_WC* X_CE seen from the flange."""
         (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z), _ = X_CT.tolist()
         C_p_T = (x, y, z)
         T_p_Cstar = mat_vec(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), self._T_p_Cstar)
         C_p_Cstar = (x + T_p_Cstar[0], y + T_p_Cstar[1], z + T_p_Cstar[2])
-        return TrackingErrors(mat_vec(kin.R_BC, C_p_T), mat_vec(kin.R_BC, C_p_Cstar), C_p_Cstar)
+        errors = TrackingErrors(mat_vec(kin.R_BC, C_p_T), mat_vec(kin.R_BC, C_p_Cstar),
+                                C_p_Cstar)
+        if self.policy.flange_error:  # X_EE* = X_EC X_CC* X_CE, X_CC* = X_CT X_TC*
+            X_EEstar = rigid_inverse(self._X_CE) @ X_CT @ self._X_TCstar @ self._X_CE
+            x, y, z = X_EEstar[:3, 3].tolist()
+            errors.E_p_Estar = (x, y, z)
+        return errors
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
               X_CT: np.ndarray | None) -> CostWeights:
@@ -382,13 +537,14 @@ class WholeBodyQp:
                    for x, y, z in zip(*J_w.tolist(), strict=True)]
         else:
             c_q = [0.0] * N
-        for i, J_m_i in enumerate(kin.J_m.tolist(), N_BASE):
+        for i, J_m_i in enumerate(pol.J_m(kin).tolist(), N_BASE):
             c_q[i] -= J_m_i  # J_m-hat = [0; -J_m]
-        c_q[BASE_YAW] -= pol.eps_gain * kin.theta_eps  # epsilon
+        c_q[pol.eps_index] -= pol.eps_gain * kin.theta_eps  # epsilon
         self._c_q[:] = c_q
         self.G[:, :N] = J
         self.b[:] = B_v_E
         self._dampers(q[N_BASE:].tolist())
+        self._errors = errors
         return weights
 
     def _dampers(self, q_a: list[float]) -> None:
@@ -405,6 +561,7 @@ class WholeBodyQp:
                 self.x_upper[arm] = pol.x_upper[arm]
                 self._dampers_active = False
                 self._box_changed = True
+                self._zero_in_box = True
             return
         rho_up = self._q_upper - q_a
         rho_lo = q_a - self._q_lower
@@ -417,42 +574,53 @@ class WholeBodyQp:
         self.x_upper[arm] = upper
         self.x_lower[arm] = np.minimum(lower, upper)  # both sides active: a joint range < 2 rho_i
         self._dampers_active = self._box_changed = True
+        self._zero_in_box = bool(np.all(self.x_lower[arm] <= 0.0) and np.all(upper >= 0.0))
 
     def solve_built(self) -> QpSolution:
         """Solves the QP last filled by :meth:`build`, warm-started from the last step; if
         that does not converge (a reference far from the last one can exhaust the iteration
-        cap), once more from a cold start."""
+        cap), once more from a cold start. A policy's ``rescale`` then scales qdot."""
         problem = (self.W, self.c, self.G, self.b, self.x_lower, self.x_upper)
         t0 = time.perf_counter()
-        status, iterations = self._solver.solve(problem, self._box_changed)
+        status, iterations = self._solver.solve_or_restart(problem, self._box_changed)
         self._box_changed = False
-        if status != _SOLVED:
-            self._solver.needs_init = True
-            status, more = self._solver.solve(problem, True)
-            iterations += more
         solve_us = (time.perf_counter() - t0) * 1e6
         x = self._solver.qp.results.x.copy()
         if not (status == _SOLVED and all_finite(x)):
             self._solver.needs_init = True
             return QpSolution(np.zeros(N_X), False, status.value, iterations, solve_us)
+        if self.policy.rescale is not None:
+            x[:N] *= self.policy.rescale(self._errors)
         return QpSolution(x, True, status.value, iterations, solve_us)
 
-    def reachable_reference(self, B_v_E: np.ndarray) -> tuple[np.ndarray, float]:
-        """B_v_E scaled down (its direction kept) until the slack alone could realise it,
-        and the factor (ours, not the paper's).
+    def reference_factor(self) -> float:
+        """The factor in (0, 1] that the reference ``b`` of the QP last filled by
+        :meth:`build` is scaled by, its direction kept, so that (1b)-(1d) have a solution
+        (ours; the paper says nothing of an unreachable reference).
 
         (1b)-(1d) have no solution when the reference exceeds what the bounded qdot and
-        delta can deliver: AVS asks for about 2.5 m/s at 4.75 m (k_l's hyperbolic piece,
-        Table II) where DT²C's bounds give about 2.2 m/s. Scaled so that |B_v_E_i| <= the
-        slack bound of row i, the QP is always feasible (qdot = 0, delta = B_v_E) and its
-        optimum drives the base at its bound toward the target while the arm stays free for
-        the orientation terms, instead of spending every joint on the unreachable speed."""
+        delta can deliver together: AVS asks for about 2.5 m/s at 4.75 m (k_l's hyperbolic
+        piece, Table II), beyond DT²C's bounds. Whenever the slack alone can realise b
+        (|b_i| <= the slack bound of row i, and qdot = 0 in the box) the factor is 1.
+        Otherwise ``reference_scaling``:
+
+        - "exact": the largest factor for which (1b)-(1d) are feasible
+          (:class:`_LargestFeasibleScale`): the reference is scaled only as much as the
+          bounds need. If that solver fails, "slack_box"'s factor.
+        - "slack_box": scaled until the slack alone could realise it, |alpha b_i| <= the
+          slack bound of row i: always feasible (qdot = 0, delta = alpha b), and not
+          necessary (it scales references the joints could have realised).
+        """
         worst = 0.0
-        for v, bound in zip(B_v_E.tolist(), self._slack_bound_list, strict=True):
+        for v, bound in zip(self.b.tolist(), self._slack_bound_list, strict=True):
             worst = max(worst, abs(v) / bound)
-        if worst <= 1.0:
-            return B_v_E, 1.0
-        return B_v_E / worst, 1.0 / worst
+        if worst <= 1.0 and (self._zero_in_box or self._largest_scale is None):
+            return 1.0
+        if self._largest_scale is not None:
+            alpha = self._largest_scale.solve(self.G, self.b, self.x_lower, self.x_upper)
+            if alpha is not None and alpha > 0.0:
+                return alpha
+        return 1.0 / max(worst, 1.0)
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
              X_WT: np.ndarray | None = None) -> QpSolution:
@@ -471,8 +639,10 @@ class WholeBodyQp:
         X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:
             X_CT = rigid_inverse(X_WC) @ X_WT
-        B_v_E, scale = self.reachable_reference(B_v_E)
         self.build(kin, q, B_v_E, X_CT)
+        scale = self.reference_factor()
+        if scale < 1.0:
+            self.b *= scale
         t2 = time.perf_counter()
         solution = self.solve_built()
         solution.reference_scale = scale
@@ -484,6 +654,8 @@ class WholeBodyQp:
 
 # Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12)].
 _TARGET_KNOWN, _TARGET_POSE = 0, slice(1, 13)
+_ZEROS_N = [0.0] * N
+_STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
 
 
 class WholeBodyController(LeafSystem):
@@ -491,36 +663,46 @@ class WholeBodyController(LeafSystem):
 
     Inputs: ``robot_state`` (18) = [q, v] (v's base rates are world-frame; only q is used),
     ``B_v_E`` (6), ``X_CT`` (AbstractValue RigidTransform, the target pose estimate),
-    ``valid`` (1; > 0.5: X_CT is a current estimate).
+    ``valid`` (1; > 0.5: X_CT is a current estimate), ``tracking`` (1; > 0.5: B_v_E is the
+    servo's command from a live measurement, :class:`~dt2c_drake.pbvs.AdaptivePbvs`).
     Outputs (state reads): ``velocity_command`` (9) = [v_x^B, v_y^B, yaw rate, arm rates],
     always within the bounds kappa (clipped after the solve as a guarantee);
     ``failures`` (1): the number of steps whose solve failed or whose input was not finite
     (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
-    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input),
-    reference scale (1: B_v_E as given; < 1: scaled to be reachable, see
-    ``WholeBodyQp.reachable_reference``)].
+    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input;
+    -2: not solved, the target lost under "stop"), reference scale (1: B_v_E as given; < 1:
+    scaled to be reachable, see ``WholeBodyQp.reference_factor``)].
 
-    The last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
-    0, seen from the current camera pose: a stale camera-frame estimate would keep the FoV
-    term turning the camera after the target. A target never seen: see the module docstring.
+    ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
+    ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the
+    last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
+    0, seen from the current camera pose (a stale camera-frame estimate would keep the FoV
+    term turning the camera after the target); a target never seen: see the module
+    docstring. ``reference_scaling`` and ``hmc_form``: :class:`WholeBodyQp`.
     The ProxQP solvers' warm starts are the one memory outside the context (they change the
     iterations, not the solution beyond the solver's tolerance).
     """
 
     def __init__(self, controller: ControllerName = "dt2c", rate_hz: float | None = None,
-                 params: PaperParams | None = None) -> None:
+                 params: PaperParams | None = None, loss_policy: str = "stop",
+                 reference_scaling: str = "exact", hmc_form: str = "paper") -> None:
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
         if not rate_hz > 0.0:
             raise ValueError(f"WholeBodyController: rate_hz must be > 0, got {rate_hz}")
-        self._qp = WholeBodyQp(controller, P)
+        if loss_policy not in LOSS_POLICIES:
+            raise ValueError(f"WholeBodyController: loss_policy must be one of "
+                             f"{LOSS_POLICIES}, got {loss_policy!r}")
+        self._stop_when_lost = loss_policy == "stop"
+        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False
         self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
         self._measurement = TargetMeasurementInputs(self, with_time=False)
+        self._tracking = self.DeclareVectorInputPort("tracking", 1)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState(4)
@@ -538,6 +720,10 @@ class WholeBodyController(LeafSystem):
         return self._qp.policy.name
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
+        if self._stop_when_lost and not self._tracking.Eval(context)[0] > 0.5:
+            discrete_state.set_value(self._command, _ZEROS_N)
+            discrete_state.set_value(self._info, _STOPPED_INFO)
+            return _SUCCEEDED
         q = self._robot_state.Eval(context)[:N]
         X_CT = X_WT = None
         if self._measurement.is_valid(context):

@@ -26,12 +26,16 @@ def _bearing_deg(log: dict) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def static_runs() -> dict[str, dict]:
-    """Six seconds of the static scenario, projected camera, DT²C and HMC (APVS)."""
+    """Six seconds of the static scenario, projected camera, DT²C and HMC (APVS), and both
+    with the reference scaled by ``slack_box`` (``<strategy>/slack_box``)."""
     logs = {}
     for strategy in ("apvs+dt2c", "apvs+hmc"):
-        scenario = configure(load_scenario("static_target"), strategy, camera="projected",
-                             duration_s=6.0)
-        logs[strategy] = simulate(build_experiment(scenario)).log
+        for scaling in ("exact", "slack_box"):
+            scenario = configure(
+                load_scenario("static_target", [f"whole_body.reference_scaling={scaling}"]),
+                strategy, camera="projected", duration_s=6.0)
+            key = strategy if scaling == "exact" else f"{strategy}/slack_box"
+            logs[key] = simulate(build_experiment(scenario)).log
     return logs
 
 
@@ -59,19 +63,41 @@ def test_the_log_holds_every_sample_not_the_last_one(static_runs):
 
 def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
     # The static target starts 17 degrees off the optical axis; DT²C's FoV terms (Sec. IV-C)
-    # turn the camera toward {T} while the robot is still far (||e_p|| > d0).
-    log = static_runs["apvs+dt2c"]
-    bearing = _bearing_deg(log)
-    assert bearing[0] > 15.0
-    assert np.all(bearing[(log["t"] > 2.0) & (pose_errors(log)["position_m"] > 1.0)] < 6.0)
+    # turn the camera toward {T} while the robot is still far (||e_p|| > d0), as long as the
+    # joints are not all spent on an unreachable reference: with the reference scaled until
+    # the slack alone realises it, throughout; scaled only as far as the bounds need (the
+    # 2.5 m/s of 4.1 m are beyond them), once it is reachable again.
+    for key, reachable_after_s in (("apvs+dt2c/slack_box", 2.0), ("apvs+dt2c", 4.0)):
+        log = static_runs[key]
+        bearing = _bearing_deg(log)
+        assert bearing[0] > 15.0
+        far = pose_errors(log)["position_m"] > 1.0
+        assert np.all(bearing[(log["t"] > reachable_after_s) & far] < 16.0), key
+        assert np.all(bearing[(log["t"] > 2.0) & far] < 6.0) == (key.endswith("slack_box"))
+
+
+def test_the_exact_factor_approaches_sooner_and_leaves_hmc_unchanged(static_runs):
+    # DT²C's reference, unreachable at first, is realised as far as the bounds allow instead
+    # of cut down to what the slack alone could realise; HMC's slack bounds (+-10) realise
+    # it either way.
+    t = static_runs["apvs+dt2c"]["t"]
+    at_2s = np.searchsorted(t, 2.0)
+    e_exact = pose_errors(static_runs["apvs+dt2c"])["position_m"][at_2s]
+    e_slack_box = pose_errors(static_runs["apvs+dt2c/slack_box"])["position_m"][at_2s]
+    assert e_exact < e_slack_box - 0.2
+    np.testing.assert_allclose(static_runs["apvs+hmc"]["p_WC"],
+                               static_runs["apvs+hmc/slack_box"]["p_WC"], atol=1e-9)
 
 
 def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs):
     # The paper's static result (Sec. VI-A): DT²C's yaw RMSE is higher than HMC's, because
-    # DT²C centres the target while far and turns to {C*}'s orientation only near it.
+    # DT²C centres the target while far and turns to {C*}'s orientation only near it: so it
+    # is with the reference scaled until the slack alone realises it (which leaves DT²C's
+    # arm free for the FoV terms), and the other way round with the exact factor.
     rmse = {s: np.sqrt(np.mean(pose_errors(log)["yaw_deg"] ** 2))
             for s, log in static_runs.items()}
-    assert rmse["apvs+dt2c"] > 1.2 * rmse["apvs+hmc"]
+    assert rmse["apvs+dt2c/slack_box"] > 1.2 * rmse["apvs+hmc"]
+    assert rmse["apvs+dt2c"] < rmse["apvs+hmc"]
 
 
 def test_rendered_camera_detects_the_target_in_closed_loop(monkeypatch):

@@ -258,6 +258,7 @@ def test_ports_and_mode_validation(robot) -> None:
     assert names == {"robot_state", "X_CT", "valid", "measurement_time"}
     assert apvs.num_input_ports() == 5 and apvs.HasInputPort("xi")
     assert avs.GetOutputPort("B_v_E").size() == 6 and avs.GetOutputPort("gains").size() == 3
+    assert avs.GetOutputPort("tracking").size() == 1
     with pytest.raises(ValueError, match="mode"):
         AdaptivePbvs("ibvs", CONTROL_HZ, *robot)
 
@@ -270,6 +271,7 @@ def test_never_seen_target_gives_zero_output(robot, mode: str) -> None:
     simulator.AdvanceTo(0.1)
     np.testing.assert_array_equal(system.GetOutputPort("B_v_E").Eval(context), 0.0)
     np.testing.assert_array_equal(system.GetOutputPort("gains").Eval(context), 0.0)
+    assert system.GetOutputPort("tracking").Eval(context)[0] == 0.0
 
 
 def test_avs_output_matches_the_core_law_then_zero_after_the_timeout(robot) -> None:
@@ -283,17 +285,22 @@ def test_avs_output_matches_the_core_law_then_zero_after_the_timeout(robot) -> N
     np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
     np.testing.assert_allclose(system.GetOutputPort("gains").Eval(context), used, atol=1e-12)
     assert np.linalg.norm(B_V_E) > 0.1
+    tracking = system.GetOutputPort("tracking")
+    assert tracking.Eval(context)[0] == 1.0
     # Detection lost: the last valid measurement is used until lost_timeout_s, then zero.
     _fix(system, context, RigidTransform(), 0.0, 0.05, x)
     timeout = PP.pbvs.lost_timeout_s
     simulator.AdvanceTo(timeout - 0.01)
     np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
+    assert tracking.Eval(context)[0] == 1.0
     simulator.AdvanceTo(timeout + 0.01)
     np.testing.assert_array_equal(system.GetOutputPort("B_v_E").Eval(context), 0.0)
+    assert tracking.Eval(context)[0] == 0.0  # lost
     # Seen again: servoing resumes.
     _fix(system, context, X_CT, 1.0, timeout + 0.02, x)
     simulator.AdvanceTo(timeout + 0.03)
     np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
+    assert tracking.Eval(context)[0] == 1.0
 
 
 def test_apvs_output_matches_the_core_law(robot) -> None:

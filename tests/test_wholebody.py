@@ -10,16 +10,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
+from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
+from dt2c_drake.kinematics import manipulability
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
 from dt2c_drake.wholebody import (
     CONTROLLERS,
+    REFERENCE_SCALINGS,
     STATUS_NONFINITE_INPUT,
+    STATUS_STOPPED,
     WholeBodyController,
     WholeBodyQp,
     fov_angular_velocity,
+    rigid_inverse,
 )
 
 P = paper_params()
@@ -33,9 +38,10 @@ TOL = 1e-5  # ProxQP's eps_abs is 1e-6
 
 
 @functools.cache
-def qp(controller: str) -> WholeBodyQp:
-    """One QP per controller, shared by the tests (each step warm-starts from the last)."""
-    return WholeBodyQp(controller)
+def qp(controller: str, reference_scaling: str = "exact", hmc_form: str = "paper"
+       ) -> WholeBodyQp:
+    """One QP per configuration, shared by the tests (each step warm-starts from the last)."""
+    return WholeBodyQp(controller, reference_scaling=reference_scaling, hmc_form=hmc_form)
 
 
 def target_in_camera(distance: float, azimuth: float = 0.0, elevation: float = 0.0,
@@ -234,6 +240,38 @@ def test_hmc_equals_dt2c_when_fov_is_off_and_the_weights_are_made_equal():
     assert np.abs(WholeBodyQp("hmc").step(q, B_v_E, X_CT).x - s_dt2c.x).max() > 1e-2
 
 
+def test_hmc_public_code_form():
+    """HMC as robotics-toolbox-python's holistic_mm_omni.py forms it: e of the flange-to-goal
+    transform, epsilon on the base's x joint, all-axes J_m, and qdot rescaled after the
+    solve (0.7 / e far, 1.4 near)."""
+    public = qp("hmc", hmc_form="public_code")
+    hmc = P.hmc
+    X_CT = target_in_camera(3.0, azimuth=0.2, tilt=np.array([0.0, 0.3, 0.0]))
+    kin = public.kinematics.compute(Q_HOME)
+    X_WE = kin.X_WB @ kin.X_BE  # the flange's goal: where it is when {C} is at {C*}
+    X_WEstar = kin.X_WC @ X_CT @ P.frames.X_TCstar() @ np.linalg.inv(kin.X_WC) @ X_WE
+    E_p_Estar = (np.linalg.inv(X_WE) @ X_WEstar)[:3, 3]
+    np.testing.assert_allclose(public.errors(kin, X_CT).E_p_Estar, E_p_Estar, atol=1e-12)
+    B_v_E = np.array([0.4, 0.1, 0.0, 0.0, 0.0, 0.2])
+    s = public.step(Q_HOME, B_v_E, X_CT)
+    e = np.abs(E_p_Estar).sum()
+    assert s.ok and e > hmc.rescale_far_m
+    unscaled = WholeBodyQp("hmc", hmc_form="public_code")
+    unscaled.policy = dataclasses.replace(unscaled.policy, rescale=None)
+    u = unscaled.step(Q_HOME, B_v_E, X_CT)
+    np.testing.assert_allclose(s.qdot, hmc.rescale_far_gain / e * u.qdot, atol=1e-9)
+    np.testing.assert_allclose(s.delta, u.delta, atol=1e-9)  # the QP itself is the same
+    assert public.c[0] == pytest.approx(-hmc.k_eps * kin.theta_eps)  # epsilon on x ...
+    assert public.c[2] == 0.0  # ... not on the yaw joint
+    np.testing.assert_allclose(-public.c[N_BASE:N], manipulability(kin.B_J_E[:, N_BASE:])[1])
+    near = public.step(Q_HOME, B_v_E, rigid_inverse(P.frames.X_TCstar()))  # at the goal
+    unscaled_near = unscaled.step(Q_HOME, B_v_E, rigid_inverse(P.frames.X_TCstar()))
+    np.testing.assert_allclose(near.qdot, hmc.rescale_near_factor * unscaled_near.qdot,
+                               atol=1e-9)
+    with pytest.raises(ValueError, match="hmc form"):
+        WholeBodyQp("hmc", hmc_form="rtb")
+
+
 def test_a_never_seen_target_holds_the_base_still():
     s = qp("dt2c").step(Q_HOME, np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1]), None)
     assert s.ok
@@ -246,15 +284,64 @@ def test_non_finite_input_gives_a_failed_zero_solution():
     np.testing.assert_array_equal(s.x, 0.0)
 
 
+def largest_feasible_factor(solver: WholeBodyQp, B_v_E: np.ndarray, margin: float = 0.0
+                            ) -> float:
+    """The oracle: max alpha in [0, 1] with G x = alpha B_v_E for some x in the solver's
+    box (its last step's G and box), each bound moved inwards by ``margin`` / 2 of its
+    range, by HiGHS's simplex (scipy), not ProxQP."""
+    cost = np.zeros(N + 7)
+    cost[-1] = -1.0
+    inset = 0.5 * margin * (solver.x_upper - solver.x_lower)
+    bounds = zip(solver.x_lower + inset, solver.x_upper - inset, strict=True)
+    result = linprog(cost, A_eq=np.hstack([solver.G, -B_v_E[:, None]]), b_eq=np.zeros(6),
+                     bounds=[*bounds, (0.0, 1.0)], method="highs")
+    assert result.status == 0
+    return float(result.x[-1])
+
+
 def test_an_unreachable_reference_is_scaled_and_met_as_far_as_the_bounds_allow():
     B_v_E = np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.3])
-    s = qp("dt2c").step(Q_HOME, B_v_E, target_in_camera(4.5))
-    pol = qp("dt2c").policy
-    assert s.ok and s.reference_scale == pytest.approx(pol.x_upper[N] / 3.0)  # direction kept
-    np.testing.assert_allclose(qp("dt2c").b, s.reference_scale * B_v_E)
-    assert s.qdot[0] > 0.5 * pol.x_upper[0]  # the base drives ahead ...
-    np.testing.assert_allclose(s.delta[:3], 0.0, atol=1e-3)  # ... and the robot realises it
-    assert np.all(s.qdot >= pol.x_lower[:N] - TOL) and np.all(s.qdot <= pol.x_upper[:N] + TOL)
+    margin = P.whole_body_qp.scale_margin
+    for scaling in REFERENCE_SCALINGS:
+        solver = qp("dt2c", scaling)
+        s = solver.step(Q_HOME, B_v_E, target_in_camera(4.5))
+        pol = solver.policy
+        alpha = largest_feasible_factor(solver, B_v_E)
+        if scaling == "exact":  # as far as (1b)-(1d) allow, to the margin
+            assert s.reference_scale == pytest.approx(
+                largest_feasible_factor(solver, B_v_E, margin), rel=1e-7)
+            assert alpha * (1.0 - margin) < s.reference_scale < alpha
+        else:  # until the slack alone could realise it: more than the bounds need
+            assert s.reference_scale == pytest.approx(pol.x_upper[N] / 3.0)
+            assert s.reference_scale < 0.5 * alpha
+        assert s.ok
+        np.testing.assert_allclose(solver.b, s.reference_scale * B_v_E)  # direction kept
+        np.testing.assert_allclose(solver.G @ s.x, solver.b, atol=TOL)  # and realised
+        assert s.qdot[0] > 0.5 * pol.x_upper[0]  # the base drives ahead
+        assert np.all(s.qdot >= pol.x_lower[:N] - TOL) and np.all(s.qdot <= pol.x_upper[:N] + TOL)
+        assert np.all(s.delta >= pol.x_lower[N:] - TOL) and np.all(s.delta <= pol.x_upper[N:] + TOL)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    arm_fraction=st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
+    v=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    omega=st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3),
+)
+def test_the_exact_factor_is_the_largest_the_bounds_allow(arm_fraction, v, omega):
+    """Property: scaled only as much as (1b)-(1d) need (HiGHS's LP as the oracle), even near
+    a joint limit (the dampers narrow the box), and the QP then solved."""
+    arm = _lower + 0.05 + np.asarray(arm_fraction) * (_upper - _lower - 0.1)
+    q = np.concatenate([[0.0, 0.0, 0.0], arm])
+    B_v_E = np.concatenate([v, omega])
+    solver = qp("dt2c", "exact")
+    s = solver.step(q, B_v_E, target_in_camera(3.0))
+    expected = largest_feasible_factor(solver, B_v_E, P.whole_body_qp.scale_margin)
+    if np.abs(B_v_E / solver._slack_bound).max() <= 1.0:
+        expected = 1.0  # the slack alone realises it
+    assert s.reference_scale == pytest.approx(expected, rel=1e-6)
+    assert s.ok, f"status {s.status}"
+    np.testing.assert_allclose(solver.G @ s.x, s.reference_scale * B_v_E, atol=TOL)
 
 
 def test_unknown_controller_is_refused():
@@ -265,14 +352,16 @@ def test_unknown_controller_is_refused():
 # --- the LeafSystem ------------------------------------------------------------------------
 
 def _controller_context(controller: str, B_v_E: np.ndarray, valid: float = 1.0,
-                        X_CT: np.ndarray | None = None, params: PaperParams | None = None):
-    system = WholeBodyController(controller, params=params)
+                        X_CT: np.ndarray | None = None, params: PaperParams | None = None,
+                        loss_policy: str = "stop", tracking: float = 1.0):
+    system = WholeBodyController(controller, params=params, loss_policy=loss_policy)
     context = system.CreateDefaultContext()
     system.GetInputPort("robot_state").FixValue(context, np.concatenate([Q_HOME, np.zeros(N)]))
     system.GetInputPort("B_v_E").FixValue(context, B_v_E)
     system.GetInputPort("X_CT").FixValue(
         context, RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))
     system.GetInputPort("valid").FixValue(context, [valid])
+    system.GetInputPort("tracking").FixValue(context, [tracking])
     return system, context
 
 
@@ -289,7 +378,10 @@ def test_controller_commands_within_bounds(controller):
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
     iterations, solve_us, status, scale = system.GetOutputPort("qp_info").Eval(context)
     assert iterations >= 0 and solve_us > 0 and status == 0
-    assert scale == (pytest.approx(1.0 / 3.0) if controller == "dt2c" else 1.0)  # HMC: +-10
+    if controller == "dt2c":
+        assert 1.0 / 3.0 < scale < 1.0  # more than the slack alone could realise
+    else:
+        assert scale == 1.0  # HMC's slack bounds: +-10
 
 
 def test_nan_input_commands_zero_and_counts_one_failure(caplog):
@@ -305,9 +397,9 @@ def test_nan_input_commands_zero_and_counts_one_failure(caplog):
     assert caplog.text.count("non-finite") == 1  # logged once
 
 
-def test_a_lost_target_is_held_in_the_world_frame():
+def test_hold_fov_holds_a_lost_target_in_the_world_frame():
     B_v_E = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
-    system, context = _controller_context("dt2c", B_v_E)
+    system, context = _controller_context("dt2c", B_v_E, loss_policy="hold_fov")
     simulator = Simulator(system, context)
     simulator.AdvanceTo(0.01)
     seen = system.GetOutputPort("velocity_command").Eval(context).copy()
@@ -316,11 +408,35 @@ def test_a_lost_target_is_held_in_the_world_frame():
     simulator.AdvanceTo(0.02)
     held = system.GetOutputPort("velocity_command").Eval(context)
     np.testing.assert_allclose(held, seen, atol=1e-4)  # the robot stood still: same target
+    # The servo gives up (zero reference, not tracking): the FoV term still turns the camera.
+    system.GetInputPort("B_v_E").FixValue(context, np.zeros(6))
+    system.GetInputPort("tracking").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.03)
+    turning = system.GetOutputPort("velocity_command").Eval(context)
+    assert np.abs(turning).max() > 0.05
     # Never seen at all: the fallback (camera at {C*}), no failure.
-    system, context = _controller_context("dt2c", B_v_E, valid=0.0)
+    system, context = _controller_context("dt2c", B_v_E, valid=0.0, loss_policy="hold_fov",
+                                          tracking=0.0)
     Simulator(system, context).AdvanceTo(0.01)
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
     assert np.all(np.isfinite(system.GetOutputPort("velocity_command").Eval(context)))
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_stop_commands_zero_while_the_servo_has_lost_the_target(controller):
+    system, context = _controller_context(controller, np.zeros(6), valid=0.0, tracking=0.0)
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.01)
+    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
+    assert system.GetOutputPort("qp_info").Eval(context)[2] == STATUS_STOPPED
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0  # not a failure
+    system.GetInputPort("B_v_E").FixValue(context, np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1]))
+    system.GetInputPort("valid").FixValue(context, [1.0])
+    system.GetInputPort("tracking").FixValue(context, [1.0])  # seen again: moves again
+    simulator.AdvanceTo(0.02)
+    assert np.abs(system.GetOutputPort("velocity_command").Eval(context)).max() > 0.05
+    with pytest.raises(ValueError, match="loss_policy"):
+        WholeBodyController(controller, loss_policy="search")
 
 
 def test_on_the_station_the_flange_moves_as_referenced():
@@ -346,6 +462,7 @@ def test_on_the_station_the_flange_moves_as_referenced():
         "X_CT": ConstantValueSource(AbstractValue.Make(RigidTransform(target_in_camera(
             np.linalg.norm(P.frames.T_t_Cstar))))),  # near: the command is followed
         "valid": ConstantVectorSource([1.0]),
+        "tracking": ConstantVectorSource([1.0]),
     }
     for name, source in sources.items():
         builder.Connect(builder.AddSystem(source).get_output_port(),

@@ -32,6 +32,21 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   qp_eps_abs: 1.0e-6
   qp_eps_primal_inf: 1.0e-10
   qp_max_iter: 200
+  # Ours: the linear program that finds the largest factor of an unreachable reference the
+  # bounds allow (reference_scaling "exact", dt2c_drake.wholebody). It is feasible whenever
+  # qdot = 0 is (alpha = 0): its infeasibility tests are off (0), for they fired on feasible
+  # programs (a sixth of them at ProxQP's default 1e-4, 1 in 4500 random ones at 1e-12);
+  # with these it agrees with HiGHS's simplex to 1e-8 (measured, tests).
+  scale_lp_eps_abs: 1.0e-9
+  scale_lp_eps_infeasible: 0.0
+  scale_lp_max_iter: 1000
+  scale_lp_regularization: 1.0e-9
+  scale_lp_certificate: 1.0e-7    # a duality gap above this: solved again from a cold start
+  # The largest factor is backed off by this fraction of it: at the factor itself the QP's
+  # feasible set is a single face of its box, where ProxQP's infeasibility test fires
+  # (measured: 1e-6 fails on two of three references at 4.5 m; 1e-4 never converges with
+  # every arm joint near a limit, 1e-3 in 16 iterations).
+  scale_margin: 1.0e-2
 
 hmc:                          # the baseline as its public implementation has it
   w_arm: 0.01                 # arm weight
@@ -43,6 +58,11 @@ hmc:                          # the baseline as its public implementation has it
   rho_i: 0.9
   slack_bound: 10.0
   e_floor: 1.0e-3             # keeps 1/e finite at the goal
+  # hmc_form public_code only: after the solve the example scales qdot by
+  # rescale_far_gain / e when e > rescale_far_m, else by rescale_near_factor.
+  rescale_far_m: 0.5
+  rescale_far_gain: 0.7
+  rescale_near_factor: 1.4
 
 pbvs:                         # Table II, eqs. (8), (14)
   k_l: {a_l: 3.0, b_l: 2.0, c_l: 0.1, k_l_max: 0.7, a_h: 2.4, b_h: 0.03}
