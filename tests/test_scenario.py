@@ -6,28 +6,49 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.config import ConfigError
-from dt2c_drake.models import ARM_HOME
+from dt2c_drake.metrics import camera_angles
 from dt2c_drake.params import paper_params
 from dt2c_drake.plant import add_station
 from dt2c_drake.scenario import DIAGRAMS_DIR, load_scenario, parse_strategy
 
 
-def _initial_distance_C_Cstar(name: str) -> float:
+def _initial_poses(name: str) -> tuple[RigidTransform, RigidTransform]:
+    """(X_WC, X_WT) at the start of the shipped scenario ``name``."""
     scenario = load_scenario(name)
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     truth_context = station.ground_truth.GetMyContextFromRoot(context)
-    X_WC = station.ground_truth.X_WC.Eval(truth_context)
-    X_WCstar = station.ground_truth.X_WT.Eval(truth_context) @ RigidTransform(
-        paper_params().frames.X_TCstar())
+    return (station.ground_truth.X_WC.Eval(truth_context),
+            station.ground_truth.X_WT.Eval(truth_context))
+
+
+def _initial_distance_C_Cstar(name: str) -> float:
+    X_WC, X_WT = _initial_poses(name)
+    X_WCstar = X_WT @ RigidTransform(paper_params().frames.X_TCstar())
     return float(np.linalg.norm(X_WCstar.translation() - X_WC.translation()))
 
 
-@pytest.mark.parametrize("name", ["static_target", "dynamic_target"])
-def test_scenarios_start_from_the_camera_forward_home(name):
-    assert tuple(load_scenario(name).robot.arm_q) == ARM_HOME
+def test_scenarios_start_from_the_same_documented_home_pose():
+    """The home pose of the scenario files' comment: whole degrees, the camera 1.2 m high,
+    0.8 m ahead, image rows level, pitched down onto the dynamic target's centre: not level
+    like {C*}, so that no error starts inside its settling tolerance by construction."""
+    arms = {name: load_scenario(name).robot.arm_q for name in ("static_target", "dynamic_target")}
+    assert arms["static_target"] == arms["dynamic_target"]
+    np.testing.assert_allclose(np.degrees(arms["dynamic_target"]),
+                               np.round(np.degrees(arms["dynamic_target"])), atol=1e-3)
+    X_WC, X_WT = _initial_poses("dynamic_target")
+    p_WC, R_WC = X_WC.translation(), X_WC.rotation().matrix()
+    assert p_WC[2] == pytest.approx(1.2, abs=0.01) and p_WC[0] == pytest.approx(0.8, abs=0.01)
+    heading, elevation, bank = (float(a[0]) for a in camera_angles(R_WC[None]))
+    assert elevation == pytest.approx(-2.8, abs=0.1)  # pitched down ...
+    assert abs(bank) < 0.1 and abs(heading) < 0.1
+    p_CT = X_WC.inverse() @ X_WT.translation()  # ... onto {T}: within half a degree
+    assert np.degrees(np.arctan2(np.hypot(p_CT[0], p_CT[1]), p_CT[2])) < 0.5
+    assert abs(elevation - camera_angles(
+        (X_WT @ RigidTransform(paper_params().frames.X_TCstar())).rotation().matrix()[None]
+    )[1][0]) > paper_params().experiments.settling_tolerance_angle_deg
 
 
 def test_static_scenario_matches_the_paper():
