@@ -146,8 +146,8 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     predictor = None
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(strategy.servo, rate))
     if strategy.servo == "apvs":
-        predictor = builder.AddNamedSystem("target_predictor",
-                                           TargetPredictor(scenario.camera.period_s))
+        predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
+            scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
         for name in ("X_CT", "valid", "measurement_time"):
             builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
         builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))

@@ -182,8 +182,26 @@ class ExperimentParams:
 
 
 @dataclasses.dataclass
+class BaseAccelerationLimits:
+    """The base controller's acceleration limits on its command (m/s^2, rad/s^2)."""
+
+    linear_acceleration: float = _NAN  # while the speed along x or y grows
+    linear_deceleration: float = _NAN  # while it falls
+    yaw_acceleration: float = _NAN
+
+
+@dataclasses.dataclass
+class RobotParams:
+    """Published data of the paper's robot (Sec. VI) that its text does not give."""
+
+    base_acceleration_limits: BaseAccelerationLimits = dataclasses.field(
+        default_factory=BaseAccelerationLimits)
+
+
+@dataclasses.dataclass
 class PaperParams:
     frames: FramesParams = dataclasses.field(default_factory=FramesParams)
+    robot: RobotParams = dataclasses.field(default_factory=RobotParams)
     whole_body_qp: WholeBodyQpParams = dataclasses.field(default_factory=WholeBodyQpParams)
     hmc: HmcParams = dataclasses.field(default_factory=HmcParams)
     pbvs: PbvsParams = dataclasses.field(default_factory=PbvsParams)

@@ -34,6 +34,8 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.symbolic import Expression, MakeVectorVariable, if_then_else, logical_and
+from pydrake.symbolic import max as symbolic_max
+from pydrake.symbolic import min as symbolic_min
 from pydrake.systems.framework import (
     BasicVector,
     Context,
@@ -58,12 +60,14 @@ from dt2c_drake.models import (
     BASE_YAW,
     CAMERA_FRAME,
     N_ARM,
+    N_BASE,
     TARGET_FRAME,
     TARGET_JOINTS,
     N,
     add_robot,
     add_target,
 )
+from dt2c_drake.params import BaseAccelerationLimits, paper_params
 from dt2c_drake.scenario import Scenario
 from dt2c_drake.trajectory import TargetTrajectory
 
@@ -117,11 +121,41 @@ def base_command_to_joint_rates(command: Sequence, yaw: float | Expression) -> l
     return [c * v_x - s * v_y, s * v_x + c * v_y, *rest]
 
 
-def velocity_interface(period: float, q0: np.ndarray) -> Diagram:
+def base_acceleration_limiter(period: float, limits: BaseAccelerationLimits
+                              ) -> SymbolicVectorSystem:
+    """The base controller's acceleration limits on the command (a discrete C++ system of
+    ``period``): input and output ``velocity_command`` (9), state the base's limited
+    [v_x^B, v_y^B, yaw rate] (3), zero at the start.
+
+    Each period the base's commanded rates move toward the input by at most ``period``
+    times their limit: ``linear_acceleration`` while the speed along x or y grows,
+    ``linear_deceleration`` while it falls (or changes sign), ``yaw_acceleration`` either
+    way; the arm's rates pass unchanged. A non-finite command is passed on (the interface
+    then stops the robot) and the state restarts from rest."""
+    u = MakeVectorVariable(N, "u")
+    s = MakeVectorVariable(N_BASE, "s")
+    finite = logical_and(*(abs(value) < math.inf for value in u))
+    steps = [(period * limits.linear_acceleration, period * limits.linear_deceleration)] * 2
+    steps.append((period * limits.yaw_acceleration,) * 2)
+    limited = []
+    for s_i, u_i, (speed_up, slow_down) in zip(s, u[:N_BASE], steps, strict=True):
+        change = u_i - s_i
+        step = if_then_else(s_i * change >= 0.0, speed_up, slow_down)  # from rest: up
+        limited.append(s_i + symbolic_min(symbolic_max(change, -step), step))
+    return SymbolicVectorSystem(
+        state=s, input=u, dynamics=[if_then_else(finite, v, 0.0) for v in limited],
+        output=[*[if_then_else(finite, v, u_i) for v, u_i in zip(limited, u, strict=False)],
+                *u[N_BASE:]],
+        time_period=period)
+
+
+def velocity_interface(period: float, q0: np.ndarray,
+                       base_limits: BaseAccelerationLimits | None = None) -> Diagram:
     """The robot's velocity interface: turns ``velocity_command`` (9) into the robot drives'
     desired state ``desired_state`` = [q_des (9), v_des (9)] (:func:`add_drives`; joint
     order) every ``period`` (the control period: the command changes no faster), reading the
-    measured yaw from ``robot_state`` (18).
+    measured yaw from ``robot_state`` (18). With ``base_limits`` the command first passes the
+    base controller's acceleration limits (:func:`base_acceleration_limiter`).
 
     v_des is the command mapped to joint rates at the measured yaw
     (:func:`base_command_to_joint_rates`); q_des integrates it from ``q0`` (used by the
@@ -155,7 +189,13 @@ def velocity_interface(period: float, q0: np.ndarray) -> Diagram:
     sub.Connect(yaw_of_state.get_output_port(), inputs.get_input_port(1))
     sub.Connect(inputs.get_output_port(), rates.get_input_port())
     sub.Connect(rates.get_output_port(), integrator.get_input_port())
-    sub.ExportInput(inputs.get_input_port(0), "velocity_command")
+    if base_limits is None:
+        sub.ExportInput(inputs.get_input_port(0), "velocity_command")
+    else:
+        limiter = sub.AddNamedSystem("base_acceleration_limits",
+                                     base_acceleration_limiter(period, base_limits))
+        sub.Connect(limiter.get_output_port(), inputs.get_input_port(0))
+        sub.ExportInput(limiter.get_input_port(), "velocity_command")
     sub.ExportInput(yaw_of_state.get_input_port(), "robot_state")
     sub.ExportOutput(integrator.get_output_port(), "desired_state")
     return sub.Build()
@@ -271,8 +311,10 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     plant.SetDefaultPositions(robot, q0)
     plant.SetDefaultPositions(target, trajectory.state(0.0).pose)
 
+    base_limits = (paper_params().robot.base_acceleration_limits
+                   if scenario.robot.base_acceleration_limits else None)
     interface = builder.AddNamedSystem(
-        "velocity_interface", velocity_interface(scenario.control_period_s, q0))
+        "velocity_interface", velocity_interface(scenario.control_period_s, q0, base_limits))
     driver = builder.AddNamedSystem("target_driver", target_driver(
         trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))

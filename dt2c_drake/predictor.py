@@ -248,11 +248,12 @@ class TargetPredictor(LeafSystem):
     consumer evaluates the prediction at its own time with :func:`predict` (eq. 11), so the
     output changes only when a measurement is fused (t_last NaN before the first).
 
-    Every ``frame_period_s`` (the camera's), at the detector's frame events: if a valid
-    measurement newer than the last one seen is on the inputs, the filter fuses it and the
-    output is updated; otherwise nothing is done. At one time Drake's simulator applies
-    unrestricted updates (the detectors') before discrete ones, so this update sees the
-    frame's measurement, and a consumer at the control rate (the PBVS) reads the fused model
+    Every ``frame_period_s`` (the camera's) at ``frame_offset_s`` (the detector's
+    ``release_offset_s``: when it releases its frames): if a valid measurement newer than the
+    last one seen is on the inputs, the filter fuses it and the output is updated; otherwise
+    nothing is done. At one time Drake's simulator applies unrestricted updates (the
+    detectors') before discrete ones, so this update sees the frame's measurement, and a
+    consumer at the control rate (the PBVS) reads the fused model
     from its first period after the frame: where a frame falls between two periods, the
     period in which it reads the measurement itself. (Polled every control period instead,
     the filter fused one period later, and its system ran 15 times as often: about 3 % of
@@ -260,10 +261,14 @@ class TargetPredictor(LeafSystem):
     holding ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
     """
 
-    def __init__(self, frame_period_s: float, params: KalmanParams | None = None) -> None:
+    def __init__(self, frame_period_s: float, params: KalmanParams | None = None,
+                 frame_offset_s: float = 0.0) -> None:
         super().__init__()
         if not frame_period_s > 0.0:
             raise ValueError(f"TargetPredictor: frame_period_s must be > 0, got {frame_period_s}")
+        if not 0.0 <= frame_offset_s < frame_period_s:
+            raise ValueError(f"TargetPredictor: frame_offset_s must be in [0, frame_period_s), "
+                             f"got {frame_offset_s}")
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
         self._X_TCstar = paper_params().frames.X_TCstar().tolist()
@@ -272,7 +277,7 @@ class TargetPredictor(LeafSystem):
         # measurement_time of the last measurement handed to the filter (accepted or not).
         self._last_seen_state = self.DeclareDiscreteState([-np.inf])
         self._model_state = self.DeclareDiscreteState(self._core.model())
-        self.DeclarePeriodicDiscreteUpdateEvent(frame_period_s, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(frame_period_s, frame_offset_s, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.xi = self.DeclareStateOutputPort("xi", self._model_state)
         self._warned_nan = False

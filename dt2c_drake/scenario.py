@@ -25,7 +25,9 @@ and the key. Schema (every key optional; defaults in brackets):
   alone could realise it) and ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
   public example code forms it). See :mod:`dt2c_drake.wholebody`.
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
-  ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed.
+  ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed;
+  ``base_acceleration_limits`` [true]: the base controller limits the command's
+  accelerations (the RB-KAIROS+'s published limits, ``paper_parameters.yaml``, ``robot``).
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
 - ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
@@ -99,6 +101,7 @@ class RobotConfig:
     base_pose: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     arm_q: list[float] = dataclasses.field(default_factory=lambda: [0.0] * N_ARM)
     initial_perturbation: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 3)
+    base_acceleration_limits: bool = True
 
 
 @dataclasses.dataclass

@@ -61,6 +61,7 @@ CAMERA_MODES = ("rendered", "projected")
 DETECTOR_SYSTEM_NAME = "marker_detector"
 
 _BOARD = -1  # key of the board pose's moving-average window in EstimatorState.windows
+_RELEASE_TOLERANCE_S = 1e-9  # a frame due within this of an event is released by it
 
 # Around a marker the detector reads the pixels within ArUco's largest adaptive-threshold
 # window (23 px: 11 px each way), its minimum distance to the image border (3 px) and the
@@ -779,8 +780,12 @@ class _Pending:
 
 class _TargetSensing(LeafSystem):
     """Shared by both camera modes: the camera-rate periodic event captures a frame's corners
-    (subclass ``_capture``), delays it by ``latency_s`` (released at the first event at or
-    after capture time + latency), runs the estimator and writes the outputs.
+    (subclass ``_capture``), delays it by ``latency_s``, runs the estimator and writes the
+    outputs. A frame is released at capture time + latency: by the capture event itself when
+    the latency is a whole number of frame periods (0 included), else by a second periodic
+    event of the same period at the offset ``release_offset_s`` (the latency modulo the
+    period), where a consumer that fuses each frame at its release (the Kalman predictor)
+    puts its own event.
 
     Outputs (state reads): ``X_CT`` (RigidTransform), ``valid`` (1.0 if the last output
     frame gave a pose, else 0.0), ``measurement_time`` (capture time of the last valid pose;
@@ -806,6 +811,11 @@ class _TargetSensing(LeafSystem):
         self._time_state = self.DeclareDiscreteState([-np.inf])
         self._num_state = self.DeclareDiscreteState([0.0])
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, 0.0, self._update)
+        offset = math.fmod(self._latency_s, self._period_s)
+        self.release_offset_s = 0.0
+        if _RELEASE_TOLERANCE_S < offset < self._period_s - _RELEASE_TOLERANCE_S:
+            self.release_offset_s = offset
+            self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, offset, self._release)
         self.X_CT = self.DeclareStateOutputPort("X_CT", self._X_CT_state)
         self.valid = self.DeclareStateOutputPort("valid", self._valid_state)
         self.measurement_time = self.DeclareStateOutputPort("measurement_time",
@@ -831,13 +841,20 @@ class _TargetSensing(LeafSystem):
             self._warned = True
 
     def _update(self, context: Context, state: State) -> None:
+        """The capture event: a frame, then the frames due."""
+        self._release(context, state, capture=True)
+
+    def _release(self, context: Context, state: State, capture: bool = False) -> None:
+        """Releases the frames due at this time (captured at least ``latency_s`` ago)."""
         t = context.get_time()
         estimator_state = context.get_abstract_state(self._estimator_state).get_value().copy()
         pending = context.get_abstract_state(self._pending_state).get_value().copy()
-        corners = self._capture(context, state, estimator_state)
-        if corners is not None:
-            pending.frames.append((t, corners))
-        ready = [f for f in pending.frames if f[0] + self._latency_s <= t + 1e-9]
+        if capture:
+            corners = self._capture(context, state, estimator_state)
+            if corners is not None:
+                pending.frames.append((t, corners))
+        ready = [f for f in pending.frames
+                 if f[0] + self._latency_s <= t + _RELEASE_TOLERANCE_S]
         pending.frames = pending.frames[len(ready):]
         for t_capture, frame_corners in ready:
             estimate = self._estimator.update(estimator_state, frame_corners, t_capture)

@@ -8,7 +8,13 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import ARM_HOME, BASE_YAW
-from dt2c_drake.plant import add_station, base_command_to_joint_rates, velocity_interface
+from dt2c_drake.params import paper_params
+from dt2c_drake.plant import (
+    add_station,
+    base_acceleration_limiter,
+    base_command_to_joint_rates,
+    velocity_interface,
+)
 from dt2c_drake.scenario import Scenario, load_scenario
 
 HOME_ARM = list(ARM_HOME)
@@ -45,9 +51,9 @@ def test_command_mapping_rotates_base_velocities_into_the_world():
 Q0 = np.arange(9.0)
 
 
-def _interface_after(command, yaw, updates, period=0.002):
+def _interface_after(command, yaw, updates, period=0.002, base_limits=None):
     """desired_state of the velocity interface (from Q0) after ``updates`` periodic updates."""
-    interface = velocity_interface(period, Q0)
+    interface = velocity_interface(period, Q0, base_limits)
     context = interface.CreateDefaultContext()
     interface.GetInputPort("velocity_command").FixValue(context, np.asarray(command, float))
     robot_state = np.zeros(18)
@@ -56,6 +62,53 @@ def _interface_after(command, yaw, updates, period=0.002):
     if updates:
         Simulator(interface, context).AdvanceTo((updates - 0.5) * period)  # at 0, period, ...
     return interface.GetOutputPort("desired_state").Eval(context)
+
+
+LIMITS = paper_params().robot.base_acceleration_limits
+
+
+def _limited_base_rates(commands: list[list[float]], period: float = 0.002) -> np.ndarray:
+    """The limiter's base rates after each of ``commands``, one per period, at yaw 0."""
+    limiter = base_acceleration_limiter(period, LIMITS)
+    context = limiter.CreateDefaultContext()
+    simulator = Simulator(limiter, context)
+    rates = []
+    for k, command in enumerate(commands):
+        limiter.get_input_port().FixValue(context, np.asarray(command, float))
+        rates.append(limiter.get_output_port().Eval(context)[:3].copy())
+        simulator.AdvanceTo((k + 0.5) * period)  # the update at k * period
+    return np.array(rates)
+
+
+def test_base_acceleration_limits_ramp_the_base_command_and_pass_the_arm():
+    period = 0.002
+    step = [1.0, -0.6, 0.5, 0.3, 0.0, 0.0, 0.0, 0.0, -0.2]
+    rates = _limited_base_rates([step] * 400, period)
+    ramp = np.arange(1, 401) * period
+    np.testing.assert_allclose(rates[:, 0], np.minimum(LIMITS.linear_acceleration * ramp, 1.0))
+    np.testing.assert_allclose(rates[:, 1], -np.minimum(LIMITS.linear_acceleration * ramp, 0.6))
+    np.testing.assert_allclose(rates[:, 2], np.minimum(LIMITS.yaw_acceleration * ramp, 0.5))
+    # Braking is limited by the deceleration, and through zero the speed grows again.
+    braking = _limited_base_rates([step] * 400 + [[-1.0, 0.0, 0.0] + step[3:]] * 1000, period)
+    before, after = braking[399:-1, 0], braking[400:, 0]
+    dv = (after - before) / period
+    assert dv[0] == pytest.approx(-LIMITS.linear_deceleration)
+    reverse = (before <= 0.0) & (after < 0.0)  # from rest backwards: speeding up again
+    assert reverse.any() and np.min(dv[reverse]) == pytest.approx(-LIMITS.linear_acceleration)
+    assert braking[-1, 0] == pytest.approx(-1.0)
+    desired = _interface_after(step, 0.0, 3, period, LIMITS)  # the arm is not limited
+    np.testing.assert_allclose(desired[9 + 3:], step[3:])
+    np.testing.assert_allclose(desired[9], 3 * LIMITS.linear_acceleration * period)
+
+
+def test_a_non_finite_command_through_the_limits_stops_the_robot():
+    command = np.array([1.0, 0.5, 0.2, 1, 2, 3, 4, 5, 6])
+    command[1] = np.nan
+    desired = _interface_after(command, 0.3, 4, base_limits=LIMITS)
+    np.testing.assert_array_equal(desired, np.r_[Q0, np.zeros(9)])
+    rates = _limited_base_rates([[1.0, 0, 0, 0, 0, 0, 0, 0, 0]] * 10
+                                + [[np.nan] * 9] + [[1.0, 0, 0, 0, 0, 0, 0, 0, 0]])
+    assert rates[-1, 0] == pytest.approx(LIMITS.linear_acceleration * 0.002)  # from rest
 
 
 def test_velocity_interface_starts_at_q0_and_integrates_the_rotated_command():

@@ -1,5 +1,7 @@
 """The constant-acceleration Kalman predictor (Sec. V, eqs. 9-13) and its LeafSystem."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -258,14 +260,19 @@ def test_system_matches_the_core_on_a_30_hz_stream() -> None:
     assert system.filter_state(context).num_rejected_time == 0
 
 
-def test_system_fuses_each_frame_at_the_frame_event() -> None:
+@pytest.mark.parametrize("latency_s", [0.0, 0.07])
+def test_system_fuses_each_frame_at_the_frame_event(latency_s) -> None:
     """Behind the projected detector: Drake applies the detector's (unrestricted) update
     before the predictor's (discrete) one at the same time, so each frame's measurement is
-    fused at that frame's event, and a bad period (not positive) is an error naming it."""
+    fused when the detector releases it (at its capture, or with a latency at capture +
+    latency, the predictor's event then at the detector's release offset), and a bad period
+    or offset is an error naming it."""
     config = vision_config()
     builder = DiagramBuilder()
-    detector = builder.AddSystem(ProjectedMarkerDetector(config.camera))
-    predictor = builder.AddSystem(TargetPredictor(config.camera.period_s))
+    detector = builder.AddSystem(ProjectedMarkerDetector(
+        config.camera, detector=dataclasses.replace(config.detector, latency_s=latency_s)))
+    predictor = builder.AddSystem(TargetPredictor(
+        config.camera.period_s, frame_offset_s=detector.release_offset_s))
     X_CT = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 2.0])
     for port, X in ((detector.X_WC, RigidTransform()), (detector.X_WT, X_CT)):
         source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X)))
@@ -275,12 +282,14 @@ def test_system_fuses_each_frame_at_the_frame_event() -> None:
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = predictor.GetMyContextFromRoot(simulator.get_context())
-    for k in range(3):
-        simulator.AdvanceTo(k * config.camera.period_s + 1e-6)  # just past frame k's event
+    for k in range(3):  # just past frame k's release
+        simulator.AdvanceTo(k * config.camera.period_s + latency_s + 1e-6)
         assert predictor.filter_state(context).t_last == pytest.approx(
             k * config.camera.period_s, abs=1e-12)
     with pytest.raises(ValueError, match="frame_period_s"):
         TargetPredictor(0.0)
+    with pytest.raises(ValueError, match="frame_offset_s"):
+        TargetPredictor(0.1, frame_offset_s=0.1)
 
 
 def test_system_ignores_a_nan_measurement() -> None:

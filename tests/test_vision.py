@@ -48,6 +48,7 @@ from dt2c_drake.vision import _rotation_mean as rotation_mean
 from dt2c_drake.vision import _slerp as slerp
 
 CONFIG = vision_config()
+CONFIG.detector.latency_s = 0.0  # each frame's output at its capture (latency: its own tests)
 INFO = camera_info(CONFIG.camera)
 LAYOUT = marker_layout()
 PERIOD = CONFIG.camera.period_s
@@ -470,7 +471,7 @@ def projected(X_CT: RigidTransform, moving_average_window: int = 3, **changes):
 ])
 def test_projected_and_rendered_modes_agree(scene, distance, angle, pos_pct, rot_deg):
     X_CT = scene.place(distance, angle)
-    rendered = MarkerDetector(CONFIG.camera)
+    rendered = MarkerDetector(CONFIG.camera, CONFIG.detector)
     r_context = rendered.CreateDefaultContext()
     rendered.color_image.FixValue(r_context, image_value(scene.render()))
     Simulator(rendered, r_context).AdvanceTo(1e-9)
@@ -538,12 +539,31 @@ def test_projected_dropped_frames_are_seeded_and_hold_the_output():
 
 @pytest.mark.parametrize("latency_s, frames_late", [(0.1, 3), (0.05, 2)])
 def test_projected_latency(latency_s, frames_late):
-    """A frame captured at t is output at the first camera event at or after t + latency,
-    with its capture time as measurement_time."""
+    """A frame captured at t is output at t + latency (seen here at the frame events), with
+    its capture time as measurement_time."""
     times = measurement_times(0.0, seed=0, frames=10, latency_s=latency_s)
     assert np.all(times[:frames_late] == -np.inf)
     k = np.arange(frames_late, 10)
     assert np.allclose(times[frames_late:], (k - frames_late) * PERIOD)
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.05, 0.07, 0.1])
+def test_a_frame_is_released_at_its_capture_time_plus_the_latency(latency_s):
+    detector = ProjectedMarkerDetector(CONFIG.camera, CONFIG.projected,
+                                       dataclasses.replace(CONFIG.detector, latency_s=latency_s))
+    assert detector.release_offset_s == pytest.approx(math.fmod(latency_s + 1e-12, PERIOD),
+                                                      abs=1e-9)
+    context = detector.CreateDefaultContext()
+    detector.X_WC.FixValue(context, RigidTransform())
+    detector.X_WT.FixValue(context, X_CT_at(2.0))
+    simulator = Simulator(detector, context)
+    for k in range(4):  # the frame of k * PERIOD: not out just before its release, out at it
+        release = k * PERIOD + latency_s
+        if release > 0.0:
+            simulator.AdvanceTo(release - 1e-6)
+            assert detector.measurement_time.Eval(context)[0] < k * PERIOD - 1e-9
+        simulator.AdvanceTo(release + 1e-9)
+        assert detector.measurement_time.Eval(context)[0] == pytest.approx(k * PERIOD)
 
 
 def test_projected_noise_is_configured():

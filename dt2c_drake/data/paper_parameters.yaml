@@ -8,6 +8,18 @@ frames:
   T_R_Cstar: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
   T_t_Cstar: [0.0, 0.1, 0.7]
 
+robot:                        # the paper's robot (Sec. VI): published data its text does not give
+  # The RB-KAIROS+ base controller's limits on its Cartesian command, as Robotnik's own
+  # simulation configures its RBKairosController (RobotnikAutomation/robotnik_simulation,
+  # common/robotnik_simulation_robots/rbkairos/control/rbkairos_plus_ros2_control.yaml:
+  # linear x, y acceleration max 1.5, min -3.0 m/s^2; angular z +-7.5 rad/s^2). Reading: 1.5
+  # while the speed grows, 3.0 while it falls. (Its velocity limits, 1 m/s and 1.5 rad/s,
+  # are wider than or equal to Table III's kappa.)
+  base_acceleration_limits:
+    linear_acceleration: 1.5
+    linear_deceleration: 3.0
+    yaw_acceleration: 7.5
+
 whole_body_qp:                # Table III, eqs. (1)-(7)
   M: 1.0e3
   mu: 1.0e-6

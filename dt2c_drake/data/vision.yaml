@@ -54,7 +54,11 @@ detector:
                                   # within twice max_normal_deviation_deg (else: rejected)
   max_normal_deviation_deg: 30.0  # a pose whose normal is off the reference by more: rejected
   max_reprojection_error_px: 3.0  # a pose fitting its corners worse than this: rejected
-  latency_s: 0.0                  # delay from image capture to output (both camera modes)
+  # Delay from image capture to the pose estimate (both camera modes; a frame is released
+  # at its capture time plus this): a D455's colour image reaches the application about
+  # 66 ms after capture (realsense-ros issue #2686, its latency test tool, D435 and D455),
+  # and the detector takes 3-4 ms here (`dt2c bench vision`).
+  latency_s: 0.07
   # Rendered camera: after a frame with every marker found, render and search only the region
   # around them (the renderer's cost grows with the pixels: 14.6 ms for the whole 848 x 480
   # frame against 3.3 ms for 250 x 180, VTK, measured); a region that misses a marker is
