@@ -89,7 +89,7 @@ def test_base_acceleration_limits_ramp_the_base_command_and_pass_the_arm():
     np.testing.assert_allclose(rates[:, 1], -np.minimum(LIMITS.linear_acceleration * ramp, 0.6))
     np.testing.assert_allclose(rates[:, 2], np.minimum(LIMITS.yaw_acceleration * ramp, 0.5))
     # Braking is limited by the deceleration, and through zero the speed grows again.
-    braking = _limited_base_rates([step] * 400 + [[-1.0, 0.0, 0.0] + step[3:]] * 1000, period)
+    braking = _limited_base_rates([step] * 400 + [[-1.0, 0.0, 0.0, *step[3:]]] * 1000, period)
     before, after = braking[399:-1, 0], braking[400:, 0]
     dv = (after - before) / period
     assert dv[0] == pytest.approx(-LIMITS.linear_deceleration)
