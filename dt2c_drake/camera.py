@@ -18,6 +18,9 @@ pixels cost (VTK here: 14.6 ms for the 848 x 480 frame, 3.3 ms for a 250 x 180 r
 Drake's cameras need the principal point strictly inside the image, so a region always
 contains it (:meth:`Roi.around`).
 
+The scene is lit by a point light at the camera (``SCENE_LIGHT``): a surface's shading
+depends on its angle to its line of sight, not on where it is in the image.
+
 Two of Drake's renderers (``CameraConfig.renderer``): ``vtk`` (default; RenderEngineVtk on
 EGL, headless) and ``gl`` (RenderEngineGl: it needs an X display, e.g. Xvfb on a headless
 machine). On this machine's software rasteriser (llvmpipe, on its two threads) a whole
@@ -41,6 +44,7 @@ from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
     FrameId,
+    LightParameter,
     MakeRenderEngineGl,
     MakeRenderEngineVtk,
     QueryObject,
@@ -123,6 +127,17 @@ def camera_info(config: CameraConfig) -> CameraInfo:
     return CameraInfo(config.width, config.height, fov_y_rad(config))
 
 
+# The scene's one light, for both renderers: a white point light at the camera's centre with no
+# fall-off, so that a matte surface is shaded by the cosine of the angle between its normal and
+# its line of sight to the camera, wherever it is in the image. Drake's default light is
+# directional along the camera's z axis: it shades by the angle to the optical axis instead,
+# and a board away from the image centre turned dark (seen at 60 deg from 0.77 m off the axis
+# at 2.6 m: its angle to the axis 76.5 deg, 60 grey levels against 128 on the axis; two markers
+# found, none at 65 deg; with this light 128 levels and four markers, as on the axis; measured).
+# On the optical axis the two lights render the same images.
+SCENE_LIGHT = LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0],
+                             attenuation_values=[1.0, 0.0, 0.0], intensity=1.0)
+
 # The renderers this process has made. VTK's EGL context and RenderEngineGl's GLX context
 # cannot share a process (measured: GL after VTK dies in glXMakeCurrent with BadAccess and
 # exits the process; VTK after GL fails eglMakeCurrent at every frame).
@@ -154,8 +169,8 @@ def _make_render_engine(renderer: str) -> RenderEngine:
     os.environ.setdefault("LP_NUM_THREADS", "0")
     if renderer == "vtk":
         # EGL renders headless (no X display); GLX fails here.
-        return MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL"))
-    return MakeRenderEngineGl(RenderEngineGlParams())
+        return MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL", lights=[SCENE_LIGHT]))
+    return MakeRenderEngineGl(RenderEngineGlParams(lights=[SCENE_LIGHT]))
 
 
 @dataclasses.dataclass(frozen=True)

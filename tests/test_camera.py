@@ -147,6 +147,33 @@ def test_target_behind_the_camera_is_not_rendered(scene):
     assert image[..., :3].min() > 150  # only background: no black marker pixels
 
 
+def board_grey(scene: TargetScene, distance: float, view_deg: float, lateral: float
+               ) -> tuple[float, float, int]:
+    """(viewing angle, angle to the optical axis, grey level at {T}) of the board placed
+    ``lateral`` to the camera's left and seen at ``view_deg`` from its line of sight, its
+    normal turned away from the optical axis on the side of the board."""
+    X_CT = scene.place(distance, -view_deg + math.degrees(math.atan2(lateral, distance)),
+                       lateral)
+    R, p = X_CT.rotation().matrix(), X_CT.translation()
+    uv, _ = project_points(R, p, np.zeros((1, 3)), camera_info(small_camera()))
+    u, v = np.round(uv[0]).astype(int)
+    grey = cv2.cvtColor(scene.render(), cv2.COLOR_RGBA2GRAY)[v, u]
+    return (math.degrees(math.acos(-R[:, 2] @ p / np.linalg.norm(p))),
+            math.degrees(math.acos(-R[2, 2])), int(grey))
+
+
+def test_a_surface_is_shaded_by_its_line_of_sight_not_by_the_optical_axis(scene):
+    """The light is at the camera: the board seen at 60 degrees is as bright on the optical
+    axis as 0.77 m to the side at 2.6 m, where its normal is 76.5 degrees off the axis (a
+    light along the axis would shade it by cos 76.5 instead of cos 60)."""
+    view, axis, on_axis = board_grey(scene, 2.6, 60.0, 0.0)
+    assert view == pytest.approx(60.0, abs=1.5) and on_axis == pytest.approx(
+        255 * math.cos(math.radians(view)), abs=6)
+    view, axis, off_axis = board_grey(scene, 2.6, 60.0, -0.77)
+    assert view == pytest.approx(60.0, abs=1.5) and axis > 75.0
+    assert abs(off_axis - on_axis) <= 3
+
+
 def test_sensor_noise_is_seeded_gaussian_independent_and_clipped():
     from dt2c_drake.vision import SensorNoise
 

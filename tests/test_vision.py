@@ -322,6 +322,18 @@ def test_rendered_pose_accuracy(scene, distance, angle, n_min, pos_pct, rot_deg)
     assert position < pos_pct and orientation < rot_deg
 
 
+@pytest.mark.parametrize("lateral", [0.0, 0.77, -0.77])
+def test_an_oblique_board_is_found_anywhere_in_the_image(scene, lateral):
+    """At 2.6 m and 60 degrees all four markers are found on the optical axis and 0.77 m to
+    either side, also where the board's normal is 76.5 degrees off the axis (the U-turn's
+    loss: lit along the axis, the board was dark there and two markers, then none, found)."""
+    X = scene.place(2.6, -60.0 + math.degrees(math.atan2(lateral, 2.6)), lateral)
+    R, p = X.rotation().matrix(), X.translation()
+    assert math.degrees(math.acos(-R[:, 2] @ p / np.linalg.norm(p))) == pytest.approx(
+        60.0, abs=1.5)
+    assert len(estimator().detect_corners(scene.render(), RENDERED_PIXEL_OFFSET_PX)) == 4
+
+
 def test_rendered_corners_match_their_projection(scene):
     """Edge-refined corners plus the rendered pixel offset are unbiased over sub-pixel
     phases (mean < 0.1 px; without the offset it would be 0.5 px) and within a pixel's
