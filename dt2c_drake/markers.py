@@ -56,6 +56,10 @@ class MarkerLayout:
                 return np.array([m.centre_T[0], m.centre_T[1], 0.0])
         raise KeyError(f"marker id {marker_id} is not in the layout (ids {self.ids})")
 
+    def centres_T(self) -> np.ndarray:
+        """The markers' centres in {T} (markers x 3, in the order of ``markers``; z = 0)."""
+        return np.array([[m.centre_T[0], m.centre_T[1], 0.0] for m in self.markers])
+
     def corners_M(self) -> np.ndarray:
         """A marker's corners in its own frame, OpenCV order (TL, TR, BR, BL), 4x3."""
         h = self.edge_m / 2

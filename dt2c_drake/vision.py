@@ -189,14 +189,25 @@ def project_points(R_CP: np.ndarray, p_CP: np.ndarray, points_P: np.ndarray,
     return uv, depth
 
 
+def marker_view_angles_deg(R_CT: np.ndarray, p_CT: np.ndarray, layout: MarkerLayout
+                           ) -> np.ndarray:
+    """Every marker's viewing angle (degrees, layout order) with {T} at (R_CT, p_CT) in {C}:
+    the angle between its normal z_T and the line from its centre to the camera (0: head on;
+    90 and beyond: edge on, or seen from behind)."""
+    p_CM = layout.centres_T() @ R_CT.T + p_CT
+    cos_view = -(p_CM @ R_CT[:, 2]) / np.linalg.norm(p_CM, axis=1)
+    return np.degrees(np.arccos(np.clip(cos_view, -1.0, 1.0)))
+
+
 def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
-                           layout: MarkerLayout, min_side_px: float = 0.0
-                           ) -> dict[int, np.ndarray]:
+                           layout: MarkerLayout, min_side_px: float = 0.0,
+                           max_view_angle_deg: float = 90.0) -> dict[int, np.ndarray]:
     """The image corners (4 x 2, OpenCV order) of every marker the camera sees with {T} at
     (R_CT, p_CT) in {C}: all four corners in front of the camera and inside the image, its
-    face towards the camera, its shortest side at least ``min_side_px``. (All markers at
+    face towards the camera and its viewing angle (:func:`marker_view_angles_deg`) at most
+    ``max_view_angle_deg``, its shortest side at least ``min_side_px``. (All markers at
     once: the same arithmetic as :func:`project_points` per marker.)"""
-    p_TM = np.array([[m.centre_T[0], m.centre_T[1], 0.0] for m in layout.markers])
+    p_TM = layout.centres_T()
     corners_T = layout.corners_M()[None, :, :] + p_TM[:, None, :]  # (markers, 4, 3)
     p_C = corners_T @ R_CT.T + p_CT
     depth = p_C[..., 2]
@@ -204,12 +215,13 @@ def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
         uv = (p_C @ _K(info).T)[..., :2] / depth[..., None]
         sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2)
     in_front = (depth > 0.0).all(axis=1)  # all corners in front of the camera ...
-    facing = (p_TM @ R_CT.T + p_CT) @ R_CT[:, 2] < 0.0  # ... and not seen from behind
+    facing = (p_TM @ R_CT.T + p_CT) @ R_CT[:, 2] < 0.0  # ... not seen from behind ...
+    oblique = marker_view_angles_deg(R_CT, p_CT, layout) > max_view_angle_deg  # ... too aslant
     inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= info.width() - 0.5)
               & (uv[..., 1] >= -0.5) & (uv[..., 1] <= info.height() - 0.5)).all(axis=1)
     large = ~(sides.min(axis=1) < min_side_px)
     return {layout.markers[i].id: uv[i]
-            for i in np.flatnonzero(in_front & facing & inside & large).tolist()}
+            for i in np.flatnonzero(in_front & facing & ~oblique & inside & large).tolist()}
 
 
 def target_visibility(X_CT: RigidTransform, info: CameraInfo,
@@ -925,10 +937,12 @@ class MarkerDetector(_TargetSensing):
 class ProjectedMarkerDetector(_TargetSensing):
     """The same estimator fed with marker corners projected from ground truth (inputs
     ``X_WC``, ``X_WT``, RigidTransforms) through the camera's intrinsics: a marker is seen
-    only if entirely inside the image, in front of the camera, facing it and at least
-    ``min_marker_side_px`` across; corners get Gaussian noise (``pixel_noise_px``); a frame is
-    dropped with ``drop_probability``. The noise of frame k (k = round(t / period)) is drawn
-    from a generator seeded with (seed, k): reproducible, independent of context copies."""
+    only if entirely inside the image, in front of the camera, facing it, at least
+    ``min_marker_side_px`` across and seen at most ``max_view_angle_deg`` aslant (the rendered
+    detector's working limits, measured: ``data/vision.yaml``); corners get Gaussian noise
+    (``pixel_noise_px``); a frame is dropped with ``drop_probability``. The noise of frame k
+    (k = round(t / period)) is drawn from a generator seeded with (seed, k): reproducible,
+    independent of context copies."""
 
     def __init__(self, camera: CameraConfig, projected: ProjectedCameraConfig | None = None,
                  detector: DetectorConfig | None = None,
@@ -952,7 +966,8 @@ class ProjectedMarkerDetector(_TargetSensing):
             self._bad_frame(estimator_state, t, "non-finite ground-truth pose")
             return {}
         seen = sorted(visible_marker_corners(R_CT, p_CT, self._info, self._estimator.layout,
-                                             cfg.min_marker_side_px).items())
+                                             cfg.min_marker_side_px,
+                                             cfg.max_view_angle_deg).items())
         if not seen:
             return {}
         # One draw for all markers: the same numbers as one (4, 2) draw per marker in turn.

@@ -270,6 +270,31 @@ def test_small_far_markers_are_clipped_by_size():
                                   min_side_px=sides + 1.0) == {}
 
 
+def X_CT_marker_ahead(marker_id: int, distance: float, view_deg: float) -> RigidTransform:
+    """{T} turned by ``view_deg`` about its vertical axis, placed so that the centre of marker
+    ``marker_id`` is ``distance`` straight ahead: that marker is seen at ``view_deg``."""
+    R_CT = R_FRONT @ RotationMatrix.MakeYRotation(math.radians(view_deg))
+    return RigidTransform(R_CT, np.array([0.0, 0.0, distance]) - R_CT @ LAYOUT.p_TM(marker_id))
+
+
+@pytest.mark.parametrize("view_deg", [30.0, 60.0, 75.0])
+def test_markers_seen_too_aslant_are_dropped(view_deg):
+    X = X_CT_marker_ahead(0, 1.5, view_deg)
+    R, p = X.rotation().matrix(), X.translation()
+
+    def sees_marker_0(**limits) -> bool:
+        return 0 in visible_marker_corners(R, p, INFO, LAYOUT, **limits)
+
+    assert sees_marker_0()
+    assert sees_marker_0(max_view_angle_deg=view_deg + 0.5)
+    assert not sees_marker_0(max_view_angle_deg=view_deg - 0.5)
+    # the side rule still holds within the angle
+    side = np.linalg.norm(corners_of(X)[0] - np.roll(corners_of(X)[0], -1, axis=0),
+                          axis=1).min()
+    assert sees_marker_0(min_side_px=side - 0.5, max_view_angle_deg=view_deg + 0.5)
+    assert not sees_marker_0(min_side_px=side + 0.5, max_view_angle_deg=view_deg + 0.5)
+
+
 def test_unusable_images_give_no_markers_or_a_clear_error():
     e = estimator()
     h, w = INFO.height(), INFO.width()

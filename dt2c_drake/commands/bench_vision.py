@@ -272,7 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 X_true = scene.place(*_jittered(rng, distance, angle, k))
                 seen = visible_marker_corners(X_true.rotation().matrix(), X_true.translation(),
                                               info, default.layout,
-                                              config.projected.min_marker_side_px)
+                                              config.projected.min_marker_side_px,
+                                              config.projected.max_view_angle_deg)
                 corners = {i: uv + rng.normal(0.0, sigma, uv.shape) for i, uv in seen.items()}
                 case.markers.append(len(corners))
                 for method, estimator in estimators.items():
