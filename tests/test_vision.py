@@ -9,6 +9,7 @@ the limits below leave about 2x.
 """
 
 import dataclasses
+import json
 import math
 
 import cv2
@@ -25,6 +26,7 @@ from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, Roi, camera_info
+from dt2c_drake.commands import bench_vision
 from dt2c_drake.commands.bench_vision import TargetScene, pose_errors
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
@@ -352,11 +354,31 @@ def test_an_oblique_board_is_found_anywhere_in_the_image(scene, lateral):
     """At 2.6 m and 60 degrees all four markers are found on the optical axis and 0.77 m to
     either side, also where the board's normal is 76.5 degrees off the axis (the U-turn's
     loss: lit along the axis, the board was dark there and two markers, then none, found)."""
-    X = scene.place(2.6, -60.0 + math.degrees(math.atan2(lateral, 2.6)), lateral)
+    X = scene.place_seen_at(2.6, -60.0, lateral)
     R, p = X.rotation().matrix(), X.translation()
     assert math.degrees(math.acos(-R[:, 2] @ p / np.linalg.norm(p))) == pytest.approx(
         60.0, abs=1.5)
+    if lateral < 0.0:  # the board's normal far off the optical axis
+        assert math.degrees(math.acos(-R[2, 2])) > 75.0
     assert len(estimator().detect_corners(scene.render(), RENDERED_PIXEL_OFFSET_PX)) == 4
+
+
+def test_bench_vision_limits_measures_markers_found_and_poses(tmp_path):
+    """``dt2c bench vision --limits`` on a small grid: straight on at 2 m every marker is
+    found and gives a pose; at 85 degrees none is."""
+    path = tmp_path / "limits.json"
+    assert bench_vision.main(["--limits", "--frames", "2", "--limit-distances", "2",
+                              "--limit-angles", "0", "85", "--json", str(path)]) == 0
+    figures = json.loads(path.read_text())
+    front, edge_on = figures["cells"]
+    assert (front["angle_deg"], front["found_fraction"], edge_on["found_fraction"]) == (
+        0.0, 1.0, 0.0)
+    for key in ("board_first", "board_tracked", "markers_first", "markers_tracked"):
+        assert front[key]["pose_fraction"] == 1.0 and front[key]["rotation_deg_median"] < 3.0
+        assert edge_on[key]["pose_fraction"] == 0.0
+    assert len(figures["markers"]) == 2 * 2 * 4  # cells x frames x markers in the image
+    assert {m["view_deg"] > 80.0 for m in figures["markers"] if m["angle_deg"] == 85.0} == {
+        True}
 
 
 def test_rendered_corners_match_their_projection(scene):
