@@ -297,6 +297,23 @@ def test_markers_seen_too_aslant_are_dropped(view_deg):
     assert not sees_marker_0(min_side_px=side + 0.5, max_view_angle_deg=view_deg + 0.5)
 
 
+def test_projected_camera_loses_a_board_turned_beyond_its_limit():
+    """The shipped limit: a board at 2 m turned well inside it is seen, all four markers;
+    turned beyond it (every marker more aslant than max_view_angle_deg), none is, also with
+    no side limit; with no angle limit either, it is seen."""
+    limit = CONFIG.projected.max_view_angle_deg
+    assert limit < 90.0
+
+    def markers_seen(yaw: float, **changes) -> float:
+        detector, context, simulator = projected(X_CT_at(2.0, yaw), **changes)
+        simulator.AdvanceTo(1e-9)
+        return detector.num_markers.Eval(context)[0]
+
+    assert markers_seen(limit - 15.0) == 4.0
+    assert markers_seen(limit + 8.0, min_marker_side_px=0.0) == 0.0
+    assert markers_seen(limit + 8.0, min_marker_side_px=0.0, max_view_angle_deg=90.0) == 4.0
+
+
 def test_unusable_images_give_no_markers_or_a_clear_error():
     e = estimator()
     h, w = INFO.height(), INFO.width()
@@ -325,6 +342,12 @@ def test_bad_vision_yaml_names_the_key(tmp_path):
     bad.write_text(shipped.replace("roi_margin_px: 32.0", "roi_margin_px: 4.0"))
     with pytest.raises(ConfigError, match=r"detector: roi_margin_px must be >= 16.*got 4.0"):
         load_vision_config(bad)
+    assert "max_view_angle_deg: 75.0" in shipped
+    for angle in ("0.0", "95.0", ".nan"):
+        bad.write_text(shipped.replace("max_view_angle_deg: 75.0", f"max_view_angle_deg: {angle}"))
+        with pytest.raises(ConfigError,
+                           match=r"projected: max_view_angle_deg must be in \(0, 90\]"):
+            load_vision_config(bad)
 
 
 # --------------------------------------------------------------------------- rendered

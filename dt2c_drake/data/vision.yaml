@@ -68,8 +68,22 @@ detector:
 projected:
   pixel_noise_px: 0.3             # corner noise sigma (px)
   drop_probability: 0.0           # a frame is lost with this probability
-  min_marker_side_px: 10.0        # markers with a shorter side are not seen: the rendered
-                                  # camera finds ~50 % of 10 px markers, all of 12 px ones
-  max_view_angle_deg: 90.0        # markers seen more obliquely (angle between a marker's
-                                  # normal and its line of sight) are not seen (90: facing)
+  # The rendered detector's working limits (ProjectedMarkerDetector drops a marker beyond
+  # either): its shortest side in px, and its viewing angle (between its normal and the line
+  # from its centre to the camera). Each value is where the rendered camera finds half of the
+  # markers, measured with `python -m dt2c_drake.commands.bench_vision --limits --frames 12`
+  # (848 x 480, VTK, 2 grey levels of sensor noise; 1-6 m, 0-85 deg) and `... --limits
+  # --frames 16 --limit-distances 1 1.5 2 2.5 --limit-angles 70 72 74 76 78 80`.
+  # Side: 10.5 px over viewing angles up to 72 deg (9.2 px up to 50 deg, 11 px at 50-70, 13.5
+  # px at 70-75; a side limit rising with the angle agrees with the markers found in 96.2 %
+  # of the cases against 95.6 %: not worth the form). Angle: 75.5 deg for markers of 12 px
+  # and more (94-100 % found up to 73 deg, 5 % at 78). Within these limits the pose stays
+  # usable with the previous frame's pose as reference: no frame rejected (but 2 of 12 of
+  # the board method's at 3 m / 60 deg: an oblique marker's contour merged with the board's
+  # margin, its corners 5 px off), orientation errors 0-2.4 deg median (board; 1.4-7.5 for the
+  # far near-frontal board, ill-conditioned), 0.4-5.2 deg where under half of the markers are
+  # found. A first frame of one marker is rejected (its flip cannot be told apart), in both
+  # camera modes alike.
+  min_marker_side_px: 10.5
+  max_view_angle_deg: 75.0
   seed: 0                         # seeds the camera noise of both modes (a scenario: its seed)
