@@ -9,6 +9,7 @@ the limits below leave about 2x.
 """
 
 import dataclasses
+import json
 import math
 
 import cv2
@@ -25,6 +26,7 @@ from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, Roi, camera_info
+from dt2c_drake.commands import bench_vision
 from dt2c_drake.commands.bench_vision import TargetScene, pose_errors
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
@@ -271,6 +273,48 @@ def test_small_far_markers_are_clipped_by_size():
                                   min_side_px=sides + 1.0) == {}
 
 
+def X_CT_marker_ahead(marker_id: int, distance: float, view_deg: float) -> RigidTransform:
+    """{T} turned by ``view_deg`` about its vertical axis, placed so that the centre of marker
+    ``marker_id`` is ``distance`` straight ahead: that marker is seen at ``view_deg``."""
+    R_CT = R_FRONT @ RotationMatrix.MakeYRotation(math.radians(view_deg))
+    return RigidTransform(R_CT, np.array([0.0, 0.0, distance]) - R_CT @ LAYOUT.p_TM(marker_id))
+
+
+@pytest.mark.parametrize("view_deg", [30.0, 60.0, 75.0])
+def test_markers_seen_too_aslant_are_dropped(view_deg):
+    X = X_CT_marker_ahead(0, 1.5, view_deg)
+    R, p = X.rotation().matrix(), X.translation()
+
+    def sees_marker_0(**limits) -> bool:
+        return 0 in visible_marker_corners(R, p, INFO, LAYOUT, **limits)
+
+    assert sees_marker_0()
+    assert sees_marker_0(max_view_angle_deg=view_deg + 0.5)
+    assert not sees_marker_0(max_view_angle_deg=view_deg - 0.5)
+    # the side rule still holds within the angle
+    side = np.linalg.norm(corners_of(X)[0] - np.roll(corners_of(X)[0], -1, axis=0),
+                          axis=1).min()
+    assert sees_marker_0(min_side_px=side - 0.5, max_view_angle_deg=view_deg + 0.5)
+    assert not sees_marker_0(min_side_px=side + 0.5, max_view_angle_deg=view_deg + 0.5)
+
+
+def test_projected_camera_loses_a_board_turned_beyond_its_limit():
+    """The shipped limit: a board at 2 m turned well inside it is seen, all four markers;
+    turned beyond it (every marker more aslant than max_view_angle_deg), none is, also with
+    no side limit; with no angle limit either, it is seen."""
+    limit = CONFIG.projected.max_view_angle_deg
+    assert limit < 90.0
+
+    def markers_seen(yaw: float, **changes) -> float:
+        detector, context, simulator = projected(X_CT_at(2.0, yaw), **changes)
+        simulator.AdvanceTo(1e-9)
+        return detector.num_markers.Eval(context)[0]
+
+    assert markers_seen(limit - 15.0) == 4.0
+    assert markers_seen(limit + 8.0, min_marker_side_px=0.0) == 0.0
+    assert markers_seen(limit + 8.0, min_marker_side_px=0.0, max_view_angle_deg=90.0) == 4.0
+
+
 def test_unusable_images_give_no_markers_or_a_clear_error():
     e = estimator()
     h, w = INFO.height(), INFO.width()
@@ -299,6 +343,12 @@ def test_bad_vision_yaml_names_the_key(tmp_path):
     bad.write_text(shipped.replace("roi_margin_px: 32.0", "roi_margin_px: 4.0"))
     with pytest.raises(ConfigError, match=r"detector: roi_margin_px must be >= 16.*got 4.0"):
         load_vision_config(bad)
+    assert "max_view_angle_deg: 75.0" in shipped
+    for angle in ("0.0", "95.0", ".nan"):
+        bad.write_text(shipped.replace("max_view_angle_deg: 75.0", f"max_view_angle_deg: {angle}"))
+        with pytest.raises(ConfigError,
+                           match=r"projected: max_view_angle_deg must be in \(0, 90\]"):
+            load_vision_config(bad)
 
 
 # --------------------------------------------------------------------------- rendered
@@ -321,6 +371,38 @@ def test_rendered_pose_accuracy(scene, distance, angle, n_min, pos_pct, rot_deg)
     assert estimate.num_markers >= n_min
     position, orientation = pose_errors(X, estimate.R_CT, estimate.p_CT)
     assert position < pos_pct and orientation < rot_deg
+
+
+@pytest.mark.parametrize("lateral", [0.0, 0.77, -0.77])
+def test_an_oblique_board_is_found_anywhere_in_the_image(scene, lateral):
+    """At 2.6 m and 60 degrees all four markers are found on the optical axis and 0.77 m to
+    either side, also where the board's normal is 76.5 degrees off the axis (the U-turn's
+    loss: lit along the axis, the board was dark there and two markers, then none, found)."""
+    X = scene.place_seen_at(2.6, -60.0, lateral)
+    R, p = X.rotation().matrix(), X.translation()
+    assert math.degrees(math.acos(-R[:, 2] @ p / np.linalg.norm(p))) == pytest.approx(
+        60.0, abs=1.5)
+    if lateral < 0.0:  # the board's normal far off the optical axis
+        assert math.degrees(math.acos(-R[2, 2])) > 75.0
+    assert len(estimator().detect_corners(scene.render(), RENDERED_PIXEL_OFFSET_PX)) == 4
+
+
+def test_bench_vision_limits_measures_markers_found_and_poses(tmp_path):
+    """``dt2c bench vision --limits`` on a small grid: straight on at 2 m every marker is
+    found and gives a pose; at 85 degrees none is."""
+    path = tmp_path / "limits.json"
+    assert bench_vision.main(["--limits", "--frames", "2", "--limit-distances", "2",
+                              "--limit-angles", "0", "85", "--json", str(path)]) == 0
+    figures = json.loads(path.read_text())
+    front, edge_on = figures["cells"]
+    assert (front["angle_deg"], front["found_fraction"], edge_on["found_fraction"]) == (
+        0.0, 1.0, 0.0)
+    for key in ("board_first", "board_tracked", "markers_first", "markers_tracked"):
+        assert front[key]["pose_fraction"] == 1.0 and front[key]["rotation_deg_median"] < 3.0
+        assert edge_on[key]["pose_fraction"] == 0.0
+    assert len(figures["markers"]) == 2 * 2 * 4  # cells x frames x markers in the image
+    assert {m["view_deg"] > 80.0 for m in figures["markers"] if m["angle_deg"] == 85.0} == {
+        True}
 
 
 def test_rendered_corners_match_their_projection(scene):
