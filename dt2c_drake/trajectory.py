@@ -15,6 +15,9 @@ from scipy.interpolate import CubicSpline
 # Samples of the spline per metre of chord for the arc-length and heading tables.
 _SAMPLES_PER_M = 400
 
+# The cubic law's peak speed over its mean speed: max of d(s/L)/dtau, at tau = 1/2.
+CUBIC_PEAK_TO_MEAN = 1.5
+
 
 @dataclasses.dataclass(frozen=True)
 class PlanarState:
@@ -72,7 +75,7 @@ class TargetTrajectory:
     @property
     def peak_speed(self) -> float:
         """Peak path speed of the cubic law: 1.5 L / duration."""
-        return 0.0 if self.is_static else 1.5 * self.length / self.duration_s
+        return 0.0 if self.is_static else CUBIC_PEAK_TO_MEAN * self.length / self.duration_s
 
     def end_time(self) -> float:
         return self.hold_s + (0.0 if self.is_static else self.duration_s)

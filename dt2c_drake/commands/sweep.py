@@ -21,9 +21,7 @@ from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.report import plot_sweep
 from dt2c_drake.scenario import CAMERA_MODES, load_scenario
-from dt2c_drake.trajectory import random_path
-
-PEAK_TO_MEAN = 1.5  # the cubic law's peak speed over its mean speed
+from dt2c_drake.trajectory import CUBIC_PEAK_TO_MEAN, random_path
 
 
 def sweep_one(scenario_file: str, strategy: str, peak_speed: float, path_seed: int,
@@ -31,7 +29,7 @@ def sweep_one(scenario_file: str, strategy: str, peak_speed: float, path_seed: i
     """One run of the sweep in a worker: the strategy on path ``path_seed`` at ``peak_speed``."""
     scenario = configure(load_scenario(scenario_file), strategy, path_seed, camera, duration_s)
     target = scenario.target
-    length = peak_speed * target.duration_s / PEAK_TO_MEAN
+    length = peak_speed * target.duration_s / CUBIC_PEAK_TO_MEAN
     waypoints = random_path(np.random.default_rng(path_seed), np.asarray(target.initial_pose),
                             length)
     scenario.target = dataclasses.replace(target, waypoints=waypoints.tolist())
