@@ -116,3 +116,44 @@ def random_path(rng: np.random.Generator, pose0: np.ndarray, length_m: float,
         if abs(scale - 1.0) < 1e-4:
             break
     return pose0[:2] + offsets
+
+
+SIDES = ("left", "right")  # the turning side of line_arc_line: left is counter-clockwise
+
+
+def line_arc_line(pose0: np.ndarray, lead_m: float, turn_deg: float, radius_m: float,
+                  side: str, exit_m: float, step_m: float = 0.25,
+                  max_arc_step_deg: float = 10.0) -> np.ndarray:
+    """Waypoints ([[x, y], ...], the start excluded) sampled along a line-arc-line path from
+    ``pose0`` = [x, y, yaw]: ``lead_m`` straight along the heading, a circular arc of
+    ``turn_deg`` and ``radius_m`` turning to ``side`` ("left": counter-clockwise seen from
+    above), then ``exit_m`` straight along the new heading. Nominal length lead + r phi +
+    exit. Samples at equal spacing per piece, at most ``step_m`` apart and, on the arc, at most
+    ``max_arc_step_deg`` apart, so that :class:`TargetTrajectory`'s spline through them keeps
+    to the path: its length and heading change are the path's, its curvature on the arc is
+    1/r but within a few samples of the arc's ends, where the C2 spline smooths the jump from
+    the straight pieces' zero (overshooting by up to about 20 %)."""
+    if side not in SIDES:
+        raise ValueError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
+    if not (radius_m > 0.0 and 0.0 < turn_deg <= 360.0 and lead_m > 0.0 and exit_m >= 0.0
+            and step_m > 0.0 and max_arc_step_deg > 0.0):
+        raise ValueError(f"line_arc_line needs a positive radius, lead and steps, a turn in "
+                         f"(0, 360] and an exit >= 0; got radius {radius_m}, turn {turn_deg}, "
+                         f"lead {lead_m}, exit {exit_m}")
+    x0, y0, yaw0 = np.asarray(pose0, dtype=float).reshape(3)
+    sign = 1.0 if side == "left" else -1.0
+
+    def straight(start: np.ndarray, heading: float, length: float) -> np.ndarray:
+        s = np.linspace(0.0, length, int(np.ceil(length / step_m)) + 1)[1:]
+        return start + s[:, None] * np.array([np.cos(heading), np.sin(heading)])
+
+    def normal(heading: np.ndarray | float) -> np.ndarray:  # unit, towards the arc's centre
+        return sign * np.column_stack([-np.sin(heading), np.cos(heading)])
+
+    lead = straight(np.array([x0, y0]), yaw0, lead_m)
+    phi = np.radians(turn_deg)
+    arc_step = min(np.radians(max_arc_step_deg), step_m / radius_m)
+    angles = np.linspace(0.0, phi, int(np.ceil(phi / arc_step)) + 1)[1:]
+    centre = lead[-1] + radius_m * normal(yaw0)[0]
+    arc = centre - radius_m * normal(yaw0 + sign * angles)
+    return np.vstack([lead, arc, straight(arc[-1], yaw0 + sign * phi, exit_m)])
