@@ -84,8 +84,8 @@ class RunLogger(LeafSystem):
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The run so far as arrays (K samples along the first axis): ``t``; the camera
-        pose ``p_WC``, ``R_WC``, the desired one ``p_WCstar``, ``R_WCstar``, ``p_WT``,
-        ``p_WB``, the vehicle's ``p_WV`` (z = 0); ``target_in_image`` and
+        pose ``p_WC``, ``R_WC``, the desired one ``p_WCstar``, ``R_WCstar``, the target's
+        ``p_WT``, ``R_WT``, ``p_WB``, the vehicle's ``p_WV`` (z = 0); ``target_in_image`` and
         ``markers_visible`` (true poses, :func:`target_visibility`); ``detection_valid``,
         ``markers_used``, ``detection_age_s`` (time since the latest valid measurement
         was captured, inf before the first); ``B_v_E``, ``velocity_command``,
@@ -102,7 +102,7 @@ class RunLogger(LeafSystem):
         return {
             "t": raw["t"], "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
             "p_WCstar": X_WCstar[:, :3, 3], "R_WCstar": X_WCstar[:, :3, :3],
-            "p_WT": X_WT[:, :3, 3], "p_WB": raw["p_WB"].reshape(K, 3),
+            "p_WT": X_WT[:, :3, 3], "R_WT": X_WT[:, :3, :3], "p_WB": raw["p_WB"].reshape(K, 3),
             "p_WV": np.column_stack([raw["p_WV"].reshape(K, 2), np.zeros(K)]),
             "target_in_image": np.array([v[0] for v in visibility], dtype=bool),
             "markers_visible": np.array([v[1] for v in visibility], dtype=int),
