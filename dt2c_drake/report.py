@@ -1,4 +1,5 @@
-"""Tables and figures of Sec. VI: Table IV in Markdown, Figs. 3 and 5, a peak-speed sweep.
+"""Tables and figures of Sec. VI: Table IV in Markdown, Figs. 3 and 5, a peak-speed sweep,
+the study's success maps.
 
 Figures are bare matplotlib ``Figure`` objects saved as PNG with Agg: no display, no pyplot
 state, safe in worker processes.
@@ -13,7 +14,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
 
+from dt2c_drake.loss import FAILURE_CAUSES
 from dt2c_drake.metrics import METRICS, Log, pose_errors
 from dt2c_drake.params import paper_params
 
@@ -209,4 +212,79 @@ def plot_sweep(results: Sequence[Mapping[str, Any]], path: str | Path,
            title=title or "success rate against target peak speed")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+    return _save(fig, path)
+
+
+# The study maps' tile colours: a success, each failure cause, a run not (yet) done.
+STUDY_COLOURS = {
+    "success": "#43a047",
+    "left_fov": "#e53935",
+    "too_oblique": "#fb8c00",
+    "too_small_or_far": "#8e24aa",
+    "undetected_while_visible": "#fdd835",
+    "qp_failure": "#1e88e5",
+    "never_converged": "#6d4c41",
+    "simulation_error": "#000000",
+    "not run": "#eeeeee",
+}
+
+
+def _outcome(record: Mapping[str, Any]) -> str:
+    return "success" if record["success"] else str(record["failure_cause"])
+
+
+def plot_study_maps(records: Sequence[Mapping[str, Any]], grid: Mapping[str, Sequence[Any]],
+                    path: str | Path, title: str | None = None) -> Path:
+    """The study's success maps: one panel per peak speed (rows) and strategy (columns), the
+    arc's angle phi across and its radius r up, each cell split into one tile per run (the
+    turning sides across, the seeds down) coloured by its outcome (:data:`STUDY_COLOURS`).
+
+    ``records``: one dict per run with ``strategy``, ``peak_speed``, ``turn_deg``,
+    ``radius_m``, ``side``, ``seed``, ``success`` and ``failure_cause``; ``grid``: the axes'
+    values, ``speeds_mps``, ``turns_deg``, ``radii_m``, ``sides``, ``seeds``, ``strategies``
+    (a run of the grid without a record: "not run")."""
+    speeds, turns, radii = grid["speeds_mps"], grid["turns_deg"], grid["radii_m"]
+    sides, seeds, strategies = grid["sides"], grid["seeds"], grid["strategies"]
+    if not (speeds and turns and radii and sides and seeds and strategies):
+        raise ValueError(f"plot_study_maps needs every axis of the grid, got {dict(grid)}")
+    outcome = {(r["strategy"], float(r["peak_speed"]), float(r["turn_deg"]),
+                float(r["radius_m"]), r["side"], int(r["seed"])): _outcome(r) for r in records}
+    fig = Figure(figsize=(1.0 + 0.75 * len(turns) * len(strategies),
+                          1.2 + 0.65 * len(radii) * len(speeds)), layout="constrained")
+    axes = fig.subplots(len(speeds), len(strategies), squeeze=False, sharex=True, sharey=True)
+    gap = 0.06  # between cells, in cell widths
+    tile_w, tile_h = (1.0 - gap) / len(sides), (1.0 - gap) / len(seeds)
+    shown = {"success", *FAILURE_CAUSES}  # the legend: these always, others if drawn
+    for row, speed in enumerate(speeds):
+        for col, strategy in enumerate(strategies):
+            ax = axes[row][col]
+            for i, turn in enumerate(turns):
+                for j, radius in enumerate(radii):
+                    for a, side in enumerate(sides):
+                        for b, seed in enumerate(seeds):
+                            key = (strategy, float(speed), float(turn), float(radius), side,
+                                   int(seed))
+                            shown.add(outcome.get(key, "not run"))
+                            ax.add_patch(Rectangle(
+                                (i - 0.5 + gap / 2 + a * tile_w,
+                                 j + 0.5 - gap / 2 - (b + 1) * tile_h), tile_w, tile_h,
+                                facecolor=STUDY_COLOURS[outcome.get(key, "not run")],
+                                edgecolor="white", linewidth=0.5))
+            ax.set(xlim=(-0.5, len(turns) - 0.5), ylim=(-0.5, len(radii) - 0.5),
+                   xticks=range(len(turns)), yticks=range(len(radii)),
+                   xticklabels=[f"{x:g}" for x in turns],
+                   yticklabels=[f"{x:g}" for x in radii],
+                   title=f"{display_name(strategy)}, {speed:g} m/s")
+            ax.tick_params(length=0)
+            if row == len(speeds) - 1:
+                ax.set_xlabel(r"arc angle $\varphi$ [deg]")
+            if col == 0:
+                ax.set_ylabel("arc radius r [m]")
+    handles = [Patch(facecolor=c, label=name.replace("_", " "))
+               for name, c in STUDY_COLOURS.items() if name in shown]
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+               fontsize="small")
+    tiles = (f"tiles per cell: {' | '.join(sides)} across, seed{'s' if len(seeds) > 1 else ''} "
+             f"{', '.join(str(s) for s in seeds)} down")
+    fig.suptitle(f"{title}\n{tiles}" if title else tiles)
     return _save(fig, path)

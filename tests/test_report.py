@@ -4,13 +4,16 @@ import numpy as np
 import pytest
 from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
 
+from dt2c_drake.loss import FAILURE_CAUSES
 from dt2c_drake.metrics import strategy_table
 from dt2c_drake.report import (
+    STUDY_COLOURS,
     display_name,
     markdown_report,
     markdown_table,
     plot_run,
     plot_strategies,
+    plot_study_maps,
     plot_sweep,
 )
 
@@ -103,3 +106,17 @@ def test_plot_sweep_writes_a_png(tmp_path):
     assert_png(plot_sweep(results, tmp_path / "sweep.png"))
     with pytest.raises(ValueError, match="peak_speed"):
         plot_sweep([{"strategy": "s", "success": True}], tmp_path / "bad.png")
+
+
+def test_plot_study_maps_writes_a_png_with_a_colour_per_cause(tmp_path):
+    assert set(FAILURE_CAUSES) < set(STUDY_COLOURS)
+    grid = {"speeds_mps": [1.0, 2.0], "turns_deg": [45.0, 90.0], "radii_m": [0.5, 1.0],
+            "sides": ["left", "right"], "seeds": [1], "strategies": ["apvs+dt2c", "apvs+hmc"]}
+    causes = [None, *FAILURE_CAUSES]
+    records = [{"strategy": s, "peak_speed": v, "turn_deg": a, "radius_m": 1.0, "side": "left",
+                "seed": 1, "success": cause is None, "failure_cause": cause}
+               for s in grid["strategies"] for v in grid["speeds_mps"] for a in grid["turns_deg"]
+               for cause in [causes[int(v + a) % len(causes)]]]
+    assert_png(plot_study_maps(records, grid, tmp_path / "maps.png", title="a study"))
+    with pytest.raises(ValueError, match="every axis"):
+        plot_study_maps(records, {**grid, "seeds": []}, tmp_path / "bad.png")
