@@ -50,6 +50,13 @@ def board_view_angle_deg(p_WC: np.ndarray, p_WT: np.ndarray, R_WT: np.ndarray) -
     return _angle_deg(np.asarray(R_WT)[..., :, 2], np.asarray(p_WC) - np.asarray(p_WT))
 
 
+def undetected_time_s(t: np.ndarray, detection_valid: np.ndarray) -> float:
+    """The time [s] the detector reports no detection, in all: each sample without one counts
+    the interval to the next sample (sampled at the log's rate)."""
+    t = np.asarray(t, dtype=float)
+    return float(np.sum(np.diff(t) * ~np.asarray(detection_valid, dtype=bool)[:-1]))
+
+
 def true_X_CT(log: Log) -> tuple[np.ndarray, np.ndarray]:
     """The true pose of {T} in {C} per sample: R_CT (K, 3, 3), p_CT (K, 3)."""
     R_WC = np.asarray(log["R_WC"], dtype=float)

@@ -18,6 +18,7 @@ from dt2c_drake.loss import (
     classify_failure,
     first_loss_sample,
     true_X_CT,
+    undetected_time_s,
     view_cause,
 )
 from dt2c_drake.markers import marker_layout
@@ -191,6 +192,13 @@ def test_a_late_first_detection_or_none_is_a_loss_from_the_start():
     assert first_loss_sample(T, age, valid, LOST_MAX_S) == 0
     age, valid = detector_signals(T, lambda f: f >= 0.5)
     assert first_loss_sample(T, age, valid, LOST_MAX_S) is None
+
+
+def test_undetected_time_sums_the_samples_without_a_detection():
+    t = np.arange(0.0, 2.0, 0.02)
+    assert undetected_time_s(t, np.ones(t.size, dtype=bool)) == 0.0
+    assert undetected_time_s(t, ~((t >= 0.5) & (t < 1.0 - 1e-9))) == pytest.approx(0.5)
+    assert undetected_time_s(t, np.zeros(t.size, dtype=bool)) == pytest.approx(t[-1])
 
 
 @settings(max_examples=60, deadline=None)
