@@ -15,6 +15,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("run",): ("run", "one experiment run: summary, time series, plots, playback"),
     ("benchmark",): ("benchmark", "the paper's four-strategy comparison (Table IV)"),
     ("sweep",): ("sweep", "success rate against the target's peak speed (beyond the paper)"),
+    ("study",): ("study", "where each controller loses the target, and why"),
     ("profile",): ("profile", "where a simulated second goes, per stage"),
     ("diagrams",): ("diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
     ("bench", "controller"): ("bench_controller", "time per DT2C / HMC controller step"),

@@ -1,0 +1,374 @@
+"""``dt2c study``: beyond the paper — where each controller loses the moving target, and why.
+
+The family of target paths, declared before any result was seen (the family, the gains and
+the scenario stay fixed whatever the outcomes):
+
+- The shipped dynamic scenario (``diagrams/dynamic_target.yaml``): its robot, its target's
+  start pose, its hold (6 s) and everything else; only the target's waypoints, its cubic
+  law's duration and the run's duration change. Projected camera by default (``--camera``).
+- Path: 3.0 m straight along the target's initial heading, a circular arc of angle phi and
+  radius r turning left or right, 3.0 m straight (``trajectory.line_arc_line``: waypoints
+  every 0.25 m and at most 10 degrees apart on the arc, through which the target's spline
+  runs).
+- Timing: the hold, then the cubic law over D = 1.5 L / v_peak (L the path's length), whose
+  peak speed is v_peak. A run lasts hold + D + 14 s: the time the shipped 30 s run leaves
+  after its target stops at 6 + 10 s (``--after-stop`` overrides it, for quick checks).
+- Strategies: DT2C and HMC (``--controllers``), with APVS (``--servos``, e.g. apvs,avs).
+  The seed perturbs the robot's start pose and the camera's noise.
+
+Default grid: v_peak 1.0, 1.5, 2.0 m/s x phi 45, 90, 135, 180 deg x r 0.5, 1, 2, 4 m x left,
+right x seed 1 x DT2C, HMC: 192 runs, 5854 s simulated (a run 25 to 48 s).
+``--full``: v_peak 1.0 to 2.0 every 0.25 m/s x phi 45 to 180 every 22.5 deg x r 0.5, 0.75,
+1, 1.5, 2, 3, 4 m x left, right x seeds 1, 2, 3 x DT2C, HMC: 2940 runs, 88684 s simulated.
+``--speeds``, ``--angles``, ``--radii``, ``--sides``, ``--seeds``, ``--controllers`` and
+``--servos`` override an axis of either (comma-separated). ``--plan`` prints the grid's size
+and the simulated time left and, from the wall times of the runs in ``--out``, its duration.
+
+Per run, one record: its parameters; ``success`` (the success criterion of
+``metrics.success_failures``) and, from ground truth, ``failure_cause`` (``loss.
+classify_failure``: the first loss of the target longer than ``success_lost_max_s``,
+classified at its first sample without a detection as ``left_fov``, ``too_oblique``,
+``too_small_or_far`` or ``undetected_while_visible``; else ``qp_failure`` or
+``never_converged``; ``simulation_error`` for a run the simulation stopped, unless it lost the
+target first; null for a success) and ``failure_time_s``; ``peak_bearing_deg`` (of {T} off the
+optical axis) and ``peak_view_angle_deg`` (of the board), up to the loss's sample (the whole
+run if it never loses the target); ``undetected_s`` (in all), ``lost_max_s``; per position
+and yaw, the RMSE from t = 0 to the run's own settling time (Sec. VI tolerances) and over the
+whole run; final errors; ``qp_failures``; ``wall_s``.
+
+Writes into ``--out`` (default ``out/study``): ``runs/<key>.json`` as each run finishes (the
+key names all of its parameters; a rerun with the same ``--out`` skips the runs done),
+``study.json`` (``{"grid": ..., "runs": [...]}``, rewritten as runs arrive) and
+``study_maps.png`` (success maps: rows = speeds, columns = strategies, phi across, r up, a
+tile per side and seed coloured by the failure cause); prints per strategy and speed the
+successes and the causes.
+"""
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dt2c_drake.commands.parallel import run_in_processes
+from dt2c_drake.experiment import configure, run
+from dt2c_drake.loss import (
+    VIEW_CAUSES,
+    bearing_deg,
+    board_view_angle_deg,
+    classify_failure,
+    undetected_time_s,
+)
+from dt2c_drake.metrics import pose_errors, rmse_until
+from dt2c_drake.report import plot_study_maps
+from dt2c_drake.scenario import (
+    CAMERA_MODES,
+    CONTROLLERS,
+    SERVOS,
+    Scenario,
+    TargetConfig,
+    load_scenario,
+)
+from dt2c_drake.trajectory import CUBIC_PEAK_TO_MEAN, SIDES, TargetTrajectory, line_arc_line
+
+SCENARIO = "dynamic_target"
+LEAD_IN_M = 3.0  # the straight piece before the arc
+EXIT_M = 3.0     # the straight piece after it
+
+# The axes of the two grids (the declared family's values).
+GRIDS: dict[str, dict[str, list]] = {
+    "default": {
+        "speeds": [1.0, 1.5, 2.0], "angles": [45.0, 90.0, 135.0, 180.0],
+        "radii": [0.5, 1.0, 2.0, 4.0], "sides": list(SIDES), "seeds": [1],
+        "controllers": ["dt2c", "hmc"], "servos": ["apvs"],
+    },
+    "full": {
+        "speeds": [1.0, 1.25, 1.5, 1.75, 2.0],
+        "angles": [45.0, 67.5, 90.0, 112.5, 135.0, 157.5, 180.0],
+        "radii": [0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0], "sides": list(SIDES), "seeds": [1, 2, 3],
+        "controllers": ["dt2c", "hmc"], "servos": ["apvs"],
+    },
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyCase:
+    """One run of the study: the strategy, the path, the peak speed and the seed."""
+
+    controller: str
+    servo: str
+    turn_deg: float
+    radius_m: float
+    side: str
+    peak_speed: float
+    seed: int
+
+    @property
+    def strategy(self) -> str:
+        return f"{self.servo}+{self.controller}"
+
+    def key(self, camera: str, after_stop_s: float) -> str:
+        """A file name naming every parameter of the run."""
+        return (f"{self.strategy}_phi{self.turn_deg:g}_r{self.radius_m:g}_{self.side}_"
+                f"v{self.peak_speed:g}_seed{self.seed}_{camera}_after{after_stop_s:g}")
+
+
+def after_stop_s(scenario: Scenario) -> float:
+    """The time a scenario's run leaves after its target stops."""
+    return scenario.duration_s - scenario.target.trajectory().end_time()
+
+
+def study_target(scenario: Scenario, case: StudyCase) -> TargetConfig:
+    """The scenario's target on the case's path from its start pose, after its hold, timed
+    by the cubic law for the case's peak speed."""
+    target = scenario.target
+    waypoints = line_arc_line(np.asarray(target.initial_pose), LEAD_IN_M, case.turn_deg,
+                              case.radius_m, case.side, EXIT_M)
+    length = TargetTrajectory(target.initial_pose, waypoints).length
+    return dataclasses.replace(target, waypoints=waypoints.tolist(),
+                               duration_s=CUBIC_PEAK_TO_MEAN * length / case.peak_speed)
+
+
+def study_scenario(base: Scenario, case: StudyCase, camera: str, after_s: float) -> Scenario:
+    """``base`` with the case's strategy, seed, camera and target path, lasting until
+    ``after_s`` after the target stops (checked by :func:`experiment.configure`)."""
+    target = study_target(base, case)
+    return configure(dataclasses.replace(base, target=target), case.strategy, case.seed,
+                     camera, target.hold_s + target.duration_s + after_s)
+
+
+def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray],
+                 summary: dict[str, Any]) -> dict[str, Any]:
+    """The JSON record of one run (see the module docstring)."""
+    failure = classify_failure(log, scenario.camera, scenario.vision().projected)
+    cause, failure_time = failure.cause, failure.time_s
+    if summary["error"] and cause not in VIEW_CAUSES:
+        cause, failure_time = "simulation_error", summary["sim_s"]
+    upto = slice(None) if failure.loss_sample is None else slice(failure.loss_sample + 1)
+    t, e = log["t"], pose_errors(log)
+    settling = summary["settling_time_s"]
+    return {
+        **dataclasses.asdict(case), "strategy": case.strategy, "camera": scenario.camera_mode,
+        "duration_s": scenario.duration_s, "target_duration_s": scenario.target.duration_s,
+        "path_length_m": scenario.target.trajectory().length,
+        "success": summary["success"], "failure_cause": cause, "failure_time_s": failure_time,
+        "failure_reasons": summary["failure_reasons"],
+        "peak_bearing_deg": float(np.max(bearing_deg(log["p_WC"], log["R_WC"],
+                                                     log["p_WT"])[upto])),
+        "peak_view_angle_deg": float(np.max(board_view_angle_deg(log["p_WC"], log["p_WT"],
+                                                                 log["R_WT"])[upto])),
+        "undetected_s": undetected_time_s(t, log["detection_valid"]),
+        "lost_max_s": summary["lost_max_s"],
+        "settling_time_position_s": settling["position_m"],
+        "settling_time_yaw_s": settling["yaw_deg"],
+        "rmse_to_settling_position_m": rmse_until(t, e["position_m"], settling["position_m"]),
+        "rmse_to_settling_yaw_deg": rmse_until(t, e["yaw_deg"], settling["yaw_deg"]),
+        "rmse_position_m": summary["rmse_position_m"], "rmse_yaw_deg": summary["rmse_yaw_deg"],
+        **{k: v for k, v in summary.items() if k.startswith("final_")},
+        "qp_failures": summary["qp_failures"], "sim_s": summary["sim_s"],
+        "wall_s": summary["wall_s"], "error": summary["error"],
+    }
+
+
+def study_one(case: StudyCase, camera: str, after_s: float) -> dict[str, Any]:
+    """One run of the study in a worker process: its record, with its ``key``."""
+    scenario = study_scenario(load_scenario(SCENARIO), case, camera, after_s)
+    result, summary = run(scenario)
+    return {"key": case.key(camera, after_s), "after_stop_s": after_s,
+            **study_record(case, scenario, result.log, summary)}
+
+
+# ------------------------------------------------------------------------ the command line
+
+def _number(option: str, text: str, kind: Callable[[str], Any] = float) -> Any:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: not a{'n integer' if kind is int else ' number'}"
+                         ) from None
+    if kind is float and not math.isfinite(value):
+        raise ValueError(f"{option} {text}: must be finite")
+    return value
+
+
+def _axis(option: str, text: str, parse: Callable[[str], Any],
+          valid: Callable[[Any], bool], rule: str) -> list:
+    """The comma-separated values of ``option``, each parsed and checked (a ValueError naming
+    the option and the value otherwise); repeated values once."""
+    values = []
+    for item in text.split(","):
+        value = parse(item.strip())
+        if not valid(value):
+            raise ValueError(f"{option} {item.strip()}: {rule}")
+        if value not in values:
+            values.append(value)
+    return values
+
+
+def _choice(option: str, choices: Sequence[str]) -> tuple:
+    return (lambda s: s.lower(), lambda s: s in choices,
+            f"must be one of {', '.join(choices)}")
+
+
+AXES: dict[str, tuple[Callable[[str], Any], Callable[[Any], bool], str]] = {
+    "speeds": (lambda s: _number("--speeds", s), lambda v: v > 0, "must be positive"),
+    "angles": (lambda s: _number("--angles", s), lambda v: 0 < v <= 360,
+               "must be in (0, 360] degrees"),
+    "radii": (lambda s: _number("--radii", s), lambda v: v > 0, "must be positive"),
+    "sides": _choice("--sides", SIDES),
+    "seeds": (lambda s: _number("--seeds", s, int), lambda v: v >= 0, "must be >= 0"),
+    "controllers": _choice("--controllers", CONTROLLERS),
+    "servos": _choice("--servos", SERVOS),
+}
+
+
+def parse_grid(args: argparse.Namespace) -> dict[str, list]:
+    """The grid's axes: ``--full``'s or the default's, with the options given overriding."""
+    grid = {name: list(values) for name, values in GRIDS["full" if args.full else
+                                                         "default"].items()}
+    for name, (parse, valid, rule) in AXES.items():
+        text = getattr(args, name)
+        if text is not None:
+            grid[name] = _axis(f"--{name}", text, parse, valid, rule)
+    return grid
+
+
+def grid_cases(grid: dict[str, list]) -> list[StudyCase]:
+    return [StudyCase(c, s, a, r, side, v, seed)
+            for v in grid["speeds"] for c in grid["controllers"] for s in grid["servos"]
+            for a in grid["angles"] for r in grid["radii"] for side in grid["sides"]
+            for seed in grid["seeds"]]
+
+
+def _write_json(path: Path, data: Any) -> None:
+    """Writes ``data`` to ``path`` whole or not at all (an interrupted write leaves the old)."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(data, indent=1))
+    os.replace(partial, path)
+
+
+def _load_done(folder: Path, keys: Sequence[str]) -> dict[str, dict]:
+    done = {}
+    for key in keys:
+        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):  # not run, or cut
+            done[key] = json.loads((folder / f"{key}.json").read_text())
+    return done
+
+
+def _pace(folder: Path) -> float | None:
+    """Wall time per simulated second of the runs recorded in ``folder`` (None: none)."""
+    records = [json.loads(p.read_text()) for p in folder.glob("*.json")]
+    sim = sum(r["sim_s"] for r in records)
+    return sum(r["wall_s"] for r in records) / sim if sim > 0 else None
+
+
+def summary_lines(records: Sequence[dict]) -> list[str]:
+    """Per strategy and peak speed: successes / runs and the failure causes counted."""
+    groups: dict[tuple[str, float], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["strategy"], r["peak_speed"]), []).append(r)
+    lines = []
+    for (strategy, speed), group in sorted(groups.items()):
+        causes = Counter(r["failure_cause"] for r in group if not r["success"])
+        lines.append(f"{strategy:10s} {speed:4g} m/s: {sum(r['success'] for r in group):3d}/"
+                     f"{len(group):<3d} succeed" + "".join(
+                         f", {c} {n}" for c, n in sorted(causes.items(), key=lambda x: -x[1])))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dt2c study", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--full", action="store_true", help="the denser grid")
+    parser.add_argument("--speeds", help="peak speeds v_peak (m/s), e.g. 1.0,1.5")
+    parser.add_argument("--angles", help="arc angles phi (deg) in (0, 360], e.g. 90,180")
+    parser.add_argument("--radii", help="arc radii r (m), e.g. 0.5,1")
+    parser.add_argument("--sides", help="turning sides: left, right")
+    parser.add_argument("--seeds", help="seeds, e.g. 1,2,3")
+    parser.add_argument("--controllers", help="dt2c, hmc")
+    parser.add_argument("--servos", help="apvs, avs")
+    parser.add_argument("--camera", choices=CAMERA_MODES, default="projected")
+    parser.add_argument("--after-stop", type=float,
+                        help="simulated time after the target stops (s; default: the shipped "
+                             "scenario's, 14 s)")
+    parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
+    parser.add_argument("--out", default="out/study", help="output folder")
+    parser.add_argument("--plan", action="store_true",
+                        help="print the grid's size and time left, run nothing")
+    args = parser.parse_args(argv)
+
+    # every check here, before a worker starts
+    grid = parse_grid(args)
+    if args.jobs < 1:
+        raise ValueError(f"--jobs {args.jobs}: must be at least 1")
+    base = load_scenario(SCENARIO)
+    after_s = after_stop_s(base) if args.after_stop is None else args.after_stop
+    if not after_s >= 0.0:
+        raise ValueError(f"--after-stop {args.after_stop}: must be >= 0")
+    cases = grid_cases(grid)
+    study_scenario(base, cases[0], args.camera, after_s)
+    out = Path(args.out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    keys = [c.key(args.camera, after_s) for c in cases]
+    records = _load_done(out / "runs", keys)
+    todo = [(c, k) for c, k in zip(cases, keys, strict=True) if k not in records]
+    # a run's simulated time, from its path's cubic-law duration at 1 m/s per geometry
+    duration_1mps: dict[tuple, float] = {}
+    for c, _ in todo:
+        geometry = (c.turn_deg, c.radius_m, c.side)
+        if geometry not in duration_1mps:
+            duration_1mps[geometry] = study_target(
+                base, dataclasses.replace(c, peak_speed=1.0)).duration_s
+    sim_left = sum(base.target.hold_s + duration_1mps[(c.turn_deg, c.radius_m, c.side)]
+                   / c.peak_speed + after_s for c, _ in todo)
+    print(f"{len(cases)} runs in the grid, {len(records)} done in {out}, {len(todo)} to run: "
+          f"{sim_left:.0f} s simulated")
+    if args.plan:
+        pace = _pace(out / "runs")
+        if pace is not None:
+            print(f"at the pace of the runs in {out / 'runs'} ({pace:.3f} s per simulated s): "
+                  f"about {sim_left * pace / args.jobs / 60:.1f} min with {args.jobs} jobs")
+        return 0
+
+    grid_json = {"scenario": SCENARIO, "camera": args.camera, "lead_in_m": LEAD_IN_M,
+                 "exit_m": EXIT_M, "hold_s": base.target.hold_s, "after_stop_s": after_s,
+                 "speeds_mps": grid["speeds"], "turns_deg": grid["angles"],
+                 "radii_m": grid["radii"], "sides": grid["sides"], "seeds": grid["seeds"],
+                 "controllers": grid["controllers"], "servos": grid["servos"],
+                 "strategies": sorted({c.strategy for c in cases}), "runs": len(cases)}
+
+    def write_study() -> list[dict]:
+        finished = [records[k] for k in keys if k in records]
+        _write_json(out / "study.json", {"grid": grid_json, "runs": finished})
+        return finished
+
+    def save(record: dict) -> str:
+        _write_json(out / "runs" / f"{record['key']}.json", record)
+        records[record["key"]] = record
+        write_study()
+        return (f"{record['strategy']} phi {record['turn_deg']:g} r {record['radius_m']:g} "
+                f"{record['side']} v {record['peak_speed']:g}: "
+                f"{'ok' if record['success'] else record['failure_cause']}")
+
+    start = time.perf_counter()
+    complete = True
+    if todo:
+        complete = run_in_processes(study_one, [(c, args.camera, after_s) for c, _ in todo],
+                                    args.jobs, save, desc="study",
+                                    interrupt_message="interrupted: writing the finished runs")
+    finished = write_study()
+    if finished:
+        plot_study_maps(finished, grid_json, out / "study_maps.png",
+                        title=f"{SCENARIO}, {args.camera} camera")
+    print("\n".join(summary_lines(finished)))
+    print(f"{len(todo)} runs in {time.perf_counter() - start:.0f} s with {args.jobs} jobs; "
+          f"wrote {out}/study.json" + (", study_maps.png" if finished else ""))
+    return 0 if complete else 130
