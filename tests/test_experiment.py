@@ -10,18 +10,14 @@ from dt2c_drake.camera import EyeInHandCamera
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
+from dt2c_drake.loss import bearing_deg
 from dt2c_drake.metrics import pose_errors, run_summary
+from dt2c_drake.params import paper_params
 from dt2c_drake.scenario import load_scenario
 from dt2c_drake.visualization import Playback
 
 SUMMARY_KEYS = ("success", "lost_max_s", "final_position_error_m", "final_yaw_error_deg",
                 "rmse_position_m", "rmse_yaw_deg", "wall_s", "sim_s")
-
-
-def _bearing_deg(log: dict) -> np.ndarray:
-    """Angle between the camera's optical axis and the direction to {T}, per sample."""
-    p_CT = np.einsum("kji,kj->ki", log["R_WC"], log["p_WT"] - log["p_WC"])
-    return np.degrees(np.arccos(p_CT[:, 2] / np.linalg.norm(p_CT, axis=1)))
 
 
 @pytest.fixture(scope="module")
@@ -55,13 +51,16 @@ def test_the_log_holds_every_sample_not_the_last_one(static_runs):
     for key in ("p_WB", "p_WC", "R_WC", "B_v_E", "velocity_command"):
         assert np.ptp(log[key], axis=0).max() > 1e-3, key  # the robot moved: rows differ
     assert np.all(np.diff(log["t"]) > 0.0)
+    # the target's orientation: X_WC* = X_WT X_TC*
+    R_TCstar = paper_params().frames.X_TCstar()[:3, :3]
+    np.testing.assert_allclose(log["R_WT"] @ R_TCstar, log["R_WCstar"], atol=1e-12)
 
 
 def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
     # The static target starts 17 degrees off the optical axis; DT²C's FoV terms (Sec. IV-C)
     # turn the camera toward {T} while the robot is still far (||e_p|| > d0).
     log = static_runs["apvs+dt2c"]
-    bearing = _bearing_deg(log)
+    bearing = bearing_deg(log["p_WC"], log["R_WC"], log["p_WT"])
     assert bearing[0] > 15.0
     assert np.all(bearing[(log["t"] > 2.0) & (pose_errors(log)["position_m"] > 1.0)] < 6.0)
 
