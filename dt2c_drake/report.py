@@ -249,8 +249,9 @@ def plot_study_maps(records: Sequence[Mapping[str, Any]], grid: Mapping[str, Seq
         raise ValueError(f"plot_study_maps needs every axis of the grid, got {dict(grid)}")
     outcome = {(r["strategy"], float(r["peak_speed"]), float(r["turn_deg"]),
                 float(r["radius_m"]), r["side"], int(r["seed"])): _outcome(r) for r in records}
-    fig = Figure(figsize=(1.0 + 0.75 * len(turns) * len(strategies),
-                          1.2 + 0.65 * len(radii) * len(speeds)), layout="constrained")
+    fig = Figure(figsize=(max(9.0, 1.0 + 0.75 * len(turns) * len(strategies)),
+                          max(4.0, 1.8 + 0.65 * len(radii) * len(speeds))),
+                 layout="constrained")
     axes = fig.subplots(len(speeds), len(strategies), squeeze=False, sharex=True, sharey=True)
     gap = 0.06  # between cells, in cell widths
     tile_w, tile_h = (1.0 - gap) / len(sides), (1.0 - gap) / len(seeds)
@@ -282,8 +283,7 @@ def plot_study_maps(records: Sequence[Mapping[str, Any]], grid: Mapping[str, Seq
                 ax.set_ylabel("arc radius r [m]")
     handles = [Patch(facecolor=c, label=name.replace("_", " "))
                for name, c in STUDY_COLOURS.items() if name in shown]
-    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
-               fontsize="small")
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize="small")
     tiles = (f"tiles per cell: {' | '.join(sides)} across, seed{'s' if len(seeds) > 1 else ''} "
              f"{', '.join(str(s) for s in seeds)} down")
     fig.suptitle(f"{title}\n{tiles}" if title else tiles)
