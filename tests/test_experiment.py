@@ -10,18 +10,14 @@ from dt2c_drake.camera import EyeInHandCamera
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
+from dt2c_drake.loss import bearing_deg
 from dt2c_drake.metrics import pose_errors, run_summary
+from dt2c_drake.params import paper_params
 from dt2c_drake.scenario import load_scenario
 from dt2c_drake.visualization import Playback
 
 SUMMARY_KEYS = ("success", "lost_max_s", "final_position_error_m", "final_yaw_error_deg",
                 "rmse_position_m", "rmse_yaw_deg", "wall_s", "sim_s")
-
-
-def _bearing_deg(log: dict) -> np.ndarray:
-    """Angle between the camera's optical axis and the direction to {T}, per sample."""
-    p_CT = np.einsum("kji,kj->ki", log["R_WC"], log["p_WT"] - log["p_WC"])
-    return np.degrees(np.arccos(p_CT[:, 2] / np.linalg.norm(p_CT, axis=1)))
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +55,9 @@ def test_the_log_holds_every_sample_not_the_last_one(static_runs):
     for key in ("p_WB", "p_WC", "R_WC", "B_v_E", "velocity_command"):
         assert np.ptp(log[key], axis=0).max() > 1e-3, key  # the robot moved: rows differ
     assert np.all(np.diff(log["t"]) > 0.0)
+    # the target's orientation: X_WC* = X_WT X_TC*
+    R_TCstar = paper_params().frames.X_TCstar()[:3, :3]
+    np.testing.assert_allclose(log["R_WT"] @ R_TCstar, log["R_WCstar"], atol=1e-12)
 
 
 def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
@@ -69,7 +68,7 @@ def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
     # 2.5 m/s of 4.1 m are beyond them), once it is reachable again.
     for key, reachable_after_s in (("apvs+dt2c/slack_box", 2.0), ("apvs+dt2c", 4.0)):
         log = static_runs[key]
-        bearing = _bearing_deg(log)
+        bearing = bearing_deg(log["p_WC"], log["R_WC"], log["p_WT"])
         assert bearing[0] > 15.0
         far = pose_errors(log)["position_m"] > 1.0
         assert np.all(bearing[(log["t"] > reachable_after_s) & far] < 16.0), key
@@ -79,14 +78,15 @@ def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
 def test_the_exact_factor_approaches_sooner_and_leaves_hmc_unchanged(static_runs):
     # DT²C's reference, unreachable at first, is realised as far as the bounds allow instead
     # of cut down to what the slack alone could realise; HMC's slack bounds (+-10) realise
-    # it either way.
+    # it either way (the same path to 0.01 mm: where a damper keeps qdot = 0 out of the box,
+    # "exact" solves its linear program, "slack_box" keeps the factor 1).
     t = static_runs["apvs+dt2c"]["t"]
     at_2s = np.searchsorted(t, 2.0)
     e_exact = pose_errors(static_runs["apvs+dt2c"])["position_m"][at_2s]
     e_slack_box = pose_errors(static_runs["apvs+dt2c/slack_box"])["position_m"][at_2s]
     assert e_exact < e_slack_box - 0.2
     np.testing.assert_allclose(static_runs["apvs+hmc"]["p_WC"],
-                               static_runs["apvs+hmc/slack_box"]["p_WC"], atol=1e-9)
+                               static_runs["apvs+hmc/slack_box"]["p_WC"], atol=1e-5)
 
 
 def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs):
