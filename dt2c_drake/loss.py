@@ -21,7 +21,7 @@ from dt2c_drake.camera import CameraConfig, camera_info
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.metrics import Log, longest_detection_gap, pose_errors, success_failures
 from dt2c_drake.params import ExperimentParams, paper_params
-from dt2c_drake.vision import ProjectedCameraConfig, project_points, target_visibility
+from dt2c_drake.vision import ProjectedCameraConfig, marker_views, target_visibility
 
 # Why the camera does not see the target at an instant (view_cause), in the order tested.
 VIEW_CAUSES = ("left_fov", "too_oblique", "too_small_or_far", "undetected_while_visible")
@@ -85,23 +85,14 @@ def view_cause(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo, layout: Mar
     """
     R_CT, p_CT = np.asarray(R_CT, dtype=float), np.asarray(p_CT, dtype=float)
     T_in_image, _ = target_visibility(RigidTransform(RotationMatrix(R_CT), p_CT), info, layout)
-    p_TM = np.array([layout.p_TM(i) for i in layout.ids])
-    corners_T = layout.corners_M()[None, :, :] + p_TM[:, None, :]  # (markers, 4, 3)
-    uv, depth = project_points(R_CT, p_CT, corners_T.reshape(-1, 3), info)
-    uv, depth = uv.reshape(-1, 4, 2), depth.reshape(-1, 4)
-    with np.errstate(invalid="ignore"):
-        inside = ((depth > 0.0).all(axis=1)
-                  & ((uv[..., 0] >= -0.5) & (uv[..., 0] <= info.width() - 0.5)
-                     & (uv[..., 1] >= -0.5) & (uv[..., 1] <= info.height() - 0.5)).all(axis=1))
-    if not T_in_image or not inside.any():
+    views = marker_views(R_CT, p_CT, info, layout)
+    left = views.in_image
+    if not T_in_image or not left.any():
         return "left_fov"
-    p_CM = p_TM @ R_CT.T + p_CT
-    facing = ~(_angle_deg(np.broadcast_to(R_CT[:, 2], p_CM.shape), -p_CM) > max_view_angle_deg)
-    left = inside & facing
+    left &= ~(views.view_angle_deg > max_view_angle_deg)
     if not left.any():
         return "too_oblique"
-    sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).min(axis=1)
-    left &= ~(sides < min_side_px) & ~(depth.max(axis=1) > far_m)
+    left &= ~(views.shortest_side_px < min_side_px) & ~(views.farthest_m > far_m)
     if not left.any():
         return "too_small_or_far"
     return "undetected_while_visible"

@@ -200,29 +200,47 @@ def marker_view_angles_deg(R_CT: np.ndarray, p_CT: np.ndarray, layout: MarkerLay
     return np.degrees(np.arccos(np.clip(cos_view, -1.0, 1.0)))
 
 
-def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
-                           layout: MarkerLayout, min_side_px: float = 0.0,
-                           max_view_angle_deg: float = 90.0) -> dict[int, np.ndarray]:
-    """The image corners (4 x 2, OpenCV order) of every marker the camera sees with {T} at
-    (R_CT, p_CT) in {C}: all four corners in front of the camera and inside the image, its
-    face towards the camera and its viewing angle (:func:`marker_view_angles_deg`) at most
-    ``max_view_angle_deg``, its shortest side at least ``min_side_px``. (All markers at
-    once: the same arithmetic as :func:`project_points` per marker.)"""
-    p_TM = layout.centres_T()
-    corners_T = layout.corners_M()[None, :, :] + p_TM[:, None, :]  # (markers, 4, 3)
+@dataclasses.dataclass(frozen=True)
+class MarkerViews:
+    """Every marker of a layout (layout order) as the camera sees it with {T} at (R_CT, p_CT)
+    in {C} (:func:`marker_views`)."""
+
+    uv: np.ndarray  # (markers, 4, 2) image corners, OpenCV order
+    in_image: np.ndarray  # (markers,) all four corners in front of the camera, in the image
+    view_angle_deg: np.ndarray  # (markers,) marker_view_angles_deg (90 or more: not facing)
+    shortest_side_px: np.ndarray  # (markers,)
+    farthest_m: np.ndarray  # (markers,) the largest depth of its corners
+
+
+def marker_views(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo, layout: MarkerLayout
+                 ) -> MarkerViews:
+    """What the projected camera's rules look at, for all markers at once (the same
+    arithmetic as :func:`project_points` per marker)."""
+    corners_T = layout.corners_M()[None, :, :] + layout.centres_T()[:, None, :]  # (m, 4, 3)
     p_C = corners_T @ R_CT.T + p_CT
     depth = p_C[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = (p_C @ _K(info).T)[..., :2] / depth[..., None]
         sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2)
-    in_front = (depth > 0.0).all(axis=1)  # all corners in front of the camera ...
-    facing = (p_TM @ R_CT.T + p_CT) @ R_CT[:, 2] < 0.0  # ... not seen from behind ...
-    oblique = marker_view_angles_deg(R_CT, p_CT, layout) > max_view_angle_deg  # ... too aslant
-    inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= info.width() - 0.5)
-              & (uv[..., 1] >= -0.5) & (uv[..., 1] <= info.height() - 0.5)).all(axis=1)
-    large = ~(sides.min(axis=1) < min_side_px)
-    return {layout.markers[i].id: uv[i]
-            for i in np.flatnonzero(in_front & facing & ~oblique & inside & large).tolist()}
+        inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= info.width() - 0.5)
+                  & (uv[..., 1] >= -0.5) & (uv[..., 1] <= info.height() - 0.5)).all(axis=1)
+    return MarkerViews(uv=uv, in_image=(depth > 0.0).all(axis=1) & inside,
+                       view_angle_deg=marker_view_angles_deg(R_CT, p_CT, layout),
+                       shortest_side_px=sides.min(axis=1), farthest_m=depth.max(axis=1))
+
+
+def visible_marker_corners(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo,
+                           layout: MarkerLayout, min_side_px: float = 0.0,
+                           max_view_angle_deg: float = 90.0) -> dict[int, np.ndarray]:
+    """The image corners (4 x 2, OpenCV order) of every marker the camera sees with {T} at
+    (R_CT, p_CT) in {C} (:func:`marker_views`): all four corners in front of the camera and
+    inside the image, its face towards the camera and its viewing angle at most
+    ``max_view_angle_deg``, its shortest side at least ``min_side_px``."""
+    views = marker_views(R_CT, p_CT, info, layout)
+    seen = (views.in_image & (views.view_angle_deg < 90.0)
+            & ~(views.view_angle_deg > max_view_angle_deg)
+            & ~(views.shortest_side_px < min_side_px))
+    return {layout.markers[i].id: views.uv[i] for i in np.flatnonzero(seen).tolist()}
 
 
 def target_visibility(X_CT: RigidTransform, info: CameraInfo,
