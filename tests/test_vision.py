@@ -202,7 +202,7 @@ def test_rotation_mean_and_slerp_are_scipys(seed, n, alpha, turn):
 
 
 def test_estimator_state_copy_is_independent_of_the_original():
-    e = estimator(moving_average_window=3)
+    e = estimator(moving_average_window=3, method="board")  # one window: the board's
     state = e.new_state()
     e.update(state, corners_of(X_CT_at(1.5)), 0.0)
     copied = state.copy()
@@ -358,15 +358,19 @@ def scene() -> TargetScene:
     return TargetScene(CONFIG.camera)
 
 
-@pytest.mark.parametrize("distance, angle, n_min, pos_pct, rot_deg", [
-    (1.0, 0.0, 4, 0.5, 1.0),
-    (2.5, 45.0, 4, 0.5, 1.5),
-    (4.75, 45.0, 2, 1.0, 6.0),
-    (6.0, 0.0, 4, 3.0, 20.0),
+@pytest.mark.parametrize("method, distance, angle, n_min, pos_pct, rot_deg", [
+    ("board", 1.0, 0.0, 4, 0.5, 1.0),
+    ("board", 2.5, 45.0, 4, 0.5, 1.5),
+    ("board", 4.75, 45.0, 2, 1.0, 6.0),
+    ("board", 6.0, 0.0, 4, 3.0, 20.0),
+    ("markers", 1.0, 0.0, 4, 0.5, 1.0),  # single markers: 2-3x the board's position error
+    ("markers", 2.5, 45.0, 4, 0.5, 1.5),
+    ("markers", 4.75, 45.0, 2, 2.5, 6.0),
+    ("markers", 6.0, 0.0, 4, 4.0, 20.0),
 ])
-def test_rendered_pose_accuracy(scene, distance, angle, n_min, pos_pct, rot_deg):
+def test_rendered_pose_accuracy(scene, method, distance, angle, n_min, pos_pct, rot_deg):
     X = scene.place(distance, angle, 0.03 * distance)
-    e = estimator()
+    e = estimator(method=method)
     estimate = e.update_from_image(e.new_state(), scene.render(), 0.0, RENDERED_PIXEL_OFFSET_PX)
     assert estimate.num_markers >= n_min
     position, orientation = pose_errors(X, estimate.R_CT, estimate.p_CT)
@@ -535,32 +539,39 @@ def test_no_measurement_before_the_first_frame():
     assert detector.num_markers.Eval(context)[0] == 0.0
 
 
-def projected(X_CT: RigidTransform, moving_average_window: int = 3, **changes):
+def projected(X_CT: RigidTransform, moving_average_window: int = 3, method: str | None = None,
+              **changes):
     """A ProjectedMarkerDetector with the camera at the origin and {T} at X_CT."""
     detector = ProjectedMarkerDetector(
         CONFIG.camera, dataclasses.replace(CONFIG.projected, **changes),
-        dataclasses.replace(CONFIG.detector, moving_average_window=moving_average_window))
+        dataclasses.replace(CONFIG.detector, moving_average_window=moving_average_window,
+                            method=method or CONFIG.detector.method))
     context = detector.CreateDefaultContext()
     detector.X_WC.FixValue(context, RigidTransform())
     detector.X_WT.FixValue(context, X_CT)
     return detector, context, Simulator(detector, context)
 
 
-@pytest.mark.parametrize("distance, angle, pos_pct, rot_deg", [
-    (1.0, 0.0, 0.5, 1.0),
-    (2.5, 30.0, 0.5, 1.5),
-    (4.75, 45.0, 1.0, 6.0),
+@pytest.mark.parametrize("method, distance, angle, pos_pct, rot_deg, markers_apart", [
+    ("board", 1.0, 0.0, 0.5, 1.0, 0),
+    ("board", 2.5, 30.0, 0.5, 1.5, 0),
+    ("board", 4.75, 45.0, 1.0, 6.0, 0),
+    ("markers", 1.0, 0.0, 0.5, 1.0, 0),
+    ("markers", 2.5, 30.0, 1.0, 1.5, 0),
+    ("markers", 4.75, 45.0, 2.0, 6.0, 1),  # a far oblique marker's pose: kept in one only
 ])
-def test_projected_and_rendered_modes_agree(scene, distance, angle, pos_pct, rot_deg):
+def test_projected_and_rendered_modes_agree(scene, method, distance, angle, pos_pct, rot_deg,
+                                            markers_apart):
     X_CT = scene.place(distance, angle)
-    rendered = MarkerDetector(CONFIG.camera, CONFIG.detector)
+    rendered = MarkerDetector(CONFIG.camera, dataclasses.replace(CONFIG.detector, method=method))
     r_context = rendered.CreateDefaultContext()
     rendered.color_image.FixValue(r_context, image_value(scene.render()))
     Simulator(rendered, r_context).AdvanceTo(1e-9)
-    detector, p_context, simulator = projected(X_CT)
+    detector, p_context, simulator = projected(X_CT, method=method)
     simulator.AdvanceTo(1e-9)
     X_r, X_p = rendered.X_CT.Eval(r_context), detector.X_CT.Eval(p_context)
-    assert rendered.num_markers.Eval(r_context)[0] == detector.num_markers.Eval(p_context)[0]
+    assert abs(rendered.num_markers.Eval(r_context)[0]
+               - detector.num_markers.Eval(p_context)[0]) <= markers_apart
     position, orientation = pose_errors(X_p, X_r.rotation().matrix(), X_r.translation())
     assert position < pos_pct and orientation < rot_deg
 

@@ -28,9 +28,11 @@ camera:
   # use VTK.
   renderer: vtk
 detector:
-  # "board": one solvePnP on all visible corners; "markers": one pose per marker (IPPE
-  # square) fused at {T}. See MarkerPoseEstimator for the measured comparison.
-  method: board
+  # "markers": one pose per marker (IPPE square), each smoothed by its moving average, fused
+  # at {T} (the paper's Sec. III, the default); "board": one solvePnP on all visible
+  # corners, 2-5x more accurate on our renders. See MarkerPoseEstimator for the measured
+  # comparison and docs/comparison.md for what it changes in Table IV.
+  method: markers
   # "edges": ArUco's corners refined by fitting lines to the marker's outer edges;
   # "subpix": OpenCV's cornerSubPix (biased ~0.5 px inwards on the rendered markers).
   corner_refinement: edges
