@@ -10,7 +10,8 @@ without occlusion with millimetre noise; the reference B_v_E is the AVS law of
 (kinematics / build / QP), the QP's median iterations and the resident memory growth over
 the timed run (``/proc/self/statm``). At the start the AVS reference (about 2.4 m/s at
 4.5 m) is beyond what DT²C's bounds can realise: those steps scale it down
-(``WholeBodyQp.reachable_reference``), counted in the output.
+(``WholeBodyQp.reference_factor``; with ``exact`` scaling a linear program, timed with the
+build), counted in the output; ``--reference-scaling`` picks the scaling.
 """
 
 import argparse
@@ -26,7 +27,7 @@ from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import paper_params
 from dt2c_drake.pbvs import camera_to_flange_in_base, pbvs_law
 from dt2c_drake.predictor import measured_pose_error
-from dt2c_drake.wholebody import CONTROLLERS, WholeBodyQp, rigid_inverse
+from dt2c_drake.wholebody import CONTROLLERS, REFERENCE_SCALINGS, WholeBodyQp, rigid_inverse
 
 # The scenarios' home arm configuration (diagrams/*.yaml): the camera looks along +x of {B}.
 _HOME_ARM = np.array(ARM_HOME)
@@ -62,10 +63,11 @@ def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
     return X
 
 
-def run(controller: str, steps: int, seed: int = 0) -> dict[str, float]:
+def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "exact"
+        ) -> dict[str, float]:
     """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop."""
     P = paper_params()
-    qp = WholeBodyQp(controller, P)
+    qp = WholeBodyQp(controller, P, reference_scaling)
     dt = 1.0 / P.experiments.qp_rate_hz
     X_TCstar = RigidTransform(P.frames.X_TCstar())
     C_t_E = rigid_inverse(qp.kinematics.X_EC)[:3, 3]
@@ -136,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c bench controller", description=__doc__.split(
         "\n")[0])
     parser.add_argument("--steps", type=int, default=20000, help="timed steps per controller")
+    parser.add_argument("--reference-scaling", choices=REFERENCE_SCALINGS, default="exact",
+                        help="how an unreachable reference is scaled (WholeBodyQp)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -144,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.steps} steps per controller, load average {os.getloadavg()[0]:.2f} "
           f"on {os.cpu_count()} cores (the machine is shared: figures include that load)")
     for controller in CONTROLLERS:
-        r = results[controller] = run(controller, args.steps)
+        r = results[controller] = run(controller, args.steps,
+                                      reference_scaling=args.reference_scaling)
         print(f"{controller:5s} median_us {r['median_us']:7.1f}  p99_us {r['p99_us']:7.1f}  "
               f"qp_median_us {r['qp_median_us']:6.1f}  iterations_median "
               f"{r['iterations_median']:4.0f}  rss_growth_mb {r['rss_growth_mb']:6.2f} "
