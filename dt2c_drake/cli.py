@@ -17,6 +17,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("sweep",): ("sweep", "success rate against the target's peak speed (beyond the paper)"),
     ("study",): ("study", "where each controller loses the target, and why"),
     ("profile",): ("profile", "where a simulated second goes, per stage"),
+    ("compare",): ("compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
     ("diagrams",): ("diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
     ("bench", "controller"): ("bench_controller", "time per DT2C / HMC controller step"),
     ("bench", "vision"): ("bench_vision", "detector accuracy, detector and render time"),

@@ -102,6 +102,31 @@ def markdown_report(table: Mapping[str, Mapping[str, Any]]) -> str:
     ])
 
 
+_COMPARISON_COLUMNS = ("Variant", "Strategy", "Success", "RMSE e_p* to settling [m]",
+                       "RMSE yaw to settling [deg]", "RMSE e_p* whole run [m]",
+                       "RMSE yaw whole run [deg]")
+
+
+def comparison_table(results_by_label: Mapping[str, Mapping[str, Any]]) -> str:
+    """Several benchmarks' results (label -> a ``results.json``'s content) side by side, a
+    row per label and strategy: successes, the RMSEs of position and yaw to the settling
+    time (Table IV's; :data:`SETTLED_AT_START` where due) and over the whole run (all runs,
+    failed ones too)."""
+    def settling(entry: Mapping[str, Any]) -> str:
+        return SETTLED_AT_START if entry.get("settled_at_start") else _fmt(entry["mean"])
+
+    rows = []
+    for label, results in results_by_label.items():
+        for strategy, entry in results.items():
+            if not isinstance(entry, Mapping) or "runs" not in entry:
+                continue  # "complete", "overrides"
+            position, yaw = entry["position_m"], entry["yaw_deg"]
+            rows.append([label, display_name(strategy), f"{entry['successes']}/{entry['runs']}",
+                         settling(position), settling(yaw),
+                         _fmt(position["whole_run_all_mean"]), _fmt(yaw["whole_run_all_mean"])])
+    return _markdown(_COMPARISON_COLUMNS, rows)
+
+
 def _figure() -> tuple[Figure, Axes, Axes, Axes]:
     fig = Figure(figsize=(13, 5.5), layout="constrained")
     grid = fig.add_gridspec(2, 2, width_ratios=(1.0, 1.3))

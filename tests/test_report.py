@@ -1,9 +1,12 @@
 """Table IV in Markdown and the PNG figures (Figs. 3 and 5, sweep), without a display."""
 
+import json
+
 import numpy as np
 import pytest
 from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
 
+from dt2c_drake.cli import main as dt2c
 from dt2c_drake.loss import FAILURE_CAUSES
 from dt2c_drake.metrics import strategy_table
 from dt2c_drake.report import (
@@ -123,3 +126,22 @@ def test_plot_study_maps_writes_a_png_with_a_colour_per_cause(tmp_path):
     assert_png(plot_study_maps(records, grid, tmp_path / "maps.png", title="a study"))
     with pytest.raises(ValueError, match="every axis"):
         plot_study_maps(records, {**grid, "seeds": []}, tmp_path / "bad.png")
+
+
+def test_comparison_table_puts_benchmarks_side_by_side(tmp_path, capsys):
+    table = table_iv_like()
+    for label in ("a", "b"):
+        (tmp_path / label).mkdir()
+        (tmp_path / label / "results.json").write_text(json.dumps(
+            {"complete": True, "overrides": [], **table}))
+    assert dt2c(["compare", f"first={tmp_path / 'a'}", f"second={tmp_path / 'b'}"]) == 0
+    lines = rows(capsys.readouterr().out)
+    assert lines[0][:3] == ["Variant", "Strategy", "Success"]
+    first = lines[2]
+    assert first[:3] == ["first", "APVS + DT2C", "2/2"]
+    assert float(first[3]) == pytest.approx(table["apvs+dt2c"]["position_m"]["mean"], abs=5e-4)
+    assert first[4] == SETTLED_AT_START  # zero yaw error throughout
+    assert lines[3][:4] == ["first", "APVS + HMC", "0/2", "-"]
+    assert [row[0] for row in lines[2:]] == ["first", "first", "second", "second"]
+    assert dt2c(["compare", f"x={tmp_path / 'missing'}"]) == 2
+    assert "results.json: cannot read" in capsys.readouterr().err

@@ -1,0 +1,46 @@
+"""``dt2c compare LABEL=DIR ...``: the Table IVs of several ``dt2c benchmark`` folders side by
+side, one row per folder and strategy: successes, the settling-time RMSEs of position and yaw
+(Table IV's; "settled at 0 s" where a metric starts within tolerance) and the whole-run RMSEs,
+from each folder's ``results.json`` (the A/Bs of ``docs/comparison.md`` are printed by it).
+
+    dt2c compare defaults=out/ab/defaults slack_box=out/ab/slack_box [--out FILE.md]
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from dt2c_drake.report import comparison_table
+
+
+def load_results(folders: dict[str, Path]) -> dict[str, dict]:
+    """Each folder's ``results.json`` (label -> its content); a missing or unreadable file
+    is a ValueError naming it."""
+    loaded = {}
+    for label, folder in folders.items():
+        path = Path(folder) / "results.json"
+        try:
+            loaded[label] = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: cannot read a benchmark's results ({exc})") from exc
+    return loaded
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dt2c compare", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folders", nargs="+", metavar="LABEL=DIR",
+                        help="a label and a dt2c benchmark output folder")
+    parser.add_argument("--out", help="also write the table to this file")
+    args = parser.parse_args(argv)
+    folders = {}
+    for item in args.folders:
+        label, sep, folder = item.partition("=")
+        if not sep or not label or not folder:
+            raise ValueError(f"{item!r}: expected LABEL=DIR")
+        folders[label] = Path(folder)
+    table = comparison_table(load_results(folders))
+    print(table, end="")
+    if args.out:
+        Path(args.out).write_text(table)
+    return 0
