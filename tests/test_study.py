@@ -66,7 +66,10 @@ def test_the_key_names_every_parameter():
                          ("radius_m", 1.0), ("side", "left"), ("peak_speed", 1.5),
                          ("seed", 1)]:
         keys.add(dataclasses.replace(CASE, **{field: value}).key("projected", 14.0))
-    assert len(keys) == 10
+    keys.add(CASE.key("projected", 14.0, ["loss_policy=hold_fov"]))
+    keys.add(CASE.key("projected", 14.0, ["whole_body.reference_scaling=slack_box"]))
+    assert len(keys) == 12
+    assert CASE.key("projected", 14.0, ()) == CASE.key("projected", 14.0)
 
 
 def test_the_default_grid_has_every_axis_value():
@@ -127,6 +130,12 @@ def test_a_tiny_study_writes_its_records_and_resumes(tmp_path, capsys, monkeypat
     assert dt2c([*TINY, "--out", str(out)]) == 0
     assert "1 runs in the grid, 1 done" in capsys.readouterr().out
     assert json.loads((out / "study.json").read_text())["runs"] == [record]
+    # a variant (--set) in the same folder: its own run, the scenario changed
+    monkeypatch.undo()
+    assert dt2c([*TINY, "--set", "loss_policy=hold_fov", "--out", str(out)]) == 0
+    assert "1 runs in the grid, 0 done" in capsys.readouterr().out
+    [variant] = json.loads((out / "study.json").read_text())["runs"]
+    assert variant["overrides"] == ["loss_policy=hold_fov"] and variant["key"] != record["key"]
 
 
 def test_the_summary_counts_successes_and_causes_per_strategy_and_speed():

@@ -53,6 +53,7 @@ successes and the causes.
 import argparse
 import contextlib
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -121,10 +122,14 @@ class StudyCase:
     def strategy(self) -> str:
         return f"{self.servo}+{self.controller}"
 
-    def key(self, camera: str, after_stop_s: float) -> str:
-        """A file name naming every parameter of the run."""
-        return (f"{self.strategy}_phi{self.turn_deg:g}_r{self.radius_m:g}_{self.side}_"
-                f"v{self.peak_speed:g}_seed{self.seed}_{camera}_after{after_stop_s:g}")
+    def key(self, camera: str, after_stop_s: float, overrides: Sequence[str] = ()) -> str:
+        """A file name naming every parameter of the run (the scenario's overrides by a
+        digest of them)."""
+        key = (f"{self.strategy}_phi{self.turn_deg:g}_r{self.radius_m:g}_{self.side}_"
+               f"v{self.peak_speed:g}_seed{self.seed}_{camera}_after{after_stop_s:g}")
+        if overrides:
+            key += "_set" + hashlib.sha1("\n".join(overrides).encode()).hexdigest()[:10]
+        return key
 
 
 def after_stop_s(scenario: Scenario) -> float:
@@ -184,12 +189,13 @@ def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray]
     }
 
 
-def study_one(case: StudyCase, camera: str, after_s: float) -> dict[str, Any]:
+def study_one(case: StudyCase, camera: str, after_s: float, overrides: Sequence[str] = ()
+              ) -> dict[str, Any]:
     """One run of the study in a worker process: its record, with its ``key``."""
-    scenario = study_scenario(load_scenario(SCENARIO), case, camera, after_s)
+    scenario = study_scenario(load_scenario(SCENARIO, overrides), case, camera, after_s)
     result, summary = run(scenario)
-    return {"key": case.key(camera, after_s), "after_stop_s": after_s,
-            **study_record(case, scenario, result.log, summary)}
+    return {"key": case.key(camera, after_s, overrides), "after_stop_s": after_s,
+            "overrides": list(overrides), **study_record(case, scenario, result.log, summary)}
 
 
 # ------------------------------------------------------------------------ the command line
@@ -305,6 +311,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--after-stop", type=float,
                         help="simulated time after the target stops (s; default: the shipped "
                              "scenario's, 14 s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a key of the scenario (YAML value; repeatable), e.g. "
+                             "--set whole_body.reference_scaling=slack_box: a variant of the "
+                             "study (its runs keyed apart)")
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", default="out/study", help="output folder")
     parser.add_argument("--plan", action="store_true",
@@ -315,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = parse_grid(args)
     if args.jobs < 1:
         raise ValueError(f"--jobs {args.jobs}: must be at least 1")
-    base = load_scenario(SCENARIO)
+    base = load_scenario(SCENARIO, args.set)
     after_s = after_stop_s(base) if args.after_stop is None else args.after_stop
     if not after_s >= 0.0:
         raise ValueError(f"--after-stop {args.after_stop}: must be >= 0")
@@ -323,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     study_scenario(base, cases[0], args.camera, after_s)
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    keys = [c.key(args.camera, after_s) for c in cases]
+    keys = [c.key(args.camera, after_s, args.set) for c in cases]
     records = _load_done(out / "runs", keys)
     todo = [(c, k) for c, k in zip(cases, keys, strict=True) if k not in records]
     # a run's simulated time, from its path's cubic-law duration at 1 m/s per geometry
@@ -349,7 +359,8 @@ def main(argv: list[str] | None = None) -> int:
                  "speeds_mps": grid["speeds"], "turns_deg": grid["angles"],
                  "radii_m": grid["radii"], "sides": grid["sides"], "seeds": grid["seeds"],
                  "controllers": grid["controllers"], "servos": grid["servos"],
-                 "strategies": sorted({c.strategy for c in cases}), "runs": len(cases)}
+                 "strategies": sorted({c.strategy for c in cases}), "runs": len(cases),
+                 "overrides": args.set}
 
     def write_study() -> list[dict]:
         finished = [records[k] for k in keys if k in records]
@@ -367,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     complete = True
     if todo:
-        complete = run_in_processes(study_one, [(c, args.camera, after_s) for c, _ in todo],
+        complete = run_in_processes(study_one,
+                                    [(c, args.camera, after_s, args.set) for c, _ in todo],
                                     args.jobs, save, desc="study",
                                     interrupt_message="interrupted: writing the finished runs")
     finished = write_study()
