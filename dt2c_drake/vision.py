@@ -845,7 +845,8 @@ class _TargetSensing(LeafSystem):
         self.release_offset_s = 0.0
         if _RELEASE_TOLERANCE_S < offset < self._period_s - _RELEASE_TOLERANCE_S:
             self.release_offset_s = offset
-            self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, offset, self._release)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, offset,
+                                                        self._release_update)
         self.X_CT = self.DeclareStateOutputPort("X_CT", self._X_CT_state)
         self.valid = self.DeclareStateOutputPort("valid", self._valid_state)
         self.measurement_time = self.DeclareStateOutputPort("measurement_time",
@@ -872,10 +873,15 @@ class _TargetSensing(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         """The capture event: a frame, then the frames due."""
-        self._release(context, state, capture=True)
+        self._step(context, state, capture=True)
 
-    def _release(self, context: Context, state: State, capture: bool = False) -> None:
-        """Releases the frames due at this time (captured at least ``latency_s`` ago)."""
+    def _release_update(self, context: Context, state: State) -> None:
+        """The release event (a latency off the frame period): the frames due."""
+        self._step(context, state, capture=False)
+
+    def _step(self, context: Context, state: State, capture: bool) -> None:
+        """Captures a frame if ``capture``; releases the frames due at this time (captured
+        at least ``latency_s`` ago)."""
         t = context.get_time()
         estimator_state = context.get_abstract_state(self._estimator_state).get_value().copy()
         pending = context.get_abstract_state(self._pending_state).get_value().copy()

@@ -1,9 +1,9 @@
 """``dt2c profile SCENARIO``: where a simulated second goes, per stage.
 
-Simulates the scenario with every stage's periodic event callback (the ``_update`` or
-``_publish`` of the project's LeafSystems) wrapped by a timer, and prints each one's time
-per call and per simulated second; what is left is the C++ plant step and Drake's own
-per-event work. The timers cost well under a microsecond per call.
+Simulates the scenario with every stage's periodic event callback (the ``_update``,
+``_release_update`` or ``_publish`` of the project's LeafSystems) wrapped by a timer, and
+prints each one's time per call and per simulated second; what is left is the C++ plant
+step and Drake's own per-event work. The timers cost well under a microsecond per call.
 """
 
 import argparse
@@ -19,7 +19,7 @@ from dt2c_drake.experiment import build_experiment, configure, simulate
 from dt2c_drake.scenario import load_scenario
 from dt2c_drake.vision import MarkerDetector
 
-_EVENT_CALLBACKS = ("_update", "_publish")
+_EVENT_CALLBACKS = ("_update", "_release_update", "_publish")
 
 
 def _project_systems(cls: type = LeafSystem) -> Iterator[type]:
