@@ -37,7 +37,7 @@ LOG_RATE_HZ = 50.0
 
 # What RunLogger records every sample (RunLogger.arrays derives the rest).
 _RAW_KEYS = ("t", "X_WC", "X_WT", "p_WB", "p_WV", "detection_valid", "measurement_time",
-             "markers_used", "B_v_E", "velocity_command", "qp_failures")
+             "markers_used", "B_v_E", "velocity_command", "qp_failures", "qp_info")
 
 
 class RunLogger(LeafSystem):
@@ -62,6 +62,7 @@ class RunLogger(LeafSystem):
         self.B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
         self.velocity_command = self.DeclareVectorInputPort("velocity_command", 9)
         self.qp_failures = self.DeclareVectorInputPort("qp_failures", 1)
+        self.qp_info = self.DeclareVectorInputPort("qp_info", 4)
         self._info = camera_info(scenario.camera)
         self._X_TCstar = paper_params().frames.X_TCstar()
         self._rows: dict[str, list] = {key: [] for key in _RAW_KEYS}
@@ -81,6 +82,7 @@ class RunLogger(LeafSystem):
         rows["B_v_E"].append(self.B_v_E.Eval(context).copy())
         rows["velocity_command"].append(self.velocity_command.Eval(context).copy())
         rows["qp_failures"].append(self.qp_failures.Eval(context)[0])
+        rows["qp_info"].append(self.qp_info.Eval(context).copy())
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The run so far as arrays (K samples along the first axis): ``t``; the camera
@@ -89,7 +91,8 @@ class RunLogger(LeafSystem):
         ``markers_visible`` (true poses, :func:`target_visibility`); ``detection_valid``,
         ``markers_used``, ``detection_age_s`` (time since the latest valid measurement
         was captured, inf before the first); ``B_v_E``, ``velocity_command``,
-        ``qp_failures``."""
+        ``qp_failures``, ``reference_scale`` (the factor the controller scaled B_v_E by, 1:
+        none; ``WholeBodyQp.reference_factor``) and ``qp_status`` (its ``qp_info``)."""
         raw = {key: np.asarray(values) for key, values in self._rows.items()}
         K = len(raw["t"])
         X_WC = raw.pop("X_WC").reshape(K, 4, 4)
@@ -111,6 +114,8 @@ class RunLogger(LeafSystem):
             "B_v_E": raw["B_v_E"].reshape(K, 6),
             "velocity_command": raw["velocity_command"].reshape(K, 9),
             "qp_failures": raw["qp_failures"],
+            "reference_scale": raw["qp_info"].reshape(K, 4)[:, 3],
+            "qp_status": raw["qp_info"].reshape(K, 4)[:, 2],
         }
 
 
@@ -174,6 +179,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(pbvs.GetOutputPort("B_v_E"), logger.B_v_E)
     builder.Connect(controller.GetOutputPort("velocity_command"), logger.velocity_command)
     builder.Connect(controller.GetOutputPort("failures"), logger.qp_failures)
+    builder.Connect(controller.GetOutputPort("qp_info"), logger.qp_info)
 
     playback = None
     if visualize or meshcat is not None:

@@ -85,6 +85,11 @@ def test_the_exact_factor_approaches_sooner_and_leaves_hmc_unchanged(static_runs
     e_exact = pose_errors(static_runs["apvs+dt2c"])["position_m"][at_2s]
     e_slack_box = pose_errors(static_runs["apvs+dt2c/slack_box"])["position_m"][at_2s]
     assert e_exact < e_slack_box - 0.2
+    at_1s = np.searchsorted(t, 1.0)  # the reference is beyond the bounds there: both scaled
+    scale_exact = static_runs["apvs+dt2c"]["reference_scale"][at_1s]
+    scale_slack_box = static_runs["apvs+dt2c/slack_box"]["reference_scale"][at_1s]
+    assert scale_slack_box < scale_exact < 1.0
+    assert np.all(static_runs["apvs+dt2c"]["reference_scale"][-50:] == 1.0)  # near: none
     np.testing.assert_allclose(static_runs["apvs+hmc"]["p_WC"],
                                static_runs["apvs+hmc/slack_box"]["p_WC"], atol=1e-5)
 
