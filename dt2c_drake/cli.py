@@ -23,6 +23,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "vision"): ("bench_vision", "detector accuracy, detector and render time"),
     ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
     ("bench", "speed"): ("bench_speed", "real-time factor of repeated runs: median and range"),
+    ("plot", "visibility"): ("plot_visibility", "bearing, viewing angle, markers and the "
+                             "reference's scale of runs against time"),
     ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),
 }
 

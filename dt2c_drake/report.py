@@ -16,9 +16,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from dt2c_drake.loss import FAILURE_CAUSES
+from dt2c_drake.loss import FAILURE_CAUSES, bearing_deg, board_view_angle_deg
 from dt2c_drake.metrics import METRICS, Log, pose_errors
 from dt2c_drake.params import paper_params
+from dt2c_drake.vision import vision_config
 
 # Table IV's column titles per metric.
 _COLUMN_TITLES = {
@@ -193,6 +194,45 @@ def plot_run(log: Log, path: str | Path, title: str | None = None) -> Path:
     fig, *axes = _figure()
     _draw_run(tuple(axes), log, "C0", None, "k")
     _path_legend(axes[0], "C0")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_visibility(logs: Mapping[str, Log], path: str | Path, title: str | None = None
+                    ) -> Path:
+    """Why a run sees the target or not, one line per run (label -> log) against time:
+    (A) the bearing of {T} off the optical axis (the image's half-widths dashed), (B) the
+    board's viewing angle (the projected camera's limit dashed), (C) the markers the detector
+    used, (D) the factor the controller scaled its reference by (``reference_scale``, 1:
+    none; left out of a log without it)."""
+    if not logs:
+        raise ValueError("plot_visibility needs at least one run's log")
+    config = vision_config()
+    fig = Figure(figsize=(10, 8), layout="constrained")
+    ax_bearing, ax_view, ax_markers, ax_scale = fig.subplots(4, 1, sharex=True)
+    for i, (label, log) in enumerate(logs.items()):
+        t = np.asarray(log["t"], dtype=float)
+        ax_bearing.plot(t, bearing_deg(log["p_WC"], log["R_WC"], log["p_WT"]), f"C{i}",
+                        label=label)
+        ax_view.plot(t, board_view_angle_deg(log["p_WC"], log["p_WT"], log["R_WT"]), f"C{i}")
+        ax_markers.plot(t, log["markers_used"], f"C{i}", drawstyle="steps-post")
+        if "reference_scale" in log:
+            ax_scale.plot(t, log["reference_scale"], f"C{i}")
+    camera = config.camera
+    half_x = camera.fov_x_deg / 2.0
+    half_y = np.degrees(np.arctan(np.tan(np.radians(half_x)) * camera.height / camera.width))
+    for half in (half_x, half_y):
+        ax_bearing.axhline(half, color="0.6", ls="--", lw=1.0)
+    ax_view.axhline(config.projected.max_view_angle_deg, color="0.6", ls="--", lw=1.0)
+    ax_bearing.set(ylabel="bearing of {T} [deg]", title="(A) target off the optical axis")
+    ax_view.set(ylabel="viewing angle [deg]", title="(B) board normal against line of sight")
+    ax_markers.set(ylabel="markers used", title="(C) detector", ylim=(-0.2, 4.2))
+    ax_scale.set(ylabel="reference scale", xlabel="t [s]", ylim=(0.0, 1.05),
+                 title="(D) factor of B_v_E realised by the QP (1: as given)")
+    for ax in (ax_bearing, ax_view, ax_markers, ax_scale):
+        ax.grid(True, alpha=0.3)
+    ax_bearing.legend(loc="best", fontsize="small")
     if title:
         fig.suptitle(title)
     return _save(fig, path)

@@ -144,6 +144,7 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     with np.load(out / "timeseries.npz") as data:
         assert data["t"].shape[0] >= 50 and data["R_WC"].shape[1:] == (3, 3)
     assert (out / "run.png").stat().st_size > 10_000
+    assert (out / "visibility.png").stat().st_size > 10_000
     text = html.read_text()
     assert "<html" in text.lower() and "meshcat" in text.lower() and len(text) > 100_000
     printed = capsys.readouterr().out

@@ -145,3 +145,18 @@ def test_comparison_table_puts_benchmarks_side_by_side(tmp_path, capsys):
     assert [row[0] for row in lines[2:]] == ["first", "first", "second", "second"]
     assert dt2c(["compare", f"x={tmp_path / 'missing'}"]) == 2
     assert "results.json: cannot read" in capsys.readouterr().err
+
+
+def test_plot_visibility_writes_a_png_and_names_a_bad_input(tmp_path, capsys):
+    t = np.linspace(0.0, 2.0, 101)
+    log = synthetic_log(t, 2.0 * np.exp(-t), 10.0 * np.exp(-t))
+    log["p_WT"] = log["p_WCstar"]
+    log["R_WT"] = log["R_WCstar"]
+    log["markers_used"] = np.full(t.size, 4.0)
+    log["reference_scale"] = np.linspace(0.5, 1.0, t.size)
+    np.savez(tmp_path / "run.npz", **log)
+    assert dt2c(["plot", "visibility", f"a={tmp_path / 'run.npz'}",
+                 "--out", str(tmp_path / "v.png")]) == 0
+    assert_png(tmp_path / "v.png")
+    assert dt2c(["plot", "visibility", f"a={tmp_path / 'none.npz'}"]) == 2
+    assert "none.npz: cannot read a run's time series" in capsys.readouterr().err

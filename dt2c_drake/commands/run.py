@@ -1,8 +1,10 @@
 """``dt2c run SCENARIO``: one experiment run, with a summary, time series, plots, playback.
 
 Writes into ``--out`` (default ``out/<scenario>_<strategy>_seed<N>``): ``summary.json``,
-``timeseries.npz`` (every logged signal, one row per 1/50 s) and ``run.png`` (Fig. 3/5-style:
-top-view paths, e_p* and yaw error against time); ``--record`` saves the Meshcat playback.
+``timeseries.npz`` (every logged signal, one row per 1/50 s), ``run.png`` (Fig. 3/5-style:
+top-view paths, e_p* and yaw error against time) and ``visibility.png`` (the target's
+bearing, the board's viewing angle, the markers used, the reference's scale);
+``--record`` saves the Meshcat playback.
 """
 
 import argparse
@@ -14,7 +16,7 @@ import numpy as np
 
 from dt2c_drake.camera import RENDERERS
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.report import plot_run
+from dt2c_drake.report import plot_run, plot_visibility
 from dt2c_drake.scenario import CAMERA_MODES, camera_label, load_scenario
 from dt2c_drake.visualization import start_meshcat
 
@@ -55,10 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     result, summary = run(scenario, meshcat=meshcat, record=args.record)
     np.savez_compressed(out / "timeseries.npz", **result.log)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_run(result.log, out / "run.png",
-             title=f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_label} camera)")
+    title = f"{scenario.name}: {scenario.strategy.name} ({scenario.camera_label} camera)"
+    plot_run(result.log, out / "run.png", title=title)
+    plot_visibility({scenario.strategy.name: result.log}, out / "visibility.png", title=title)
     print(format_summary(summary))
-    print(f"wrote {out}/summary.json, timeseries.npz, run.png"
+    print(f"wrote {out}/summary.json, timeseries.npz, run.png, visibility.png"
           + (f"; playback {result.playback}" if result.playback else ""))
     if args.record and result.playback is None:
         print(f"dt2c run: error: the playback could not be written to {args.record} (the "
