@@ -671,7 +671,8 @@ class WholeBodyController(LeafSystem):
     (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
     solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input;
     -2: not solved, the target lost under "stop"), reference scale (1: B_v_E as given; < 1:
-    scaled to be reachable, see ``WholeBodyQp.reference_factor``)].
+    scaled to be reachable, see ``WholeBodyQp.reference_factor``)], [0, 0, 0, 1] before the
+    first update.
 
     ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
     ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the
@@ -705,7 +706,7 @@ class WholeBodyController(LeafSystem):
         self._tracking = self.DeclareVectorInputPort("tracking", 1)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
-        self._info = self.DeclareDiscreteState(4)
+        self._info = self.DeclareDiscreteState([0.0, 0.0, 0.0, 1.0])  # nothing scaled yet
         self._target = self.DeclareDiscreteState(13)
         self._target_memory = np.zeros(13)  # a known target's value of that group
         self._target_memory[_TARGET_KNOWN] = 1.0
