@@ -12,12 +12,12 @@ on a ProxQP dense solver set up once and warm-started every step (``update`` + `
 bounds (the same feasible set as separate rows, and a QP with no general inequalities).
 A reference the bounds cannot realise makes (1b)-(1d) infeasible
 (e.g. ||B_v_E|| above about 2.2 m/s with DT²C's kappa): the reference is first scaled down,
-its direction kept, into what the slack bounds alone could realise (ours;
-:meth:`WholeBodyQp.reachable_reference`), so the QP always has a solution.
+its direction kept, by the largest factor the bounds allow, or until the slack alone could
+realise it (ours; :meth:`WholeBodyQp.reference_factor`), so the QP always has a solution.
 W and c come from a :class:`CostPolicy`: :func:`dt2c_policy` (eqs. 4, 5, 7 and the FoV
-reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its public
-code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h J_w^T J_w,
-diag(lambda_delta)), c = [-J_m on the arm, -eps_gain theta_eps on the yaw joint,
+reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its paper or
+its public code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h
+J_w^T J_w, diag(lambda_delta)), c = [-J_m on the arm, -eps_gain theta_eps on the yaw joint,
 -2 h J_w^T B_omega_E,FOV; 0], with J_w the angular rows of B_J_E and h = 0 for HMC.
 
 qdot is [v_x^B, v_y^B, yaw rate, six arm rates]: the base-frame convention of
@@ -40,7 +40,8 @@ Our readings and choices (paper_parameters.yaml, whole_body_qp.readings):
   tolerance (with ProxQP's default 1e-4, about 1 in 4 warm-started steps it reported
   infeasible on our closed-loop benchmark were feasible, measured).
 
-Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py):
+The HMC policy's "paper" form against the public code (examples/holistic_mm_omni.py of
+robotics-toolbox-python), whose differences its "public_code" form takes on:
 - e is the L1 norm of C_p_C*, the translation of the camera-to-goal transform ({C} is the
   end effector here, {C*} the goal; the public code uses its flange-to-goal transform).
 - c uses the same translational manipulability gradient as DT²C (the paper's comparison;
@@ -48,8 +49,12 @@ Deviations of the HMC policy from the public code (examples/holistic_mm_omni.py)
 - The alignment term is on the yaw joint, c[2] = -k_eps theta_eps (the omni example writes it
   to index 0, the x joint, a slip carried over from its non-holonomic example).
 - No post-solve rescaling of qdot (the example scales it by 0.7/e or 1.4, which can break the
-  bounds); the velocity bounds are DT²C's kappa, the slack bounds +-slack_bound.
-- Dampers as for DT²C (the public code has separate rows with +-inf when inactive).
+  bounds).
+Both forms keep: the velocity bounds DT²C's kappa and the slack bounds +-slack_bound (the
+example: its robot's limits), the paper's PBVS reference (the example: its ``p_servo``), the
+base-frame Jacobian (the example's end-effector-frame one gives the same QP: the slack's
+weights are isotropic and its bounds never act), and the dampers as for DT²C (the public
+code has separate rows with +-inf when inactive).
 
 LeafSystem: :class:`WholeBodyController`.
 """
