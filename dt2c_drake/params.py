@@ -76,7 +76,8 @@ class WholeBodyQpParams:
 
 @dataclasses.dataclass
 class HmcParams:
-    """The HMC baseline (Haviland et al., RA-L 2022) as its public code forms it."""
+    """The HMC baseline (Haviland et al., RA-L 2022): the weights of its public code, and
+    that code's post-solve rescale (used by ``hmc_form: public_code`` only)."""
 
     w_arm: float = _NAN
     w_base: float = _NAN

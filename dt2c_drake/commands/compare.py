@@ -13,6 +13,17 @@ from pathlib import Path
 from dt2c_drake.report import comparison_table
 
 
+def labelled_paths(items: list[str]) -> dict[str, Path]:
+    """``LABEL=PATH`` arguments as {label: path}; a ValueError naming a malformed one."""
+    paths = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise ValueError(f"{item!r}: expected LABEL=PATH")
+        paths[label] = Path(path)
+    return paths
+
+
 def load_results(folders: dict[str, Path]) -> dict[str, dict]:
     """Each folder's ``results.json`` (label -> its content); a missing or unreadable file
     is a ValueError naming it."""
@@ -33,13 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="a label and a dt2c benchmark output folder")
     parser.add_argument("--out", help="also write the table to this file")
     args = parser.parse_args(argv)
-    folders = {}
-    for item in args.folders:
-        label, sep, folder = item.partition("=")
-        if not sep or not label or not folder:
-            raise ValueError(f"{item!r}: expected LABEL=DIR")
-        folders[label] = Path(folder)
-    table = comparison_table(load_results(folders))
+    table = comparison_table(load_results(labelled_paths(args.folders)))
     print(table, end="")
     if args.out:
         Path(args.out).write_text(table)

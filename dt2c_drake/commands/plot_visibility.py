@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.commands.compare import labelled_paths
 from dt2c_drake.report import plot_visibility
 
 
@@ -33,11 +34,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("visibility.png"),
                         help="output PNG (default: %(default)s)")
     args = parser.parse_args(argv)
-    logs = {}
-    for item in args.runs:
-        label, sep, path = item.partition("=")
-        if not sep or not label or not path:
-            raise ValueError(f"{item!r}: expected LABEL=PATH")
-        logs[label] = load_log(Path(path))
+    logs = {label: load_log(path) for label, path in labelled_paths(args.runs).items()}
     print(f"wrote {plot_visibility(logs, args.out, args.title)}")
     return 0
