@@ -17,18 +17,18 @@ the scenario stay fixed whatever the outcomes):
   The seed perturbs the robot's start pose and the camera's noise.
 
 Default grid: v_peak 1.0, 1.5, 2.0 m/s x phi 45, 90, 135, 180 deg x r 0.5, 1, 2, 4 m x left,
-right x seed 1 x DT2C, HMC: 192 runs, 5854 s simulated (a run 25 to 48 s). Its time, from
-measured runs (projected camera): about 13 min with ``--jobs 2`` when each job has a core to
-itself (a run alone: 3.6x real time with DT2C, 4.2x with HMC); 31 min at the pace of the
-check grid below run beside other CPU-bound jobs (0.67 s per simulated s per job). A second
-seed would double it.
+right x seed 1 x DT2C, HMC: 192 runs, 5854 s simulated (a run 25 to 48 s); its measured
+time is in docs/comparison.md (``--plan`` estimates it from the runs in ``--out``). A
+second seed would double it.
 ``--full``: v_peak 1.0 to 2.0 every 0.25 m/s x phi 45 to 180 every 22.5 deg x r 0.5, 0.75,
 1, 1.5, 2, 3, 4 m x left, right x seeds 1, 2, 3 x DT2C, HMC: 2940 runs, 88684 s simulated
-(about 3.2 h with each job on a core).
+(15 times the default grid).
 A check grid: ``--speeds 1.5 --angles 90,180 --radii 1 --seeds 1`` (8 runs, 227 s simulated).
 ``--speeds``, ``--angles``, ``--radii``, ``--sides``, ``--seeds``, ``--controllers`` and
 ``--servos`` override an axis of either (comma-separated). ``--plan`` prints the grid's size
 and the simulated time left and, from the wall times of the runs in ``--out``, its duration.
+``--set KEY=VALUE`` runs the grid on a variant of the scenario (e.g.
+``whole_body.reference_scaling=slack_box``), its runs keyed apart.
 
 Per run, one record: its parameters; ``success`` (the success criterion of
 ``metrics.success_failures``) and, from ground truth, ``failure_cause`` (``loss.
