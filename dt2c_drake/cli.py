@@ -1,4 +1,5 @@
-"""The ``dt2c`` console script: one subcommand per module of :mod:`dt2c_drake.commands`.
+"""The ``dt2c`` console script: one subcommand per module of :mod:`dt2c_drake.commands`
+(experiments) or :mod:`dt2c_drake.bench` (benchmarks, profile).
 
 Each module has ``main(argv) -> int`` and is imported only when its command runs, so that
 ``dt2c --help`` is instant. ``dt2c <command> --help`` describes each one.
@@ -12,20 +13,22 @@ from dt2c_drake.config import ConfigError
 
 # command words -> (module, one-line summary)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
-    ("run",): ("run", "one experiment run: summary, time series, plots, playback"),
-    ("benchmark",): ("benchmark", "the paper's four-strategy comparison (Table IV)"),
-    ("sweep",): ("sweep", "success rate against the target's peak speed (beyond the paper)"),
-    ("study",): ("study", "where each controller loses the target, and why"),
-    ("profile",): ("profile", "where a simulated second goes, per stage"),
-    ("compare",): ("compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
-    ("diagrams",): ("diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
-    ("bench", "controller"): ("bench_controller", "time per DT2C / HMC controller step"),
-    ("bench", "vision"): ("bench_vision", "detector accuracy, detector and render time"),
-    ("bench", "plant"): ("bench_plant", "measured step responses of the simulated robot"),
-    ("bench", "speed"): ("bench_speed", "real-time factor of repeated runs: median and range"),
-    ("plot", "visibility"): ("plot_visibility", "bearing, viewing angle, markers and the "
+    ("run",): ("commands.run", "one experiment run: summary, time series, plots, playback"),
+    ("benchmark",): ("commands.benchmark", "the paper's four-strategy comparison (Table IV)"),
+    ("sweep",): ("commands.sweep",
+                  "success rate against the target's peak speed (beyond the paper)"),
+    ("study",): ("commands.study", "where each controller loses the target, and why"),
+    ("profile",): ("bench.profile", "where a simulated second goes, per stage"),
+    ("compare",): ("commands.compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
+    ("diagrams",): ("commands.diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
+    ("bench", "controller"): ("bench.controller", "time per DT2C / HMC controller step"),
+    ("bench", "vision"): ("bench.vision", "detector accuracy, detector and render time"),
+    ("bench", "plant"): ("bench.plant", "measured step responses of the simulated robot"),
+    ("bench", "speed"): ("bench.speed", "real-time factor of repeated runs: median and range"),
+    ("plot", "visibility"): ("commands.plot_visibility", "bearing, viewing angle, markers and the "
                              "reference's scale of runs against time"),
-    ("plot", "gains"): ("plot_gains", "draw the adaptive PBVS gains like the paper's Fig. 2"),
+    ("plot", "gains"): ("commands.plot_gains",
+                        "draw the adaptive PBVS gains like the paper's Fig. 2"),
 }
 
 
@@ -42,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     for words, (module, _) in sorted(COMMANDS.items(), key=lambda kv: -len(kv[0])):
         if tuple(argv[: len(words)]) == words:
-            command = importlib.import_module(f"dt2c_drake.commands.{module}")
+            command = importlib.import_module(f"dt2c_drake.{module}")
             try:
                 return int(command.main(argv[len(words):]) or 0)
             except (ConfigError, ValueError, OSError) as exc:  # OSError: a file or folder

@@ -67,7 +67,7 @@ def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None
 
 def add_robot(plant: MultibodyPlant, collision: bool = True) -> ModelInstanceIndex:
     """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order.
-    ``collision`` False: no collision geometry (see :func:`dt2c_drake.plant.add_station`)."""
+    ``collision`` False: no collision geometry (see :func:`dt2c_drake.sim.plant.add_station`)."""
     return _parse(plant, ROBOT_SDF, collision)
 
 

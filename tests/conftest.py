@@ -22,7 +22,7 @@ def x_display() -> Iterator[str]:
     """``$DISPLAY`` if set; else an Xvfb server (``.ci/run`` installs it) started for the
     session, with ``DISPLAY`` pointing at it until the session ends. Skips the test if there
     is neither. Render with it in subprocesses only: the suite renders with VTK, which
-    cannot share a process with the GL renderer (dt2c_drake.camera)."""
+    cannot share a process with the GL renderer (dt2c_drake.sim.camera)."""
     if os.environ.get("DISPLAY"):
         yield os.environ["DISPLAY"]
         return

@@ -13,19 +13,20 @@ from pydrake.geometry import kHasRenderEngineGl
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from dt2c_drake.camera import (
+from dt2c_drake.bench.vision import TargetScene
+from dt2c_drake.config import ConfigError
+from dt2c_drake.markers import marker_layout, marker_meshes
+from dt2c_drake.models import add_robot, add_target
+from dt2c_drake.perception.camera_model import (
     CameraConfig,
     Roi,
-    add_eye_in_hand_camera,
     camera_info,
     fov_y_rad,
     region_camera_info,
 )
-from dt2c_drake.commands.bench_vision import TargetScene
-from dt2c_drake.config import ConfigError
-from dt2c_drake.markers import marker_layout, marker_meshes
-from dt2c_drake.models import add_robot, add_target
-from dt2c_drake.vision import project_points, vision_config
+from dt2c_drake.perception.config import vision_config
+from dt2c_drake.perception.projection import project_points
+from dt2c_drake.sim.camera import add_eye_in_hand_camera
 
 
 def small_camera(renderer: str = "vtk") -> CameraConfig:
@@ -175,7 +176,7 @@ def test_a_surface_is_shaded_by_its_line_of_sight_not_by_the_optical_axis(scene)
 
 
 def test_sensor_noise_is_seeded_gaussian_independent_and_clipped():
-    from dt2c_drake.vision import SensorNoise
+    from dt2c_drake.sim.noise import SensorNoise
 
     image = np.full((120, 160, 4), 128, dtype=np.uint8)
     noise = SensorNoise((120, 160), 2.0, seed=3)

@@ -4,16 +4,20 @@ import re
 
 import pytest
 
-from dt2c_drake.commands.diagrams import FINGERPRINT_PREFIX, diagram_fingerprint, diagram_variants
+from dt2c_drake.analysis.diagrams import (
+    FINGERPRINT_PREFIX,
+    SVG_DIR,
+    diagram_fingerprint,
+    diagram_variants,
+)
 from dt2c_drake.experiment import build_experiment
-from dt2c_drake.scenario import DIAGRAMS_DIR
 
 VARIANTS = diagram_variants()
 
 
 @pytest.mark.parametrize("stem", sorted(VARIANTS))
 def test_committed_svg_is_up_to_date(stem):
-    path = DIAGRAMS_DIR / f"{stem}.svg"
+    path = SVG_DIR / f"{stem}.svg"
     assert path.exists(), f"{path} is missing: run `dt2c diagrams`"
     match = re.search(re.escape(FINGERPRINT_PREFIX) + r" (\w+)", path.read_text())
     assert match, f"{path} has no fingerprint: run `dt2c diagrams`"

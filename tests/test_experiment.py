@@ -6,15 +6,15 @@ import re
 import numpy as np
 import pytest
 
-from dt2c_drake.camera import EyeInHandCamera
+from dt2c_drake.analysis.loss import bearing_deg
+from dt2c_drake.analysis.metrics import pose_errors, run_summary
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
-from dt2c_drake.loss import bearing_deg
-from dt2c_drake.metrics import pose_errors, run_summary
 from dt2c_drake.params import paper_params
-from dt2c_drake.scenario import load_scenario
-from dt2c_drake.visualization import Playback
+from dt2c_drake.sim.camera import EyeInHandCamera
+from dt2c_drake.sim.scenario import load_scenario
+from dt2c_drake.sim.visualization import Playback
 
 SUMMARY_KEYS = ("success", "lost_max_s", "final_position_error_m", "final_yaw_error_deg",
                 "rmse_position_m", "rmse_yaw_deg", "wall_s", "sim_s")
@@ -248,7 +248,7 @@ def test_sweep_writes_one_result_per_run(tmp_path):
 
 
 def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
-    from dt2c_drake.wholebody import WholeBodyController
+    from dt2c_drake.control.controller import WholeBodyController
 
     original = WholeBodyController.__dict__["_update"]
     assert dt2c(["profile", "static_target", "--camera", "projected", "--duration", "0.2"]) == 0

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dt2c_drake import gains
+from dt2c_drake.control import gains
 from dt2c_drake.params import paper_params
 
 P = paper_params().pbvs

@@ -11,18 +11,15 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake.kinematics import (
+from dt2c_drake.control.kinematics import (
     RobotKinematics,
-    all_finite,
     angular_hessian,
-    axis_angle,
     manipulability,
     manipulability_and_gradient,
-    mat_vec,
-    quaternion,
     translational_hessian,
     translational_manipulability,
 )
+from dt2c_drake.floatmath import all_finite, axis_angle, mat_vec, quaternion
 from dt2c_drake.models import (
     ARM_HOME,
     BASE_FRAME,

@@ -10,8 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_metrics import R_LOOK_X, rot_y, rot_z
 
-from dt2c_drake.camera import camera_info
-from dt2c_drake.loss import (
+from dt2c_drake.analysis.loss import (
     FAILURE_CAUSES,
     bearing_deg,
     board_view_angle_deg,
@@ -21,10 +20,11 @@ from dt2c_drake.loss import (
     undetected_time_s,
     view_cause,
 )
+from dt2c_drake.analysis.metrics import longest_detection_gap, run_summary
 from dt2c_drake.markers import marker_layout
-from dt2c_drake.metrics import longest_detection_gap, run_summary
 from dt2c_drake.params import paper_params
-from dt2c_drake.vision import vision_config
+from dt2c_drake.perception.camera_model import camera_info
+from dt2c_drake.perception.config import vision_config
 
 CAMERA = vision_config().camera
 PROJECTED = vision_config().projected

@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from dt2c_drake.measurement import TargetMeasurementInputs
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 
 
 class _Consumer(LeafSystem):

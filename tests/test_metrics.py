@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from dt2c_drake.metrics import (
+from dt2c_drake.analysis.metrics import (
     METRICS,
     RunErrors,
     longest_detection_gap,

@@ -9,11 +9,17 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake import gains
+from dt2c_drake.control import gains
+from dt2c_drake.control.pbvs import (
+    AdaptivePbvs,
+    CameraKinematics,
+    camera_to_flange_in_base,
+    pbvs_law,
+)
+from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor
+from dt2c_drake.estimation.measurement import measured_pose_error
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import paper_params
-from dt2c_drake.pbvs import AdaptivePbvs, CameraKinematics, camera_to_flange_in_base, pbvs_law
-from dt2c_drake.predictor import ConstantAccelerationPredictor, measured_pose_error
 
 PP = paper_params()
 X_TCstar = RigidTransform(PP.frames.X_TCstar())

@@ -9,13 +9,13 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import ARM_HOME, BASE_YAW
 from dt2c_drake.params import paper_params
-from dt2c_drake.plant import (
+from dt2c_drake.sim.plant import (
     add_station,
     base_acceleration_limiter,
     base_command_to_joint_rates,
     velocity_interface,
 )
-from dt2c_drake.scenario import Scenario, load_scenario
+from dt2c_drake.sim.scenario import Scenario, load_scenario
 
 HOME_ARM = list(ARM_HOME)
 
@@ -225,7 +225,7 @@ def test_drives_split_the_pd_into_joint_damping_and_actuation():
     """tau = kp (q_d - q) + kd (v_d - v): the plant's joints carry -kd v as damping, the
     drive's actuation output is kp (q_d - q) + kd v_d."""
     from dt2c_drake.models import ARM_JOINTS, BASE_JOINTS
-    from dt2c_drake.plant import DriveGains
+    from dt2c_drake.sim.plant import DriveGains
 
     builder = DiagramBuilder()
     station = add_station(builder, Scenario())
@@ -246,7 +246,7 @@ def test_drives_split_the_pd_into_joint_damping_and_actuation():
 def test_bench_plant_responses_do_not_depend_on_the_plant_step():
     """The scenarios step the plant once per control period (2 ms); at 1 ms the base's step
     response reaches 90 % 3 ms sooner (0.235 against 0.238 s, measured): within two steps."""
-    from dt2c_drake.commands.bench_plant import step_response
+    from dt2c_drake.bench.plant import step_response
 
     at_2ms, at_1ms = step_response(0, 1.0), step_response(0, 1.0, time_step_s=0.001)
     assert abs(at_2ms["t90_s"] - at_1ms["t90_s"]) <= 2 * 0.002 + 1e-9

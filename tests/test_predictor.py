@@ -12,17 +12,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
-from dt2c_drake.params import paper_params
-from dt2c_drake.predictor import (
+from dt2c_drake.estimation.kalman import (
     ConstantAccelerationPredictor,
-    TargetPredictor,
-    measured_pose_error,
-    measured_pose_error_rows,
     predict,
     process_noise,
     transition_matrix,
 )
-from dt2c_drake.vision import ProjectedMarkerDetector, vision_config
+from dt2c_drake.estimation.measurement import measured_pose_error, measured_pose_error_rows
+from dt2c_drake.estimation.predictor import TargetPredictor
+from dt2c_drake.params import paper_params
+from dt2c_drake.perception.config import vision_config
+from dt2c_drake.sim.projected import ProjectedMarkerDetector
 
 KP = paper_params().kalman
 CAMERA_PERIOD = 1.0 / 30.0

@@ -1,6 +1,6 @@
 """The GL renderer (``camera.renderer: gl``, Drake's RenderEngineGl) end to end, each check in
 a process of its own: the GL renderer cannot share a process with the VTK renderer that the
-rest of the suite uses (dt2c_drake.camera). Needs an X display (``x_display``: Xvfb)."""
+rest of the suite uses (dt2c_drake.sim.camera). Needs an X display (``x_display``: Xvfb)."""
 
 import json
 import subprocess

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
 
-from dt2c_drake.cli import main as dt2c
-from dt2c_drake.loss import FAILURE_CAUSES
-from dt2c_drake.metrics import strategy_table
-from dt2c_drake.report import (
+from dt2c_drake.analysis.loss import FAILURE_CAUSES
+from dt2c_drake.analysis.metrics import strategy_table
+from dt2c_drake.analysis.report import (
     SETTLED_AT_START,
     STUDY_COLOURS,
     display_name,
@@ -20,6 +19,7 @@ from dt2c_drake.report import (
     plot_study_maps,
     plot_sweep,
 )
+from dt2c_drake.cli import main as dt2c
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

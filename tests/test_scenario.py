@@ -5,11 +5,11 @@ import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
+from dt2c_drake.analysis.metrics import camera_angles
 from dt2c_drake.config import ConfigError
-from dt2c_drake.metrics import camera_angles
 from dt2c_drake.params import paper_params
-from dt2c_drake.plant import add_station
-from dt2c_drake.scenario import DIAGRAMS_DIR, load_scenario, parse_strategy
+from dt2c_drake.sim.plant import add_station
+from dt2c_drake.sim.scenario import DIAGRAMS_DIR, load_scenario, parse_strategy
 
 
 def _initial_poses(name: str) -> tuple[RigidTransform, RigidTransform]:

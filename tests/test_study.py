@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from dt2c_drake.analysis.loss import FAILURE_CAUSES
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands import study
 from dt2c_drake.commands.study import (
@@ -19,8 +20,7 @@ from dt2c_drake.commands.study import (
     study_scenario,
     summary_lines,
 )
-from dt2c_drake.loss import FAILURE_CAUSES
-from dt2c_drake.scenario import load_scenario
+from dt2c_drake.sim.scenario import load_scenario
 
 SHIPPED = load_scenario("dynamic_target")
 CASE = StudyCase(controller="hmc", servo="apvs", turn_deg=135.0, radius_m=2.0, side="right",
@@ -87,7 +87,7 @@ def test_the_default_grid_has_every_axis_value():
     ("--angles", "361", "--angles 361: must be in (0, 360] degrees"),
     ("--sides", "left,up", "--sides up: must be one of left, right"),
     ("--seeds", "one", "--seeds 'one': not an integer"),
-    ("--controllers", "mpc", "--controllers mpc: must be one of hmc, dt2c"),
+    ("--controllers", "mpc", "--controllers mpc: must be one of dt2c, hmc"),
     ("--servos", "ibvs", "--servos ibvs: must be one of avs, apvs"),
     ("--jobs", "0", "--jobs 0: must be at least 1"),
     ("--after-stop", "-1", "--after-stop -1.0: must be >= 0"),

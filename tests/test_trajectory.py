@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dt2c_drake.trajectory import TargetTrajectory, cubic_timing, line_arc_line
+from dt2c_drake.sim.trajectory import TargetTrajectory, cubic_timing, line_arc_line
 
 PATH = [[3.0, 0.0], [5.0, 1.5], [6.0, 4.0]]
 

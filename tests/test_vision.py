@@ -1,7 +1,7 @@
 """The marker detector (Sec. III): core on projected corners, rendered images, the systems
 and the projected-camera mode.
 
-Thresholds on rendered images come from ``dt2c_drake.commands.bench_vision`` (848 x 480,
+Thresholds on rendered images come from ``dt2c_drake.bench.vision`` (848 x 480,
 whole-board method, one frame): worst over the bench runs made (8 and 12 jittered poses)
 0.23 % / 0.3 deg at 1 m, 0.12 % / 0.5 deg at 2.5 m and 45 deg, 0.45 % / 3.9 deg at 4.75 m
 and 45 deg, 1.6 % / 11.6 deg at 6 m straight on (where one frame's tilt is ill-conditioned);
@@ -25,29 +25,26 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from dt2c_drake.camera import RENDERED_PIXEL_OFFSET_PX, Roi, camera_info
-from dt2c_drake.commands import bench_vision
-from dt2c_drake.commands.bench_vision import TargetScene, pose_errors
+from dt2c_drake.bench import vision as bench_vision
+from dt2c_drake.bench.vision import TargetScene, pose_errors
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import add_robot, add_target
 from dt2c_drake.params import paper_params
-from dt2c_drake.vision import (
-    VISION_CONFIG_FILE,
-    EstimatorState,
-    MarkerDetector,
-    MarkerPoseEstimator,
-    ProjectedMarkerDetector,
-    TargetVisibility,
-    add_target_sensing,
-    load_vision_config,
+from dt2c_drake.perception.camera_model import RENDERED_PIXEL_OFFSET_PX, Roi, camera_info
+from dt2c_drake.perception.config import VISION_CONFIG_FILE, load_vision_config, vision_config
+from dt2c_drake.perception.detector import MarkerDetector
+from dt2c_drake.perception.pose import EstimatorState, MarkerPoseEstimator
+from dt2c_drake.perception.pose import _rotation_mean as rotation_mean
+from dt2c_drake.perception.pose import _slerp as slerp
+from dt2c_drake.perception.projection import (
     project_points,
     target_visibility,
     visible_marker_corners,
-    vision_config,
 )
-from dt2c_drake.vision import _rotation_mean as rotation_mean
-from dt2c_drake.vision import _slerp as slerp
+from dt2c_drake.sim.camera import add_target_sensing
+from dt2c_drake.sim.noise import sensor_noise
+from dt2c_drake.sim.projected import ProjectedMarkerDetector, TargetVisibility
 
 CONFIG = vision_config()
 CONFIG.detector.latency_s = 0.0  # each frame's output at its capture (latency: its own tests)
@@ -449,7 +446,8 @@ WHOLE_FRAMES = dataclasses.replace(CONFIG.detector, region_of_interest=False)
 def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     X = scene.place(2.5, 20.0)
     image = scene.render()
-    detector = MarkerDetector(CONFIG.camera, WHOLE_FRAMES)  # only color_image is fixed
+    # only color_image is fixed
+    detector = MarkerDetector(CONFIG.camera, WHOLE_FRAMES, noise=sensor_noise(CONFIG.camera, 0))
     context = detector.CreateDefaultContext()
     simulator = Simulator(detector, context)
 
@@ -488,7 +486,8 @@ def detect_frames(scene: TargetScene, poses, region_of_interest: bool = True):
     Returns per frame (X_CT, markers used, the region the frame was rendered in) and the
     detector's region counts."""
     detector = MarkerDetector(CONFIG.camera, dataclasses.replace(
-        CONFIG.detector, region_of_interest=region_of_interest), seed=1)
+        CONFIG.detector, region_of_interest=region_of_interest),
+        noise=sensor_noise(CONFIG.camera, 1))
     context = detector.CreateDefaultContext()
     simulator = Simulator(detector, context)
     frames = []
@@ -532,7 +531,7 @@ def test_a_region_that_misses_a_marker_is_followed_by_the_whole_frame(scene):
 
 
 def test_no_measurement_before_the_first_frame():
-    detector = MarkerDetector(CONFIG.camera)
+    detector = MarkerDetector(CONFIG.camera, noise=sensor_noise(CONFIG.camera, 0))
     context = detector.CreateDefaultContext()
     assert detector.valid.Eval(context)[0] == 0.0
     assert detector.measurement_time.Eval(context)[0] == -np.inf
@@ -563,7 +562,8 @@ def projected(X_CT: RigidTransform, moving_average_window: int = 3, method: str 
 def test_projected_and_rendered_modes_agree(scene, method, distance, angle, pos_pct, rot_deg,
                                             markers_apart):
     X_CT = scene.place(distance, angle)
-    rendered = MarkerDetector(CONFIG.camera, dataclasses.replace(CONFIG.detector, method=method))
+    rendered = MarkerDetector(CONFIG.camera, dataclasses.replace(CONFIG.detector, method=method),
+                              noise=sensor_noise(CONFIG.camera, 0))
     r_context = rendered.CreateDefaultContext()
     rendered.color_image.FixValue(r_context, image_value(scene.render()))
     Simulator(rendered, r_context).AdvanceTo(1e-9)

@@ -13,19 +13,13 @@ from pydrake.systems.analysis import Simulator
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake.kinematics import manipulability
+from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
+from dt2c_drake.control.kinematics import manipulability
+from dt2c_drake.control.policies import CONTROLLERS, fov_angular_velocity
+from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, STATUS_NONFINITE_INPUT, WholeBodyQp
+from dt2c_drake.floatmath import rigid_inverse
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
-from dt2c_drake.wholebody import (
-    CONTROLLERS,
-    REFERENCE_SCALINGS,
-    STATUS_NONFINITE_INPUT,
-    STATUS_STOPPED,
-    WholeBodyController,
-    WholeBodyQp,
-    fov_angular_velocity,
-    rigid_inverse,
-)
 
 P = paper_params()
 HOME_ARM = list(ARM_HOME)  # diagrams/*.yaml: camera along +x_B
@@ -450,8 +444,8 @@ def test_on_the_station_the_flange_moves_as_referenced():
         LogVectorOutput,
     )
 
-    from dt2c_drake.plant import add_station
-    from dt2c_drake.scenario import load_scenario
+    from dt2c_drake.sim.plant import add_station
+    from dt2c_drake.sim.scenario import load_scenario
 
     builder = DiagramBuilder()
     station = add_station(builder, load_scenario("static_target"))

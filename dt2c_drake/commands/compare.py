@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dt2c_drake.report import comparison_table
+from dt2c_drake.analysis.report import comparison_table
 
 
 def labelled_paths(items: list[str]) -> dict[str, Path]:

@@ -1,66 +1,16 @@
-"""``dt2c diagrams``: writes each built diagram as Graphviz SVG into ``diagrams/``.
-
-One SVG per scenario file of ``diagrams/`` and per servo (``avs``: no predictor; ``apvs``),
-with the scenario's controller and camera. Each SVG carries, in a comment, a fingerprint of
-the diagram's systems and connections; ``tests/test_diagrams.py`` fails when a committed SVG
-no longer matches the diagram the code builds (run this command to refresh them).
-Needs Graphviz's ``dot`` (Debian package ``graphviz``).
-"""
+"""``dt2c diagrams``: writes each built diagram as Graphviz SVG into ``docs/diagrams/``
+(:mod:`dt2c_drake.analysis.diagrams`; a test fails when a committed SVG is stale)."""
 
 import argparse
-import dataclasses
-import hashlib
-import shutil
-import subprocess
 from pathlib import Path
 
-from pydrake.systems.framework import Diagram
-
+from dt2c_drake.analysis.diagrams import SVG_DIR, diagram_variants, write_svg
 from dt2c_drake.experiment import build_experiment
-from dt2c_drake.scenario import DIAGRAMS_DIR, SERVOS, Scenario, load_scenario
-
-FINGERPRINT_PREFIX = "dt2c-diagram-fingerprint:"
-
-
-def diagram_fingerprint(diagram: Diagram) -> str:
-    """A hash of the diagram's named systems, their ports and every connection."""
-    lines = []
-    for system in diagram.GetSystems():
-        inputs = [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]
-        outputs = [system.get_output_port(i).get_name()
-                   for i in range(system.num_output_ports())]
-        lines.append(f"{system.get_name()} {type(system).__name__} in={inputs} out={outputs}")
-    for (dst, dst_port), (src, src_port) in diagram.connection_map().items():
-        lines.append(f"{src.get_name()}.{src.get_output_port(src_port).get_name()} -> "
-                     f"{dst.get_name()}.{dst.get_input_port(dst_port).get_name()}")
-    return hashlib.sha256("\n".join(sorted(lines)).encode()).hexdigest()[:16]
-
-
-def diagram_variants() -> dict[str, Scenario]:
-    """{svg stem: scenario} for every scenario file and servo."""
-    variants = {}
-    for path in sorted(DIAGRAMS_DIR.glob("*.yaml")):
-        scenario = load_scenario(path)
-        for servo in SERVOS:
-            strategy = dataclasses.replace(scenario.strategy, servo=servo)
-            variants[f"{path.stem}_{servo}"] = dataclasses.replace(scenario, strategy=strategy)
-    return variants
-
-
-def write_svg(diagram: Diagram, path: Path) -> None:
-    dot = shutil.which("dot")
-    if dot is None:
-        raise FileNotFoundError("Graphviz's 'dot' is not installed (apt-get install graphviz)")
-    svg = subprocess.run([dot, "-Tsvg"], input=diagram.GetGraphvizString(max_depth=1),
-                         capture_output=True, text=True, check=True).stdout
-    head, sep, body = svg.partition("<svg")
-    path.write_text(f"{head}<!-- {FINGERPRINT_PREFIX} {diagram_fingerprint(diagram)} -->\n"
-                    f"{sep}{body}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c diagrams", description=__doc__)
-    parser.add_argument("--out", default=str(DIAGRAMS_DIR), help="folder for the SVG files")
+    parser.add_argument("--out", default=str(SVG_DIR), help="folder for the SVG files")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders a PNG with Agg, no GUI backend
 
-from dt2c_drake import gains
+from dt2c_drake.control import gains
 from dt2c_drake.params import paper_params
 
 

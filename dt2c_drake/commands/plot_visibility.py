@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.analysis.report import plot_visibility
 from dt2c_drake.commands.compare import labelled_paths
-from dt2c_drake.report import plot_visibility
 
 
 def load_log(source: Path) -> dict[str, np.ndarray]:

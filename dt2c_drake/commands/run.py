@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dt2c_drake.camera import RENDERERS
+from dt2c_drake.analysis.report import plot_run, plot_visibility
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.report import plot_run, plot_visibility
-from dt2c_drake.scenario import CAMERA_MODES, camera_label, load_scenario
-from dt2c_drake.visualization import start_meshcat
+from dt2c_drake.perception.camera_model import RENDERERS
+from dt2c_drake.sim.camera import CAMERA_MODES
+from dt2c_drake.sim.scenario import camera_label, load_scenario
+from dt2c_drake.sim.visualization import start_meshcat
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:

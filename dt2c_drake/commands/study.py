@@ -65,26 +65,22 @@ from typing import Any
 
 import numpy as np
 
-from dt2c_drake.commands.parallel import run_in_processes
-from dt2c_drake.experiment import configure, run
-from dt2c_drake.loss import (
+from dt2c_drake.analysis.loss import (
     VIEW_CAUSES,
     bearing_deg,
     board_view_angle_deg,
     classify_failure,
     undetected_time_s,
 )
-from dt2c_drake.metrics import pose_errors, rmse_until
-from dt2c_drake.report import plot_study_maps
-from dt2c_drake.scenario import (
-    CAMERA_MODES,
-    CONTROLLERS,
-    SERVOS,
-    Scenario,
-    TargetConfig,
-    load_scenario,
-)
-from dt2c_drake.trajectory import CUBIC_PEAK_TO_MEAN, SIDES, TargetTrajectory, line_arc_line
+from dt2c_drake.analysis.metrics import pose_errors, rmse_until
+from dt2c_drake.analysis.report import plot_study_maps
+from dt2c_drake.commands.parallel import run_in_processes
+from dt2c_drake.control.pbvs import SERVOS
+from dt2c_drake.control.policies import CONTROLLERS
+from dt2c_drake.experiment import configure, run
+from dt2c_drake.sim.camera import CAMERA_MODES
+from dt2c_drake.sim.scenario import Scenario, TargetConfig, load_scenario
+from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, SIDES, TargetTrajectory, line_arc_line
 
 SCENARIO = "dynamic_target"
 LEAD_IN_M = 3.0  # the straight piece before the arc

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.analysis.report import plot_sweep
 from dt2c_drake.commands.benchmark import parse_strategies
 from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.report import plot_sweep
-from dt2c_drake.scenario import CAMERA_MODES, load_scenario
-from dt2c_drake.trajectory import CUBIC_PEAK_TO_MEAN, random_path
+from dt2c_drake.sim.camera import CAMERA_MODES
+from dt2c_drake.sim.scenario import load_scenario
+from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, random_path
 
 
 def sweep_one(scenario_file: str, strategy: str, peak_speed: float, path_seed: int,

@@ -45,7 +45,7 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   qp_eps_primal_inf: 1.0e-10
   qp_max_iter: 200
   # Ours: the linear program that finds the largest factor of an unreachable reference the
-  # bounds allow (reference_scaling "exact", dt2c_drake.wholebody). It is feasible whenever
+  # bounds allow (reference_scaling "exact", dt2c_drake.control.wholebody). It is feasible whenever
   # qdot = 0 is (alpha = 0): its infeasibility tests are off (0), for they fired on feasible
   # programs (a sixth of them at ProxQP's default 1e-4, 1 in 4500 random ones at 1e-12);
   # with these it agrees with HiGHS's simplex to 1e-8 (measured, tests).

@@ -1,7 +1,7 @@
-# Vision tuning (dt2c_drake.vision, dt2c_drake.camera): OUR values, not the paper's.
+# Vision tuning (dt2c_drake.perception, dt2c_drake.sim.camera): OUR values, not the paper's.
 # The paper (Sec. III) gives the pipeline and one number, "no filtering below 2.5 m", which
 # lives in paper_parameters.yaml (vision.no_filter_below_m). Figures quoted below are from
-# `python -m dt2c_drake.commands.bench_vision` on this machine (see its docstring).
+# `python -m dt2c_drake.bench.vision` on this machine (see its docstring).
 camera:
   # D455 colour stream (90 deg horizontal FoV) in its 848 x 480 mode. Measured: all 4
   # markers in every frame up to 7 m straight on (14 px markers at 6 m); at 6 m and 45 deg
@@ -77,7 +77,7 @@ projected:
   # The rendered detector's working limits (ProjectedMarkerDetector drops a marker beyond
   # either): its shortest side in px, and its viewing angle (between its normal and the line
   # from its centre to the camera). Each value is where the rendered camera finds half of the
-  # markers, measured with `python -m dt2c_drake.commands.bench_vision --limits --frames 12`
+  # markers, measured with `python -m dt2c_drake.bench.vision --limits --frames 12`
   # (848 x 480, VTK, 2 grey levels of sensor noise; 1-6 m, 0-85 deg) and `... --limits
   # --frames 16 --limit-distances 1 1.5 2 2.5 --limit-angles 70 72 74 76 78 80`.
   # Side: 10.5 px over viewing angles up to 72 deg (9.2 px up to 50 deg, 11 px at 50-70, 13.5

@@ -23,7 +23,7 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``whole_body``: ``reference_scaling`` [exact] (``exact``: an unreachable reference is
   scaled, its direction kept, only as far as the bounds need; ``slack_box``: until the slack
   alone could realise it) and ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
-  public example code forms it). See :mod:`dt2c_drake.wholebody`.
+  public example code forms it). See :mod:`dt2c_drake.control.wholebody`.
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed;
   ``base_acceleration_limits`` [true]: the base controller limits the command's
@@ -33,12 +33,12 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
   or ``projected`` (the marker corners projected from ground truth through the same
   intrinsics; fast, for many-run experiments).
-- ``camera``: :class:`~dt2c_drake.camera.CameraConfig` (width, height, fov_x_deg, rate_hz,
-  near_m, far_m, noise_sigma, renderer: ``vtk`` | ``gl``); ``detector``:
-  :class:`~dt2c_drake.vision.DetectorConfig`; ``projected``:
-  :class:`~dt2c_drake.vision.ProjectedCameraConfig` (pixel noise, dropped frames, ...). Each
-  key left out keeps its value from ``dt2c_drake/data/vision.yaml``. The projected camera's
-  noise is seeded by ``seed``.
+- ``camera``: :class:`~dt2c_drake.perception.camera_model.CameraConfig` (width, height,
+  fov_x_deg, rate_hz, near_m, far_m, noise_sigma, renderer: ``vtk`` | ``gl``); ``detector``:
+  :class:`~dt2c_drake.perception.config.DetectorConfig`; ``projected``:
+  :class:`~dt2c_drake.perception.config.ProjectedCameraConfig` (pixel noise, dropped frames,
+  ...). Each key left out keeps its value from ``dt2c_drake/data/vision.yaml``. The
+  projected camera's noise is seeded by ``seed``.
 """
 
 import dataclasses
@@ -47,19 +47,25 @@ from pathlib import Path
 
 import numpy as np
 
-from dt2c_drake.camera import CameraConfig
 from dt2c_drake.config import ConfigError, load_typed
+from dt2c_drake.control.controller import LOSS_POLICIES
+from dt2c_drake.control.pbvs import SERVOS
+from dt2c_drake.control.policies import CONTROLLERS, HMC_FORMS
+from dt2c_drake.control.wholebody import REFERENCE_SCALINGS
 from dt2c_drake.models import N_ARM
 from dt2c_drake.params import paper_params
-from dt2c_drake.trajectory import TargetTrajectory
-from dt2c_drake.vision import DetectorConfig, ProjectedCameraConfig, VisionConfig, vision_config
-from dt2c_drake.wholebody import HMC_FORMS, LOSS_POLICIES, REFERENCE_SCALINGS
+from dt2c_drake.perception.camera_model import CameraConfig
+from dt2c_drake.perception.config import (
+    DetectorConfig,
+    ProjectedCameraConfig,
+    VisionConfig,
+    vision_config,
+)
+from dt2c_drake.sim.camera import CAMERA_MODES
+from dt2c_drake.sim.trajectory import TargetTrajectory
 
-DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 
-SERVOS = ("avs", "apvs")
-CONTROLLERS = ("hmc", "dt2c")
-CAMERA_MODES = ("rendered", "projected")
 
 
 def camera_label(camera_mode: str, renderer: str | None) -> str:
@@ -89,7 +95,7 @@ def parse_strategy(text: str) -> StrategyConfig:
 
 @dataclasses.dataclass
 class WholeBodyConfig:
-    """Modelling choices of the whole-body controllers (:mod:`dt2c_drake.wholebody`)."""
+    """Modelling choices of the whole-body controllers (:mod:`dt2c_drake.control.wholebody`)."""
 
     reference_scaling: str = dataclasses.field(default="exact",
                                                metadata={"choices": REFERENCE_SCALINGS})

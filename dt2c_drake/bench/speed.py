@@ -18,7 +18,7 @@ import statistics
 
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.experiment import build_experiment, configure, simulate
-from dt2c_drake.scenario import load_scenario
+from dt2c_drake.sim.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

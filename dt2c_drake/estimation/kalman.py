@@ -8,21 +8,15 @@ camera's frame events) and outputs the filter's model; :func:`predict` evaluates
 time.
 """
 
-import logging
+
 import math
 from collections.abc import Sequence
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike
-from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-from dt2c_drake.kinematics import Rows3, Vec3, mat_vec
-from dt2c_drake.measurement import TargetMeasurementInputs
 from dt2c_drake.params import KalmanParams, paper_params
-
-_log = logging.getLogger(__name__)
 
 _DIM_X = 9  # xi, eq. (9): [x xd xdd y yd ydd z zd zdd] of C_t_C*
 _DIM_Z = 3  # m = C_t_C*, eq. (10b)
@@ -210,99 +204,3 @@ class ConstantAccelerationPredictor:
         self.t_last = float(tail[0])
         self.initialized = bool(tail[1])
         self.num_rejected_nan, self.num_rejected_time, self.num_resets = (int(c) for c in tail[2:])
-
-
-def measured_pose_error(
-    X_CT: RigidTransform, X_TCstar: RigidTransform
-) -> tuple[np.ndarray, np.ndarray]:
-    """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m."""
-    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
-        X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4().tolist())
-    return np.array(C_t_Cstar), np.array(Cstar_R_C)
-
-
-def measured_pose_error_rows(
-    X_CT: Sequence[Sequence[float]], X_TCstar: Sequence[Sequence[float]]
-) -> tuple[Vec3, Rows3]:
-    """:func:`measured_pose_error` on floats: ``X_CT``, ``X_TCstar`` as rows of their 4x4
-    (or 3x4) matrices (``tolist()``); (C_t_C*, C*_R_C as rows)."""
-    (a, b, c, x), (d, e, f, y), (g, h, i, z) = X_CT[:3]
-    R_TCstar = [row[:3] for row in X_TCstar[:3]]
-    t_x, t_y, t_z = (row[3] for row in X_TCstar[:3])
-    # X_CC* = X_CT X_TC*: p = p_CT + R_CT p_TC*, R = R_CT R_TC*; C*_R_C = R^T has the rows
-    # R_TC*^T (row k of R_CT), i.e. R_CC*'s columns.
-    C_t_Cstar = (x + (a * t_x + b * t_y + c * t_z), y + (d * t_x + e * t_y + f * t_z),
-                 z + (g * t_x + h * t_y + i * t_z))
-    R_CCstar_rows = [mat_vec(zip(*R_TCstar, strict=True), row)  # row k of R_CT R_TC*
-                     for row in ((a, b, c), (d, e, f), (g, h, i))]
-    c0, c1, c2 = zip(*R_CCstar_rows, strict=True)
-    return C_t_Cstar, (c0, c1, c2)
-
-
-class TargetPredictor(LeafSystem):
-    """The Kalman predictor as a discrete system (Sec. V), updated at every camera frame.
-
-    Inputs: ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1), ``measurement_time`` (1).
-    Output (state read): ``xi`` (``ConstantAccelerationPredictor.MODEL_SIZE``) = the filter's
-    :meth:`~ConstantAccelerationPredictor.model` [xi (eq. 9), t_last, horizon cap]; a
-    consumer evaluates the prediction at its own time with :func:`predict` (eq. 11), so the
-    output changes only when a measurement is fused (t_last NaN before the first).
-
-    Every ``frame_period_s`` (the camera's) at ``frame_offset_s`` (the detector's
-    ``release_offset_s``: when it releases its frames): if a valid measurement newer than the
-    last one seen is on the inputs, the filter fuses it and the output is updated; otherwise
-    nothing is done. At one time Drake's simulator applies unrestricted updates (the
-    detectors') before discrete ones, so this update sees the frame's measurement, and a
-    consumer at the control rate (the PBVS) reads the fused model
-    from its first period after the frame: where a frame falls between two periods, the
-    period in which it reads the measurement itself. (Polled every control period instead,
-    the filter fused one period later, and its system ran 15 times as often: about 3 % of
-    the projected loop, measured.) The filter lives in the context (a discrete state group
-    holding ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
-    """
-
-    def __init__(self, frame_period_s: float, params: KalmanParams | None = None,
-                 frame_offset_s: float = 0.0) -> None:
-        super().__init__()
-        if not frame_period_s > 0.0:
-            raise ValueError(f"TargetPredictor: frame_period_s must be > 0, got {frame_period_s}")
-        if not 0.0 <= frame_offset_s < frame_period_s:
-            raise ValueError(f"TargetPredictor: frame_offset_s must be in [0, frame_period_s), "
-                             f"got {frame_offset_s}")
-        self._params = params or paper_params().kalman
-        self._core = ConstantAccelerationPredictor(self._params)
-        self._X_TCstar = paper_params().frames.X_TCstar().tolist()
-        self._measurement = TargetMeasurementInputs(self)
-        self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
-        # measurement_time of the last measurement handed to the filter (accepted or not).
-        self._last_seen_state = self.DeclareDiscreteState([-np.inf])
-        self._model_state = self.DeclareDiscreteState(self._core.model())
-        self.DeclarePeriodicDiscreteUpdateEvent(frame_period_s, frame_offset_s, self._update)
-        self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
-        self.xi = self.DeclareStateOutputPort("xi", self._model_state)
-        self._warned_nan = False
-
-    def filter_state(self, context: Context) -> ConstantAccelerationPredictor:
-        """A core object holding this context's filter (for logging and tests)."""
-        core = ConstantAccelerationPredictor(self._params)
-        core.load_vector(context.get_discrete_state(self._filter_state).get_value())
-        return core
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # The update starts from the context's values (read them from discrete_state).
-        t_meas = self._measurement.new_time(
-            context, discrete_state.get_value(self._last_seen_state)[0])
-        if t_meas is None:
-            return
-        core = self._core  # camera rate: run the filter
-        core.load_vector(discrete_state.get_value(self._filter_state))
-        discrete_state.set_value(self._last_seen_state, [t_meas])
-        rejected_nan = core.num_rejected_nan
-        m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
-        accepted = core.update(t_meas, m)
-        discrete_state.set_value(self._filter_state, core.to_vector())  # rejected: the counters
-        if accepted:
-            discrete_state.set_value(self._model_state, core.model())
-        elif core.num_rejected_nan > rejected_nan and not self._warned_nan:
-            _log.warning("TargetPredictor: ignoring non-finite measurements (t=%g)", t_meas)
-            self._warned_nan = True

@@ -1,7 +1,7 @@
 """Where and why a run loses the target (``dt2c study``), from ground truth: the plant's
 poses {C} and {T} in the run log, never the estimator's.
 
-Plain numpy on a run log (the format of :mod:`dt2c_drake.metrics`), which here also needs
+Plain numpy on a run log (the format of :mod:`dt2c_drake.analysis.metrics`), which here also needs
 ``p_WT``, ``R_WT`` (the true target frame {T}: the board's centre, z out of the board),
 ``detection_valid`` (K,) bool (the detector's last frame gave a pose) and, optionally,
 ``qp_failures`` (K,) (cumulative count).
@@ -17,11 +17,12 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
 
-from dt2c_drake.camera import CameraConfig, camera_info
+from dt2c_drake.analysis.metrics import Log, longest_detection_gap, pose_errors, success_failures
 from dt2c_drake.markers import MarkerLayout, marker_layout
-from dt2c_drake.metrics import Log, longest_detection_gap, pose_errors, success_failures
 from dt2c_drake.params import ExperimentParams, paper_params
-from dt2c_drake.vision import ProjectedCameraConfig, marker_views, target_visibility
+from dt2c_drake.perception.camera_model import CameraConfig, camera_info
+from dt2c_drake.perception.config import ProjectedCameraConfig
+from dt2c_drake.perception.projection import marker_views, target_visibility
 
 # Why the camera does not see the target at an instant (view_cause), in the order tested.
 VIEW_CAUSES = ("left_fov", "too_oblique", "too_small_or_far", "undetected_while_visible")
@@ -69,8 +70,9 @@ def true_X_CT(log: Log) -> tuple[np.ndarray, np.ndarray]:
 def view_cause(R_CT: np.ndarray, p_CT: np.ndarray, info: CameraInfo, layout: MarkerLayout,
                min_side_px: float, max_view_angle_deg: float, far_m: float) -> str:
     """Why the camera does not see the target with {T} truly at (R_CT, p_CT) in {C}: the
-    first of the projected camera's rules (:func:`dt2c_drake.vision.visible_marker_corners`)
-    that leaves no marker, in this order:
+    first of the projected camera's rules
+    (:func:`dt2c_drake.perception.projection.visible_marker_corners`) that leaves no marker,
+    in this order:
 
     - ``left_fov``: the origin of {T} is not in the image (or is behind the camera), or no
       marker lies entirely inside the image, in front of the camera;
@@ -103,10 +105,10 @@ def first_loss_sample(t: np.ndarray, detection_age_s: np.ndarray, detection_vali
     """The sample at which the run's first loss of the target longer than ``lost_max_s``
     began (None: no such loss). That loss is the first sampled detection age over
     ``lost_max_s``, or the wait for the first detection if that is longer (the same figures
-    as :func:`dt2c_drake.metrics.longest_detection_gap`); it begins at the capture time of the
-    last valid detection before it (t[0] for the wait). The sample returned is the first one
-    after that time at which the detector reports no detection: the first frame that missed
-    the target had been captured by then (the log's rate is not the camera's, so the first
+    as :func:`dt2c_drake.analysis.metrics.longest_detection_gap`); it begins at the capture
+    time of the last valid detection before it (t[0] for the wait). The sample returned is
+    the first one after that time at which the detector reports no detection: the first frame that
+    missed the target had been captured by then (the log's rate is not the camera's, so the first
     sample after the last detection may precede that frame)."""
     t = np.asarray(t, dtype=float)
     age = np.asarray(detection_age_s, dtype=float)

@@ -1,12 +1,12 @@
 """``dt2c bench controller``: time per whole-body controller step (DT²C and HMC), from Python.
 
-One step is what :class:`~dt2c_drake.wholebody.WholeBodyController` runs every control
+One step is what :class:`~dt2c_drake.control.controller.WholeBodyController` runs every control
 period: kinematics (Jacobian, manipulator Hessian, poses), the weights and the FoV reference,
 W, c and the dampers, and the ProxQP update + warm-started solve (``WholeBodyQp.step``).
 The states come from a kinematic closed loop: the robot (integrating its own commands at the
 paper's QP rate) follows a target that stands still, then drives a circle while turning, seen
 without occlusion with millimetre noise; the reference B_v_E is the AVS law of
-:mod:`dt2c_drake.pbvs` (not timed). Prints median and 99th percentile per step, the split
+:mod:`dt2c_drake.control.pbvs` (not timed). Prints median and 99th percentile per step, the split
 (kinematics / build / QP), the QP's median iterations and the resident memory growth over
 the timed run (``/proc/self/statm``). At the start the AVS reference (about 2.4 m/s at
 4.5 m) is beyond what DT²C's bounds can realise: those steps scale it down
@@ -23,11 +23,13 @@ import numpy as np
 from pydrake.math import RigidTransform
 from scipy.spatial.transform import Rotation
 
+from dt2c_drake.control.pbvs import camera_to_flange_in_base, pbvs_law
+from dt2c_drake.control.policies import CONTROLLERS
+from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, WholeBodyQp
+from dt2c_drake.estimation.measurement import measured_pose_error
+from dt2c_drake.floatmath import rigid_inverse
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import paper_params
-from dt2c_drake.pbvs import camera_to_flange_in_base, pbvs_law
-from dt2c_drake.predictor import measured_pose_error
-from dt2c_drake.wholebody import CONTROLLERS, REFERENCE_SCALINGS, WholeBodyQp, rigid_inverse
 
 # The scenarios' home arm configuration (diagrams/*.yaml): the camera looks along +x of {B}.
 _HOME_ARM = np.array(ARM_HOME)

@@ -20,16 +20,16 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-from dt2c_drake import gains
-from dt2c_drake.kinematics import Rows3, Vec3, all_finite, axis_angle, mat_vec
-from dt2c_drake.measurement import TargetMeasurementInputs
+from dt2c_drake.control import gains
+from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error_rows
+from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import PbvsParams, paper_params
-from dt2c_drake.predictor import ConstantAccelerationPredictor, measured_pose_error_rows, predict
 
 _log = logging.getLogger(__name__)
 
-MODES = ("avs", "apvs")
+SERVOS = ("avs", "apvs")  # the paper's AVS and APVS (Sec. VI)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,9 +183,11 @@ class AdaptivePbvs(LeafSystem):
     """The AVS / APVS reference generator at the control rate (Sec. V, Sec. VI).
 
     Inputs: ``robot_state`` (18), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
-    ``measurement_time`` (1) (:class:`~dt2c_drake.measurement.TargetMeasurementInputs`); in
-    APVS mode also ``xi``, the Kalman predictor's model (:class:`~dt2c_drake.predictor.
-    TargetPredictor`), evaluated at the current time for (C_t_C*,KF, C_v_C*,KF).
+    ``measurement_time`` (1)
+    (:class:`~dt2c_drake.estimation.measurement.TargetMeasurementInputs`); in APVS mode also
+    ``xi``, the Kalman predictor's model
+    (:class:`~dt2c_drake.estimation.predictor.TargetPredictor`), evaluated at the current time for
+    (C_t_C*,KF, C_v_C*,KF).
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
     k_o] used for it, ``tracking`` (1): 1.0 while ``B_v_E`` is a servo command from a live
     measurement, 0.0 while the outputs are zero because the target is lost (or not yet
@@ -193,8 +195,8 @@ class AdaptivePbvs(LeafSystem):
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
-    :class:`~dt2c_drake.predictor.TargetPredictor`: X_CT is read only when the time is new
-    or the last one was rejected). The target is lost, and both outputs are zero, if no valid
+    :class:`~dt2c_drake.estimation.predictor.TargetPredictor`: X_CT is read only when the time
+    is new or the last one was rejected). The target is lost, and both outputs are zero, if no valid
     measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
     feedforward from C_v_C*,KF and C_v_C_hat (zero output until the predictor has fused a
@@ -213,8 +215,8 @@ class AdaptivePbvs(LeafSystem):
         params: PbvsParams | None = None,
     ) -> None:
         super().__init__()
-        if mode not in MODES:
-            raise ValueError(f"AdaptivePbvs: mode must be one of {MODES}, got {mode!r}")
+        if mode not in SERVOS:
+            raise ValueError(f"AdaptivePbvs: mode must be one of {SERVOS}, got {mode!r}")
         if not control_rate_hz > 0.0:
             raise ValueError(f"AdaptivePbvs: control_rate_hz must be > 0, got {control_rate_hz}")
         if (plant is None) != (robot is None):

@@ -16,8 +16,8 @@ from pydrake.systems.framework import LeafSystem
 
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.experiment import build_experiment, configure, simulate
-from dt2c_drake.scenario import load_scenario
-from dt2c_drake.vision import MarkerDetector
+from dt2c_drake.perception.detector import MarkerDetector
+from dt2c_drake.sim.scenario import load_scenario
 
 _EVENT_CALLBACKS = ("_update", "_release_update", "_publish")
 
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(experiment.detector, MarkerDetector):
         regions, wholes = experiment.detector.region_counts(
             experiment.detector.GetMyContextFromRoot(result.context))
-        frames = calls["_TargetSensing._update"]
+        frames = calls["TargetSensing._update"]
         print(f"rendered frames: {frames}, {regions} of them in a region of interest "
               f"({wholes} of those also rendered whole: the region missed a marker)")
     return 0

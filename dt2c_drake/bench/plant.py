@@ -16,8 +16,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import N
-from dt2c_drake.plant import add_station
-from dt2c_drake.scenario import Scenario, load_scenario
+from dt2c_drake.sim.plant import add_station
+from dt2c_drake.sim.scenario import Scenario, load_scenario
 
 _STEPS = {
     "base v_x 1.0 m/s": (0, 1.0),

@@ -7,7 +7,7 @@ Like the real robot, the robot is velocity controlled (Sec. IV): ``velocity_comm
 loops acting on the real chassis inertia, so a command is followed with a first-order lag,
 not teleported; the arm joints track the integrated command with a stiff PD, like the UR
 controller's ``speedj``; arm gravity is compensated (gravity off for the robot). The target's
-virtual x, y, yaw joints track its :class:`~dt2c_drake.trajectory.TargetTrajectory` with a
+virtual x, y, yaw joints track its :class:`~dt2c_drake.sim.trajectory.TargetTrajectory` with a
 stiff PD on [pose, rates].
 
 Every drive is a PD, tau = kp (q_d - q) + kd (v_d - v), split in two (:func:`add_drives`):
@@ -68,8 +68,8 @@ from dt2c_drake.models import (
     add_target,
 )
 from dt2c_drake.params import BaseAccelerationLimits, paper_params
-from dt2c_drake.scenario import Scenario
-from dt2c_drake.trajectory import TargetTrajectory
+from dt2c_drake.sim.scenario import Scenario
+from dt2c_drake.sim.trajectory import TargetTrajectory
 
 # Sampling of the target's trajectory for its driver's spline.
 _TARGET_SAMPLE_S = 0.01

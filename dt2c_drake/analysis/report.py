@@ -16,10 +16,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from dt2c_drake.loss import FAILURE_CAUSES, bearing_deg, board_view_angle_deg
-from dt2c_drake.metrics import METRICS, Log, pose_errors
+from dt2c_drake.analysis.loss import FAILURE_CAUSES, bearing_deg, board_view_angle_deg
+from dt2c_drake.analysis.metrics import METRICS, Log, pose_errors
 from dt2c_drake.params import paper_params
-from dt2c_drake.vision import vision_config
+from dt2c_drake.perception.config import vision_config
 
 # Table IV's column titles per metric.
 _COLUMN_TITLES = {
@@ -58,7 +58,7 @@ def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def markdown_table(table: Mapping[str, Mapping[str, Any]], kind: str = "settling") -> str:
-    """Table IV's layout for a :func:`dt2c_drake.metrics.strategy_table` result.
+    """Table IV's layout for a :func:`dt2c_drake.analysis.metrics.strategy_table` result.
 
     ``kind="settling"``: the RMSE up to the settling time (Table IV; a metric settled from
     the first sample shows :data:`SETTLED_AT_START`); ``"whole_run"``: the whole-run RMSE.

@@ -1,6 +1,6 @@
 """The detector's target measurement as the stages downstream of it read it.
 
-Every detector of :mod:`dt2c_drake.vision` outputs ``X_CT`` (RigidTransform: {T} in {C}),
+Every detector of :mod:`dt2c_drake.perception` outputs ``X_CT`` (RigidTransform: {T} in {C}),
 ``valid`` (1; > 0.5 while X_CT is a current estimate) and ``measurement_time`` (1; the
 capture time of that estimate). :class:`TargetMeasurementInputs` declares the matching input
 ports on a consumer (the predictor, the PBVS, the whole-body controller) and applies one rule
@@ -8,9 +8,15 @@ for "a new measurement": a measurement is identified by its time; the same time 
 times count as one) is the same measurement, read once.
 """
 
+
+from collections.abc import Sequence
+
+import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem
+
+from dt2c_drake.floatmath import Rows3, Vec3, mat_vec
 
 
 class TargetMeasurementInputs:
@@ -39,3 +45,30 @@ class TargetMeasurementInputs:
     def X_CT_rows(self, context: Context) -> list[list[float]]:
         """X_CT's 4 x 4 matrix as rows of floats."""
         return self.X_CT.Eval(context).GetAsMatrix4().tolist()
+
+
+def measured_pose_error(
+    X_CT: RigidTransform, X_TCstar: RigidTransform
+) -> tuple[np.ndarray, np.ndarray]:
+    """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m."""
+    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+        X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4().tolist())
+    return np.array(C_t_Cstar), np.array(Cstar_R_C)
+
+
+def measured_pose_error_rows(
+    X_CT: Sequence[Sequence[float]], X_TCstar: Sequence[Sequence[float]]
+) -> tuple[Vec3, Rows3]:
+    """:func:`measured_pose_error` on floats: ``X_CT``, ``X_TCstar`` as rows of their 4x4
+    (or 3x4) matrices (``tolist()``); (C_t_C*, C*_R_C as rows)."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z) = X_CT[:3]
+    R_TCstar = [row[:3] for row in X_TCstar[:3]]
+    t_x, t_y, t_z = (row[3] for row in X_TCstar[:3])
+    # X_CC* = X_CT X_TC*: p = p_CT + R_CT p_TC*, R = R_CT R_TC*; C*_R_C = R^T has the rows
+    # R_TC*^T (row k of R_CT), i.e. R_CC*'s columns.
+    C_t_Cstar = (x + (a * t_x + b * t_y + c * t_z), y + (d * t_x + e * t_y + f * t_z),
+                 z + (g * t_x + h * t_y + i * t_z))
+    R_CCstar_rows = [mat_vec(zip(*R_TCstar, strict=True), row)  # row k of R_CT R_TC*
+                     for row in ((a, b, c), (d, e, f), (g, h, i))]
+    c0, c1, c2 = zip(*R_CCstar_rows, strict=True)
+    return C_t_Cstar, (c0, c1, c2)

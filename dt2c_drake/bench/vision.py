@@ -46,24 +46,23 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo
 
-from dt2c_drake.camera import (
+from dt2c_drake.markers import MarkerLayout, marker_layout
+from dt2c_drake.models import ARM_HOME, CAMERA_FRAME, TARGET_FRAME, add_robot, add_target
+from dt2c_drake.perception.camera_model import (
     RENDERED_PIXEL_OFFSET_PX,
     RENDERERS,
     CameraConfig,
     Roi,
-    add_eye_in_hand_camera,
 )
-from dt2c_drake.markers import MarkerLayout, marker_layout
-from dt2c_drake.models import ARM_HOME, CAMERA_FRAME, TARGET_FRAME, add_robot, add_target
-from dt2c_drake.vision import (
-    DetectorConfig,
-    MarkerPoseEstimator,
-    SensorNoise,
+from dt2c_drake.perception.config import DetectorConfig, vision_config
+from dt2c_drake.perception.pose import MarkerPoseEstimator
+from dt2c_drake.perception.projection import (
     marker_view_angles_deg,
     project_points,
     visible_marker_corners,
-    vision_config,
 )
+from dt2c_drake.sim.camera import add_eye_in_hand_camera
+from dt2c_drake.sim.noise import SensorNoise
 
 # Camera-forward arm configuration: {C} about 1.0 m high looking along the base's +x.
 Q_ARM_FORWARD = ARM_HOME

@@ -1,0 +1,131 @@
+"""The whole-body controller's LeafSystem: the QP of :mod:`dt2c_drake.control.wholebody` at
+the control rate, and what it does once the target is lost (``loss_policy``).
+"""
+
+import logging
+
+import numpy as np
+from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
+
+from dt2c_drake.control.policies import ControllerName
+from dt2c_drake.control.wholebody import STATUS_NONFINITE_INPUT, WholeBodyQp
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs
+from dt2c_drake.models import N
+from dt2c_drake.params import PaperParams, paper_params
+
+_log = logging.getLogger(__name__)
+
+
+# What the controller does once the servo has lost the target (WholeBodyController): "stop",
+# the paper's (Sec. VI-B: the servo outputs zero and the robot stops), or "hold_fov", ours
+# (the QP runs on with the servo's zero reference, DT²C's FoV term turning the camera toward
+# the last pose seen, held in {W}).
+LOSS_POLICIES: tuple[str, ...] = ("stop", "hold_fov")
+
+
+STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, "stop")
+_SUCCEEDED = EventStatus.Succeeded()
+
+
+# Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12)].
+_TARGET_KNOWN, _TARGET_POSE = 0, slice(1, 13)
+_ZEROS_N = [0.0] * N
+_STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
+
+
+class WholeBodyController(LeafSystem):
+    """DT²C or HMC at ``rate_hz`` as a periodic discrete update (default: the paper's QP rate).
+
+    Inputs: ``robot_state`` (18) = [q, v] (v's base rates are world-frame; only q is used),
+    ``B_v_E`` (6), ``X_CT`` (AbstractValue RigidTransform, the target pose estimate),
+    ``valid`` (1; > 0.5: X_CT is a current estimate), ``tracking`` (1; > 0.5: B_v_E is the
+    servo's command from a live measurement, :class:`~dt2c_drake.control.pbvs.AdaptivePbvs`).
+    Outputs (state reads): ``velocity_command`` (9) = [v_x^B, v_y^B, yaw rate, arm rates],
+    always within the bounds kappa (clipped after the solve as a guarantee);
+    ``failures`` (1): the number of steps whose solve failed or whose input was not finite
+    (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
+    solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input;
+    -2: not solved, the target lost under "stop"), reference scale (1: B_v_E as given; < 1:
+    scaled to be reachable, see ``WholeBodyQp.reference_factor``)], [0, 0, 0, 1] before the
+    first update.
+
+    ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
+    ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the
+    last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
+    0, seen from the current camera pose (a stale camera-frame estimate would keep the FoV
+    term turning the camera after the target); a target never seen: see the module
+    docstring. ``reference_scaling`` and ``hmc_form``: :class:`WholeBodyQp`.
+    The ProxQP solvers' warm starts are the one memory outside the context (they change the
+    iterations, not the solution beyond the solver's tolerance).
+    """
+
+    def __init__(self, controller: ControllerName = "dt2c", rate_hz: float | None = None,
+                 params: PaperParams | None = None, loss_policy: str = "stop",
+                 reference_scaling: str = "exact", hmc_form: str = "paper") -> None:
+        super().__init__()
+        P = params or paper_params()
+        rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
+        if not rate_hz > 0.0:
+            raise ValueError(f"WholeBodyController: rate_hz must be > 0, got {rate_hz}")
+        if loss_policy not in LOSS_POLICIES:
+            raise ValueError(f"WholeBodyController: loss_policy must be one of "
+                             f"{LOSS_POLICIES}, got {loss_policy!r}")
+        self._stop_when_lost = loss_policy == "stop"
+        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form)
+        self._command_lower = self._qp.policy.x_lower[:N]
+        self._command_upper = self._qp.policy.x_upper[:N]
+        self._logged = False
+        self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
+        self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
+        self._measurement = TargetMeasurementInputs(self, with_time=False)
+        self._tracking = self.DeclareVectorInputPort("tracking", 1)
+        self._command = self.DeclareDiscreteState(N)
+        self._failures = self.DeclareDiscreteState(1)
+        self._info = self.DeclareDiscreteState([0.0, 0.0, 0.0, 1.0])  # nothing scaled yet
+        self._target = self.DeclareDiscreteState(13)
+        self._target_memory = np.zeros(13)  # a known target's value of that group
+        self._target_memory[_TARGET_KNOWN] = 1.0
+        self._X_WT_rows = self._target_memory[_TARGET_POSE].reshape(3, 4)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
+        self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
+        self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
+        self._qp_info = self.DeclareStateOutputPort("qp_info", self._info)
+
+    @property
+    def controller(self) -> str:
+        return self._qp.policy.name
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
+        if self._stop_when_lost and not self._tracking.Eval(context)[0] > 0.5:
+            discrete_state.set_value(self._command, _ZEROS_N)
+            discrete_state.set_value(self._info, _STOPPED_INFO)
+            return _SUCCEEDED
+        q = self._robot_state.Eval(context)[:N]
+        X_CT = X_WT = None
+        if self._measurement.is_valid(context):
+            X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
+        else:  # the update starts from the context's values: the memory is there
+            memory = discrete_state.get_value(self._target)
+            if memory[_TARGET_KNOWN] > 0.5:
+                X_WT = np.eye(4)
+                X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+        solution = self._qp.step(q, self._B_v_E.Eval(context), X_CT, X_WT)
+        discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
+            np.maximum(solution.qdot, self._command_lower), self._command_upper))
+        discrete_state.set_value(self._info, [
+            solution.iterations, solution.solve_us, solution.status, solution.reference_scale])
+        if solution.ok:
+            if X_CT is not None:
+                np.matmul(solution.X_WC[:3], X_CT, out=self._X_WT_rows)  # X_WT[:3]
+                discrete_state.set_value(self._target, self._target_memory)
+        else:
+            failures = discrete_state.get_mutable_vector(self._failures)
+            failures.SetAtIndex(0, failures.GetAtIndex(0) + 1.0)
+            if not self._logged:
+                self._logged = True
+                what = ("a non-finite input" if solution.status == STATUS_NONFINITE_INPUT
+                        else f"ProxQP status {solution.status}")
+                _log.warning("WholeBodyController (%s) at t = %.3f s: %s; commanding zero "
+                             "(further failures are counted in the 'failures' output, not "
+                             "logged)", self.controller, context.get_time(), what)
+        return _SUCCEEDED

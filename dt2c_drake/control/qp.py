@@ -1,0 +1,173 @@
+"""ProxQP for the whole-body controller: one dense solver set up once and warm-started every
+step (:class:`WarmStartedQp`), and the linear program of the largest feasible reference
+factor (:class:`LargestFeasibleScale`, ``reference_scaling: exact``).
+"""
+
+import atexit
+import dataclasses
+import math
+import weakref
+
+import numpy as np
+import proxsuite
+
+from dt2c_drake.models import N
+from dt2c_drake.params import PaperParams
+
+N_SLACK = 6
+N_X = N + N_SLACK
+SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+_COLD_START = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+_WARM_START = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+
+
+@dataclasses.dataclass(slots=True)
+class QpSolution:
+    """One control step's result. ``x`` = [qdot (9), delta (6)] as the solver returned it
+    (not clipped); ``ok`` False: the solver failed or an input was not finite (then x is 0)."""
+
+    x: np.ndarray
+    ok: bool
+    status: int  # ProxQP's QPSolverOutput value, or STATUS_NONFINITE_INPUT
+    iterations: int
+    solve_us: float  # wall time of ProxQP update (or init) + solve
+    reference_scale: float = 1.0  # the factor B_v_E was scaled by to be reachable (<= 1)
+    kinematics_us: float = 0.0  # wall time of the kinematics (Jacobian, Hessian, poses)
+    build_us: float = 0.0  # wall time of the errors, weights, FoV reference, W, c, dampers
+    X_WC: np.ndarray | None = None  # the camera pose at this step (None: not computed)
+
+    @property
+    def qdot(self) -> np.ndarray:
+        return self.x[:N]
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.x[N:]
+
+
+_LIVE_SOLVERS: "weakref.WeakSet[WarmStartedQp]" = weakref.WeakSet()
+
+
+@atexit.register
+def _release_solvers() -> None:
+    for solver in list(_LIVE_SOLVERS):
+        solver.qp = None
+
+
+class WarmStartedQp:
+    """One ProxQP dense solver of ``n`` variables (``n_eq`` equalities and a box, no other
+    inequalities): ``init`` at the first solve (and after a failed one), then ``update`` + a
+    solve warm-started from its previous result."""
+
+    def __init__(self, n: int, n_eq: int, eps_abs: float, eps_infeasible: float,
+                 max_iter: int) -> None:
+        self.qp = proxsuite.proxqp.dense.QP(n, n_eq, 0, True)
+        _LIVE_SOLVERS.add(self)
+        self.qp.settings.eps_abs = eps_abs
+        self.qp.settings.eps_primal_inf = eps_infeasible
+        self.qp.settings.eps_dual_inf = eps_infeasible
+        self.qp.settings.max_iter = max_iter
+        self.needs_init = True
+
+    def solve_or_restart(self, problem: tuple[np.ndarray, ...], box_changed: bool
+                         ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+        """:meth:`solve`; if that does not converge (a problem far from the last one can
+        exhaust the iteration cap), once more from a cold start. The iterations of both."""
+        status, iterations = self.solve(problem, box_changed)
+        if status != SOLVED:
+            self.needs_init = True
+            status, more = self.solve(problem, True)
+            iterations += more
+        if status != SOLVED:
+            self.needs_init = True
+        return status, iterations
+
+    def solve(self, problem: tuple[np.ndarray, ...], box_changed: bool
+              ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+        """Solves ``problem`` = (W, c, G, b, x_lower, x_upper), warm-started from this
+        solver's previous result; the box is handed to the solver only if ``box_changed``
+        (since the last solve)."""
+        qp = self.qp
+        W, c, G, b, x_lower, x_upper = problem
+        if self.needs_init:
+            qp.settings.initial_guess = _COLD_START
+            qp.init(W, c, G, b, None, None, None, x_lower, x_upper)
+            qp.solve()
+            # Only now: ProxQP 0.8 crashes warm-starting a first solve (no previous result).
+            qp.settings.initial_guess = _WARM_START
+            self.needs_init = False
+        else:
+            if box_changed:
+                qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper)
+            else:
+                qp.update(H=W, g=c, A=G, b=b)
+            qp.solve()
+        info = qp.results.info
+        return info.status, info.iter
+
+
+class LargestFeasibleScale:
+    """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible: with alpha the
+    largest for which G x = alpha b has a solution x in the box [x_lower, x_upper], the
+    factor is 1 if alpha >= 1, else alpha (1 - ``scale_margin``). alpha: the linear program
+    max alpha s.t. [G  -b] [x; alpha] = 0, the box and 0 <= alpha <= 1 / (1 - margin),
+    solved by ProxQP (warm-started, with a tiny regularisation of every variable and strict
+    infeasibility tolerances, from the YAML); the same alpha as HiGHS's simplex to 1e-9
+    (tests)."""
+
+    def __init__(self, params: PaperParams) -> None:
+        p = params.whole_body_qp
+        n = N_X + 1
+        self._solver = WarmStartedQp(n, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
+                                      p.scale_lp_max_iter)
+        settings = self._solver.qp.settings
+        settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
+        settings.eps_duality_gap_abs = p.scale_lp_eps_abs
+        self._H = np.eye(n) * p.scale_lp_regularization
+        self._g = np.zeros(n)
+        self._g[N_X] = -1.0  # maximise alpha
+        self._e_alpha = -self._g
+        self._tolerance = p.scale_lp_certificate
+        self._A = np.zeros((N_SLACK, n))
+        self._rhs = np.zeros(N_SLACK)
+        self._margin = p.scale_margin
+        self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
+
+    def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray
+              ) -> float | None:
+        """The factor, or None if the solver failed. (The margin: at alpha itself the
+        feasible set of (1b)-(1d) is a single face of the box, on which ProxQP's strict
+        infeasibility test fires.)
+
+        A warm start can stop at a point whose residuals pass ProxQP's tests while alpha is
+        short of the optimum: the result is certified by weak duality (for any multipliers
+        y of the equalities, max alpha <= sum_i max(d_i l_i, d_i u_i), d = e_alpha - A^T y,
+        with ProxQP's y), and solved again from a cold start if the bound is further than
+        ``scale_lp_certificate`` above the alpha found."""
+        self._A[:, :N_X] = G
+        self._A[:, N_X] = -b
+        inset = (0.5 * self._margin) * (x_upper - x_lower)
+        self._lower[:N_X] = x_lower + inset
+        self._upper[:N_X] = x_upper - inset
+        problem = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        for _ in range(2):
+            status, _ = self._solver.solve_or_restart(problem, True)
+            if status != SOLVED:
+                return None
+            results = self._solver.qp.results
+            alpha = float(results.x[N_X])
+            if not math.isfinite(alpha):
+                return None
+            if self._dual_bound(results.y) - alpha <= self._tolerance:
+                break
+            self._solver.needs_init = True
+        return min(max(alpha, 0.0), 1.0)
+
+    def _dual_bound(self, y: np.ndarray) -> float:
+        """An upper bound of the largest alpha from equality multipliers ``y`` (either sign
+        convention: the smaller bound)."""
+        bounds = []
+        for sign in (1.0, -1.0):
+            d = self._e_alpha - sign * (self._A.T @ y)
+            bounds.append(float(np.maximum(d * self._lower, d * self._upper).sum()))
+        return min(bounds)
