@@ -1,5 +1,5 @@
 # The marker layout: the one place both the target model (dt2c_drake.models) and the
-# detector (dt2c_drake.vision) read. Positions in {T} (x right, y up as seen from in front,
+# detector (dt2c_drake.perception) read. Positions in {T} (x right, y up as seen from in front,
 # z out of the board); a marker's own frame has the same axes at its centre (OpenCV's ArUco
 # convention), so its corners are centre + (-l/2, l/2), (l/2, l/2), (l/2, -l/2), (-l/2, -l/2).
 dictionary: DICT_4X4_50
