@@ -20,6 +20,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSyst
 from dt2c_drake.analysis.metrics import run_summary
 from dt2c_drake.analysis.run_log import RunLogger
 from dt2c_drake.control.controller import WholeBodyController
+from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
@@ -59,24 +60,31 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     rate = scenario.control_rate_hz
     strategy = scenario.strategy
 
+    X_TCstar = scenario.X_TCstar()
+
+    # The robot's kinematics, once per control period for the PBVS and the controller.
+    kinematics = builder.AddNamedSystem("controller_kinematics", ControllerKinematics())
+    builder.Connect(station.robot_state, kinematics.robot_state)
+    robot = kinematics.robot_kinematics
     predictor = None
-    pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(strategy.servo, rate))
+    pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
+        strategy.servo, rate, robot.C_t_E, X_TCstar))
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
-            scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
+            scenario.camera.period_s, X_TCstar, frame_offset_s=detector.release_offset_s))
         for name in ("X_CT", "valid", "measurement_time"):
             builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
         builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
     controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
-        hmc_form=scenario.whole_body.hmc_form))
+        hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar))
     for name in ("X_CT", "valid", "measurement_time"):
         builder.Connect(detector.GetOutputPort(name), pbvs.GetInputPort(name))
     for name in ("X_CT", "valid"):
         builder.Connect(detector.GetOutputPort(name), controller.GetInputPort(name))
-    builder.Connect(station.robot_state, pbvs.GetInputPort("robot_state"))
-    builder.Connect(station.robot_state, controller.GetInputPort("robot_state"))
+    builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))
+    builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
     builder.Connect(pbvs.GetOutputPort("B_v_E"), controller.GetInputPort("B_v_E"))
     builder.Connect(pbvs.GetOutputPort("tracking"), controller.GetInputPort("tracking"))
     builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)

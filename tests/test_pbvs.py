@@ -4,15 +4,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from scipy.spatial.transform import Rotation
 
 from dt2c_drake.control import gains
+from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.pbvs import (
     AdaptivePbvs,
-    CameraKinematics,
     camera_to_flange_in_base,
     pbvs_law,
 )
@@ -24,6 +25,7 @@ from dt2c_drake.params import paper_params
 PP = paper_params()
 X_TCstar = RigidTransform(PP.frames.X_TCstar())
 CONTROL_HZ = 500.0
+ROBOT = RobotKinematics()  # the kinematics the systems under test are fed with
 CAMERA_HZ = 30.0
 # Detector-like noise: position 2 mm per metre of distance (at least 2 mm), 0.2 deg per axis.
 SIGMA_P_PER_M, SIGMA_ANGLE = 0.002, np.deg2rad(0.2)
@@ -167,7 +169,19 @@ def test_apvs_feedforward_reduces_the_tracking_lag_of_a_moving_target() -> None:
 
 @pytest.fixture(scope="module")
 def robot():
+    return RobotKinematics()
+
+
+@pytest.fixture(scope="module")
+def robot_plant():
+    """A second robot plant, the oracle's (independent of ``robot``'s context)."""
     return make_robot_kinematics_plant()
+
+
+def _camera(robot, x) -> tuple[np.ndarray, np.ndarray]:
+    """(B_R_C, C_v_C_hat) of the robot's kinematics at the state ``x``."""
+    kin = robot.compute(x[:9], x[9:])
+    return np.array(kin.R_BC), np.array(kin.C_v_C_hat)
 
 
 def _robot_state(seed: int = 0) -> np.ndarray:
@@ -176,11 +190,10 @@ def _robot_state(seed: int = 0) -> np.ndarray:
     return np.concatenate([q + 0.1 * rng.standard_normal(9), 0.3 * rng.standard_normal(9)])
 
 
-def test_camera_kinematics_matches_finite_differences(robot) -> None:
-    plant, instance = robot
-    kinematics = CameraKinematics(plant, instance)
+def test_camera_kinematics_matches_finite_differences(robot, robot_plant) -> None:
+    plant, instance = robot_plant
     x = _robot_state()
-    B_R_C, C_v_C_hat = kinematics.calc(x)
+    B_R_C, C_v_C_hat = _camera(robot, x)
     context = plant.CreateDefaultContext()
 
     def X_W(frame_name: str, q: np.ndarray) -> RigidTransform:
@@ -194,17 +207,16 @@ def test_camera_kinematics_matches_finite_differences(robot) -> None:
     X_BC = X_W(BASE_FRAME, q).inverse() @ X_WC
     np.testing.assert_allclose(B_R_C, X_BC.rotation().matrix(), atol=1e-12)
     X_CE = X_WC.inverse() @ X_W(FLANGE_FRAME, q)
-    np.testing.assert_allclose(kinematics.C_t_E, X_CE.translation(), atol=1e-12)
+    np.testing.assert_allclose(robot.C_t_E, X_CE.translation(), atol=1e-12)
 
 
-def test_B_v_E_realised_by_the_robot_moves_the_camera_as_commanded(robot) -> None:
+def test_B_v_E_realised_by_the_robot_moves_the_camera_as_commanded(robot, robot_plant) -> None:
     """Any joint velocity with B_J_E v = B_V_E gives the camera exactly the twist of (14)."""
-    plant, instance = robot
-    kinematics = CameraKinematics(plant, instance)
+    plant, instance = robot_plant
     x = _robot_state(4)
-    B_R_C, _ = kinematics.calc(x)
+    B_R_C, _ = _camera(robot, x)
     cmd = pbvs_law([0.3, -0.2, 1.5], RotationMatrix(RollPitchYaw(0.2, -0.1, 0.4)).matrix())
-    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, kinematics.C_t_E)
+    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E)
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, instance, x[:9])
     B = plant.GetFrameByName(BASE_FRAME, instance)
@@ -227,15 +239,21 @@ def _X_CT(C_t_Cstar, rpy_CCstar) -> RigidTransform:
     return RigidTransform(RollPitchYaw(*rpy_CCstar), C_t_Cstar) @ X_TCstar.inverse()
 
 
+def _pbvs(robot, mode: str) -> AdaptivePbvs:
+    return AdaptivePbvs(mode, CONTROL_HZ, robot.C_t_E, X_TCstar.GetAsMatrix4())
+
+
 def _pbvs_fixture(robot, mode: str):
-    plant, instance = robot
-    system = AdaptivePbvs(mode, CONTROL_HZ, plant, instance)
+    system = _pbvs(robot, mode)
     simulator = Simulator(system)
     return system, simulator, simulator.get_mutable_context()
 
 
 def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
-    system.GetInputPort("robot_state").FixValue(context, robot_state)
+    # The kinematics input as ControllerKinematics gives it: None for a non-finite state.
+    kin = (ROBOT.compute(robot_state[:9], robot_state[9:]) if np.isfinite(robot_state).all()
+           else None)
+    system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(kin))
     system.GetInputPort("X_CT").FixValue(context, X_CT)
     system.GetInputPort("valid").FixValue(context, [valid])
     system.GetInputPort("measurement_time").FixValue(context, [t_meas])
@@ -247,26 +265,24 @@ def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
 
 
 def _expected(robot, robot_state, C_t_Cstar, Cstar_R_C, kf=None) -> tuple[np.ndarray, np.ndarray]:
-    kinematics = CameraKinematics(*robot)
-    B_R_C, C_v_C_hat = kinematics.calc(robot_state)
+    B_R_C, C_v_C_hat = _camera(robot, robot_state)
     if kf is None:
         cmd = pbvs_law(C_t_Cstar, Cstar_R_C)
     else:
         cmd = pbvs_law(kf[0], Cstar_R_C, kf[1], C_v_C_hat)
-    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, kinematics.C_t_E)
+    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E)
     return B_V_E, np.array([cmd.k_l, cmd.k_fl, cmd.k_o])
 
 
 def test_ports_and_mode_validation(robot) -> None:
-    avs = AdaptivePbvs("avs", CONTROL_HZ, *robot)
-    apvs = AdaptivePbvs("apvs", CONTROL_HZ, *robot)
+    avs, apvs = _pbvs(robot, "avs"), _pbvs(robot, "apvs")
     names = {avs.get_input_port(i).get_name() for i in range(avs.num_input_ports())}
-    assert names == {"robot_state", "X_CT", "valid", "measurement_time"}
+    assert names == {"kinematics", "X_CT", "valid", "measurement_time"}
     assert apvs.num_input_ports() == 5 and apvs.HasInputPort("xi")
     assert avs.GetOutputPort("B_v_E").size() == 6 and avs.GetOutputPort("gains").size() == 3
     assert avs.GetOutputPort("tracking").size() == 1
     with pytest.raises(ValueError, match="mode"):
-        AdaptivePbvs("ibvs", CONTROL_HZ, *robot)
+        _pbvs(robot, "ibvs")
 
 
 @pytest.mark.parametrize("mode", ["avs", "apvs"])
@@ -343,7 +359,7 @@ def test_non_finite_inputs_give_zero_and_are_counted(robot) -> None:
 
 
 def test_forced_update_computes_the_output_without_a_simulator(robot) -> None:
-    system = AdaptivePbvs("avs", CONTROL_HZ, *robot)
+    system = _pbvs(robot, "avs")
     context = system.CreateDefaultContext()
     C_t_Cstar, rpy, x = np.array([0.4, 0.1, 0.9]), [0.0, 0.1, 0.2], _robot_state(5)
     _fix(system, context, _X_CT(C_t_Cstar, rpy), 1.0, 0.0, x)

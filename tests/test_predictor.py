@@ -26,6 +26,7 @@ from dt2c_drake.sim.projected import ProjectedMarkerDetector
 
 KP = paper_params().kalman
 CAMERA_PERIOD = 1.0 / 30.0
+X_TCSTAR = paper_params().frames.X_TCstar()
 # Detector-like noise on C_t_C*: 2 mm per axis, i.e. an ArUco board pose at about 1 m
 # (a few tenths of a degree of orientation noise times the 0.7 m lever arm of X_TC*).
 SIGMA_M = 0.002
@@ -193,7 +194,7 @@ def _X_CT_for(C_t_Cstar: np.ndarray, X_CCstar_R: RollPitchYaw) -> RigidTransform
 
 
 def _fixture():
-    system = TargetPredictor(frame_period_s=CAMERA_PERIOD)
+    system = TargetPredictor(CAMERA_PERIOD, X_TCSTAR)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     return system, simulator, context
@@ -272,7 +273,7 @@ def test_system_fuses_each_frame_at_the_frame_event(latency_s) -> None:
     detector = builder.AddSystem(ProjectedMarkerDetector(
         config.camera, detector=dataclasses.replace(config.detector, latency_s=latency_s)))
     predictor = builder.AddSystem(TargetPredictor(
-        config.camera.period_s, frame_offset_s=detector.release_offset_s))
+        config.camera.period_s, X_TCSTAR, frame_offset_s=detector.release_offset_s))
     X_CT = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 2.0])
     for port, X in ((detector.X_WC, RigidTransform()), (detector.X_WT, X_CT)):
         source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X)))
@@ -287,9 +288,9 @@ def test_system_fuses_each_frame_at_the_frame_event(latency_s) -> None:
         assert predictor.filter_state(context).t_last == pytest.approx(
             k * config.camera.period_s, abs=1e-12)
     with pytest.raises(ValueError, match="frame_period_s"):
-        TargetPredictor(0.0)
+        TargetPredictor(0.0, X_TCSTAR)
     with pytest.raises(ValueError, match="frame_offset_s"):
-        TargetPredictor(0.1, frame_offset_s=0.1)
+        TargetPredictor(0.1, X_TCSTAR, frame_offset_s=0.1)
 
 
 def test_system_ignores_a_nan_measurement() -> None:

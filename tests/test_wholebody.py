@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
 from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
-from dt2c_drake.control.kinematics import manipulability
+from dt2c_drake.control.kinematics import ControllerKinematics, RobotKinematics, manipulability
 from dt2c_drake.control.policies import CONTROLLERS, fov_angular_velocity
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.floatmath import rigid_inverse
@@ -350,7 +351,8 @@ def _controller_context(controller: str, B_v_E: np.ndarray, valid: float = 1.0,
                         loss_policy: str = "stop", tracking: float = 1.0):
     system = WholeBodyController(controller, params=params, loss_policy=loss_policy)
     context = system.CreateDefaultContext()
-    system.GetInputPort("robot_state").FixValue(context, np.concatenate([Q_HOME, np.zeros(N)]))
+    system.GetInputPort("kinematics").FixValue(
+        context, AbstractValue.Make(RobotKinematics().compute(Q_HOME, np.zeros(N))))
     system.GetInputPort("B_v_E").FixValue(context, B_v_E)
     system.GetInputPort("X_CT").FixValue(
         context, RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))
@@ -436,7 +438,6 @@ def test_stop_commands_zero_while_the_servo_has_lost_the_target(controller):
 def test_on_the_station_the_flange_moves_as_referenced():
     """End to end with the velocity-controlled plant: the command's convention
     ([v_x^B, v_y^B, yaw rate, arm rates]) is the plant's, so B_v_E is realised."""
-    from pydrake.common.value import AbstractValue
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import (
         ConstantValueSource,
@@ -461,7 +462,9 @@ def test_on_the_station_the_flange_moves_as_referenced():
     for name, source in sources.items():
         builder.Connect(builder.AddSystem(source).get_output_port(),
                         controller.GetInputPort(name))
-    builder.Connect(station.robot_state, controller.GetInputPort("robot_state"))
+    kinematics = builder.AddSystem(ControllerKinematics())
+    builder.Connect(station.robot_state, kinematics.robot_state)
+    builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
     builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
     logger = LogVectorOutput(station.robot_state, builder, 0.05)
     simulator = Simulator(builder.Build())

@@ -5,7 +5,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem
 
-from dt2c_drake.params import paper_params
 from dt2c_drake.perception.camera_model import camera_info
 from dt2c_drake.perception.projection import target_visibility
 from dt2c_drake.sim.scenario import Scenario
@@ -42,7 +41,7 @@ class RunLogger(LeafSystem):
         self.qp_failures = self.DeclareVectorInputPort("qp_failures", 1)
         self.qp_info = self.DeclareVectorInputPort("qp_info", 4)
         self._info = camera_info(scenario.camera)
-        self._X_TCstar = paper_params().frames.X_TCstar()
+        self._X_TCstar = scenario.X_TCstar()
         self._rows: dict[str, list] = {key: [] for key in _RAW_KEYS}
         self.DeclarePeriodicPublishEvent(1.0 / rate_hz, 0.0, self._publish)
 

@@ -5,9 +5,12 @@ the control rate, and what it does once the target is lost (``loss_policy``).
 import logging
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
+from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.policies import ControllerName
+from dt2c_drake.control.qp import N_X, QpSolution
 from dt2c_drake.control.wholebody import STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.models import N
@@ -36,8 +39,9 @@ _STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
 class WholeBodyController(LeafSystem):
     """DT²C or HMC at ``rate_hz`` as a periodic discrete update (default: the paper's QP rate).
 
-    Inputs: ``robot_state`` (18) = [q, v] (v's base rates are world-frame; only q is used),
-    ``B_v_E`` (6), ``X_CT`` (AbstractValue RigidTransform, the target pose estimate),
+    Inputs: ``kinematics`` (the robot's at this instant,
+    :class:`~dt2c_drake.control.kinematics.ControllerKinematics`), ``B_v_E`` (6), ``X_CT``
+    (AbstractValue RigidTransform, the target pose estimate),
     ``valid`` (1; > 0.5: X_CT is a current estimate), ``tracking`` (1; > 0.5: B_v_E is the
     servo's command from a live measurement, :class:`~dt2c_drake.control.pbvs.AdaptivePbvs`).
     Outputs (state reads): ``velocity_command`` (9) = [v_x^B, v_y^B, yaw rate, arm rates],
@@ -61,7 +65,10 @@ class WholeBodyController(LeafSystem):
 
     def __init__(self, controller: ControllerName = "dt2c", rate_hz: float | None = None,
                  params: PaperParams | None = None, loss_policy: str = "stop",
-                 reference_scaling: str = "exact", hmc_form: str = "paper") -> None:
+                 reference_scaling: str = "exact", hmc_form: str = "paper",
+                 kinematics: RobotKinematics | None = None,
+                 X_TCstar: np.ndarray | None = None) -> None:
+        """``kinematics`` and ``X_TCstar``: see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
@@ -71,11 +78,11 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: loss_policy must be one of "
                              f"{LOSS_POLICIES}, got {loss_policy!r}")
         self._stop_when_lost = loss_policy == "stop"
-        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form)
+        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False
-        self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
+        self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
         self._measurement = TargetMeasurementInputs(self, with_time=False)
         self._tracking = self.DeclareVectorInputPort("tracking", 1)
@@ -100,7 +107,7 @@ class WholeBodyController(LeafSystem):
             discrete_state.set_value(self._command, _ZEROS_N)
             discrete_state.set_value(self._info, _STOPPED_INFO)
             return _SUCCEEDED
-        q = self._robot_state.Eval(context)[:N]
+        kin = self._kinematics.Eval(context)
         X_CT = X_WT = None
         if self._measurement.is_valid(context):
             X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
@@ -109,7 +116,10 @@ class WholeBodyController(LeafSystem):
             if memory[_TARGET_KNOWN] > 0.5:
                 X_WT = np.eye(4)
                 X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
-        solution = self._qp.step(q, self._B_v_E.Eval(context), X_CT, X_WT)
+        if kin is None:  # a non-finite robot state
+            solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
+        else:
+            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin)
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
             np.maximum(solution.qdot, self._command_lower), self._command_upper))
         discrete_state.set_value(self._info, [

@@ -16,9 +16,11 @@ everything the whole-body QP needs, on one context of the robot kinematics plant
   (Haviland & Corke), so that m_t_dot = J_m . qdot_a (:func:`translational_manipulability`,
   which contracts the Hessian of :func:`translational_hessian` without forming it).
 - ``theta_eps = atan2(y, x)`` of B_p_E, the base-to-end-effector angle of the term epsilon.
+- ``C_v_C_hat`` (given the velocities too): the camera's linear velocity in {W}, expressed in
+  {C}, by differential kinematics (J v), for the PBVS's feedforward (eq. 14a).
 
-Also small float helpers for the control-rate stages: :func:`quaternion` and
-:func:`axis_angle` of a rotation matrix, :func:`mat_vec`, :func:`all_finite`.
+:class:`ControllerKinematics` is the LeafSystem that evaluates them once per control period
+for both the PBVS and the whole-body controller.
 
 Speed: this runs at the control rate between plant steps that evict the caches, where every
 numpy or pydrake call costs a few microseconds; the small fixed-size algebra is therefore
@@ -32,14 +34,17 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import Context, LeafSystem
 
-from dt2c_drake.floatmath import Rows3
+from dt2c_drake.floatmath import Rows3, Vec3, all_finite
 from dt2c_drake.models import (
     BASE_FRAME,
     CAMERA_FRAME,
     FLANGE_FRAME,
     N_BASE,
+    N,
     joint_position_limits,
     make_robot_kinematics_plant,
 )
@@ -63,6 +68,8 @@ class KinematicsResult:
     J_m: np.ndarray
     theta_eps: float
     X_CE: np.ndarray  # constant: {E} in {C}
+    q: np.ndarray  # the positions they were evaluated at (9)
+    C_v_C_hat: Vec3 | None = None  # with the velocities: the camera's velocity in {C}
 
     @property
     def X_BE(self) -> np.ndarray:
@@ -215,12 +222,18 @@ class RobotKinematics:
         self.X_EC = X_EC.GetAsMatrix4()
         self._X_CE = X_EC.inverse().GetAsMatrix4()
         self._C_p_E = tuple(self._X_CE[:3, 3].tolist())
+        self.C_t_E = tuple(self.plant.CalcRelativeTransform(  # E's origin in {C}
+            self._context, self._frame_C, self._frame_E).translation().tolist())
         self._p_EoEo = np.zeros(3)
 
-    def compute(self, q: np.ndarray) -> KinematicsResult:
-        """All quantities at the robot positions ``q`` (9)."""
+    def compute(self, q: np.ndarray, v: np.ndarray | None = None) -> KinematicsResult:
+        """All quantities at the robot positions ``q`` (9); with the velocities ``v`` (9:
+        the plant's, world-frame base rates) also ``C_v_C_hat``."""
         plant, context = self.plant, self._context
-        plant.SetPositions(context, q)
+        if v is None:
+            plant.SetPositions(context, q)
+        else:
+            plant.SetPositionsAndVelocities(context, np.concatenate((q, v)))
         # Drake's rows are [angular; linear]; measured in {B} (the arm columns), expressed in {B}.
         w0, w1, w2, v0, v1, v2 = plant.CalcJacobianSpatialVelocity(
             context, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo,
@@ -242,4 +255,28 @@ class RobotKinematics:
         return KinematicsResult(
             B_J_E=np.array((v0, v1, v2, w0, w1, w2)), X_WC=X_WC, X_BC=X_BC, R_BC=R_BC,
             m_t=m_t, J_m=J_m,
-            theta_eps=math.atan2(y_BE, x_BE), X_CE=self._X_CE)
+            theta_eps=math.atan2(y_BE, x_BE), X_CE=self._X_CE, q=q,
+            C_v_C_hat=None if v is None else tuple(self._frame_C.CalcSpatialVelocity(
+                context, self._frame_W, self._frame_C).translational().tolist()))
+
+
+class ControllerKinematics(LeafSystem):
+    """The robot's kinematics, evaluated once per control period for every controller stage.
+
+    Input ``robot_state`` (18) = [q, v]; output ``kinematics``: a :class:`KinematicsResult`
+    at that state (with ``C_v_C_hat``), or None if the state is not finite. The output is
+    computed when pulled and cached on its input: the PBVS's and the whole-body controller's
+    periodic events pull it at the same instant, so it is evaluated once per control period
+    (nothing else may pull it at the plant's rate)."""
+
+    def __init__(self, kinematics: RobotKinematics | None = None) -> None:
+        super().__init__()
+        self.robot_kinematics = kinematics or RobotKinematics()
+        self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
+        self.kinematics = self.DeclareAbstractOutputPort(
+            "kinematics", lambda: AbstractValue.Make(None), self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self.robot_state.get_index())})
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        x = self.robot_state.Eval(context)
+        output.set_value(self.robot_kinematics.compute(x[:N], x[N:]) if all_finite(x) else None)

@@ -2,8 +2,8 @@
 
 Core (numpy): :func:`pbvs_law` gives the camera twist ``C_V_C = [C_v_C, C_omega_C]`` and the
 gains used; :func:`camera_to_flange_in_base` turns it into the reference ``B_V_E =
-[B_v_E, B_omega_E]`` of constraint (1b); :class:`CameraKinematics` gives ``B_R_C``, ``C_t_E``
-and ``C_v_C_hat`` from the robot state on a robot-only plant.
+[B_v_E, B_omega_E]`` of constraint (1b), from ``B_R_C``, ``C_t_E`` and ``C_v_C_hat`` of the
+robot's kinematics (:class:`~dt2c_drake.control.kinematics.ControllerKinematics`).
 
 Two modes (Sec. VI): ``"apvs"`` uses the Kalman prediction (C_t_C*,KF, C_v_C*,KF) with the
 k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no feedforward.
@@ -16,15 +16,13 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error_rows
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
-from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
 from dt2c_drake.params import PbvsParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -136,43 +134,6 @@ def _camera_to_flange_in_base(C_v_C: Vec3, C_omega_C: Vec3, B_R_C: Rows3, C_t_E:
             wx, wy, wz]
 
 
-class CameraKinematics:
-    """Camera quantities from the robot state on a robot-only plant.
-
-    ``C_t_E``: E's origin in {C} (constant: both frames are fixed to the last link).
-    :meth:`calc` gives B_R_C and C_v_C_hat, the camera's linear velocity in {W} expressed in
-    {C} by differential kinematics, (J_V_WC_C(q) v)_linear; the plant's base velocities are
-    the world-frame rates of x, y, yaw, which J v takes as they are.
-    """
-
-    def __init__(self, plant: MultibodyPlant, robot: ModelInstanceIndex) -> None:
-        self._plant = plant
-        self._robot = robot
-        self._context = plant.CreateDefaultContext()
-        self._world = plant.world_frame()
-        self._B = plant.GetFrameByName(BASE_FRAME, robot)
-        self._C = plant.GetFrameByName(CAMERA_FRAME, robot)
-        E = plant.GetFrameByName(FLANGE_FRAME, robot)
-        self.num_states = plant.num_positions(robot) + plant.num_velocities(robot)
-        self.C_t_E = plant.CalcRelativeTransform(self._context, self._C, E).translation().copy()
-
-    def calc(self, robot_state: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """(B_R_C (3x3), C_v_C_hat (3)) at ``robot_state`` = [q, v]."""
-        x = np.asarray(robot_state, dtype=float)
-        if x.shape != (self.num_states,):
-            raise ValueError(f"robot_state must have {self.num_states} entries, got {x.shape}")
-        B_R_C, C_v_C_hat = self._calc(x)
-        return np.array(B_R_C), np.array(C_v_C_hat)
-
-    def _calc(self, robot_state: np.ndarray) -> tuple[Rows3, Vec3]:
-        """:meth:`calc` on a float array of the right size, as rows and a tuple of floats."""
-        self._plant.SetPositionsAndVelocities(self._context, self._robot, robot_state)
-        B_R_C = self._plant.CalcRelativeRotationMatrix(
-            self._context, self._B, self._C).matrix().tolist()
-        V_WC_C = self._C.CalcSpatialVelocity(self._context, self._world, self._C)  # J v
-        return B_R_C, V_WC_C.translational().tolist()
-
-
 # Layout of the "memory" discrete state group of AdaptivePbvs.
 # _MEASUREMENT: [t_last, C_t_C* (3), theta, u (3)] with (theta, u) the axis-angle of C*_R_C.
 _T_LAST, _MEASUREMENT, _NUM_REJECTED = 0, slice(0, 8), 8
@@ -182,7 +143,8 @@ _ZEROS_6, _ZEROS_3 = [0.0] * 6, [0.0] * 3
 class AdaptivePbvs(LeafSystem):
     """The AVS / APVS reference generator at the control rate (Sec. V, Sec. VI).
 
-    Inputs: ``robot_state`` (18), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
+    Inputs: ``kinematics`` (the robot's, :class:`~dt2c_drake.control.kinematics.
+    ControllerKinematics`), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
     ``measurement_time`` (1)
     (:class:`~dt2c_drake.estimation.measurement.TargetMeasurementInputs`); in APVS mode also
     ``xi``, the Kalman predictor's model
@@ -209,20 +171,18 @@ class AdaptivePbvs(LeafSystem):
         self,
         mode: str,
         control_rate_hz: float,
-        plant: MultibodyPlant | None = None,
-        robot: ModelInstanceIndex | None = None,
+        C_t_E: Sequence[float],
+        X_TCstar: np.ndarray,
         lost_timeout_s: float | None = None,
         params: PbvsParams | None = None,
     ) -> None:
+        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``X_TCstar``
+        (4 x 4): the goal {C*} in {T} (``PaperParams.frames.X_TCstar()``)."""
         super().__init__()
         if mode not in SERVOS:
             raise ValueError(f"AdaptivePbvs: mode must be one of {SERVOS}, got {mode!r}")
         if not control_rate_hz > 0.0:
             raise ValueError(f"AdaptivePbvs: control_rate_hz must be > 0, got {control_rate_hz}")
-        if (plant is None) != (robot is None):
-            raise ValueError("AdaptivePbvs: give both plant and robot, or neither")
-        if plant is None:
-            plant, robot = make_robot_kinematics_plant()
         self._mode = mode
         self._params = params or paper_params().pbvs
         self._lost_timeout_s = (
@@ -230,11 +190,10 @@ class AdaptivePbvs(LeafSystem):
         )
         if not self._lost_timeout_s > 0.0:
             raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
-        self._kinematics = CameraKinematics(plant, robot)
-        self._C_t_E = _vec3(self._kinematics.C_t_E)
-        self._X_TCstar = paper_params().frames.X_TCstar().tolist()
+        self._C_t_E = _vec3(C_t_E)
+        self._X_TCstar = np.asarray(X_TCstar, dtype=float).tolist()
 
-        self._robot_state = self.DeclareVectorInputPort("robot_state", self._kinematics.num_states)
+        self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
         self._measurement = TargetMeasurementInputs(self)
         if mode == "apvs":
             self._xi = self.DeclareVectorInputPort(
@@ -291,11 +250,11 @@ class AdaptivePbvs(LeafSystem):
     def _command(
         self, context: Context, memory: np.ndarray, t: float
     ) -> tuple[list[float], list[float]] | None:
-        robot_state = self._robot_state.Eval(context)
-        if not all_finite(robot_state):
+        kinematics = self._kinematics.Eval(context)
+        if kinematics is None:  # a non-finite robot state
             self._reject(memory, "robot_state", t)
             return None
-        B_R_C, C_v_C_hat = self._kinematics._calc(robot_state)
+        B_R_C, C_v_C_hat = kinematics.R_BC, kinematics.C_v_C_hat
         _, *C_t_Cstar, theta, u_x, u_y, u_z = memory[_MEASUREMENT].tolist()
         u = (u_x, u_y, u_z)
         if self._mode == "avs":

@@ -105,17 +105,21 @@ class WholeBodyQp:
 
     def __init__(self, controller: ControllerName = "dt2c",
                  params: PaperParams | None = None, reference_scaling: str = "exact",
-                 hmc_form: str = "paper") -> None:
+                 hmc_form: str = "paper", kinematics: RobotKinematics | None = None,
+                 X_TCstar: np.ndarray | None = None) -> None:
+        """``kinematics``: the robot's (shared with the system that evaluates it, see
+        :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
+        (default: ``params.frames.X_TCstar()``)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
                              f"{reference_scaling!r}")
         self.reference_scaling = reference_scaling
         self.policy = make_policy(controller, P, hmc_form)
-        self.kinematics = RobotKinematics()
+        self.kinematics = kinematics or RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]
-        self._X_TCstar = P.frames.X_TCstar()
+        self._X_TCstar = P.frames.X_TCstar() if X_TCstar is None else np.asarray(X_TCstar)
         self._X_CT_fallback = rigid_inverse(self._X_TCstar)  # the camera at {C*}
         self.W = np.zeros((N_X, N_X))
         # Views into W: its q block, and the parts of its diagonal the weights set.
@@ -271,8 +275,10 @@ class WholeBodyQp:
         return 1.0 / max(worst, 1.0)
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
-             X_WT: np.ndarray | None = None) -> QpSolution:
-        """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6).
+             X_WT: np.ndarray | None = None, kin: KinematicsResult | None = None
+             ) -> QpSolution:
+        """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6);
+        ``kin``: the kinematics at ``q`` if already evaluated (else computed here).
 
         The target: ``X_CT`` (4x4), its pose measured in {C}; else ``X_WT`` (4x4), a pose
         held in {W}, seen from the current camera pose; neither: no target known. Never
@@ -282,7 +288,8 @@ class WholeBodyQp:
                 and (X_WT is None or all_finite(X_WT))):
             return QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         t0 = time.perf_counter()
-        kin = self.kinematics.compute(q)
+        if kin is None:
+            kin = self.kinematics.compute(q)
         t1 = time.perf_counter()
         X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:

@@ -37,8 +37,9 @@ class TargetPredictor(LeafSystem):
     holding ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
     """
 
-    def __init__(self, frame_period_s: float, params: KalmanParams | None = None,
-                 frame_offset_s: float = 0.0) -> None:
+    def __init__(self, frame_period_s: float, X_TCstar: np.ndarray,
+                 params: KalmanParams | None = None, frame_offset_s: float = 0.0) -> None:
+        """``X_TCstar`` (4 x 4): the goal {C*} in {T}, which turns X_CT into m = C_t_C*."""
         super().__init__()
         if not frame_period_s > 0.0:
             raise ValueError(f"TargetPredictor: frame_period_s must be > 0, got {frame_period_s}")
@@ -47,7 +48,7 @@ class TargetPredictor(LeafSystem):
                              f"got {frame_offset_s}")
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
-        self._X_TCstar = paper_params().frames.X_TCstar().tolist()
+        self._X_TCstar = np.asarray(X_TCstar, dtype=float).tolist()
         self._measurement = TargetMeasurementInputs(self)
         self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
         # measurement_time of the last measurement handed to the filter (accepted or not).

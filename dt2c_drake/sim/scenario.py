@@ -160,6 +160,11 @@ class Scenario:
     def camera_label(self) -> str:
         return camera_label(self.camera_mode, self.renderer)
 
+    def X_TCstar(self) -> np.ndarray:
+        """The goal {C*} in {T} (4 x 4): the paper's Table I (``frames``), for every stage
+        that needs it."""
+        return paper_params().frames.X_TCstar()
+
     def vision(self) -> VisionConfig:
         """The vision configuration of this run; the projected noise seeded by ``seed``."""
         projected = dataclasses.replace(self.projected, seed=self.seed)
