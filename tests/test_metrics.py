@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from dt2c_drake.analysis.metrics import (
     METRICS,
     RunErrors,
+    camera_angles,
     longest_detection_gap,
     pose_errors,
     rmse,
@@ -451,3 +453,19 @@ def test_a_saved_npz_log_gives_the_same_summary(tmp_path):
     with np.load(tmp_path / "run.npz") as npz:
         assert run_summary(npz) == run_summary(log)
         assert strategy_table({"s": [npz]}) == strategy_table({"s": [log]})
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_camera_angles_are_the_optical_axis_direction_and_the_bank_about_it(seed):
+    """Heading and elevation are the direction of the optical axis z; bank is the signed angle
+    about z from the level right axis to the image's x axis (the docstring's definitions)."""
+    R = Rotation.random(random_state=seed).as_matrix()
+    x, z = R[:, 0], R[:, 2]
+    assume(np.hypot(z[0], z[1]) > 1e-3)  # not a vertical axis
+    heading, elevation, bank = (float(a) for a in camera_angles(R))
+    assert heading == pytest.approx(math.degrees(math.atan2(z[1], z[0])), abs=1e-9)
+    assert elevation == pytest.approx(math.degrees(math.asin(z[2])), abs=1e-9)
+    h = np.array([math.sin(math.radians(heading)), -math.cos(math.radians(heading)), 0.0])
+    expected_bank = math.degrees(math.atan2(np.cross(h, x) @ z, h @ x))
+    assert wrap_deg(bank - expected_bank) == pytest.approx(0.0, abs=1e-7)

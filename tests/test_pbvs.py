@@ -14,6 +14,7 @@ from dt2c_drake.control import gains
 from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.pbvs import (
     AdaptivePbvs,
+    PbvsCommand,
     camera_to_flange_in_base,
     pbvs_law,
 )
@@ -37,10 +38,17 @@ rotvecs = st.lists(st.floats(min_value=-1.7, max_value=1.7), min_size=3, max_siz
 # ---------------------------------------------------------------- the law
 
 
+def law(C_t_Cstar, Cstar_R_C, *feedforward) -> PbvsCommand:
+    """pbvs_law for the rotation matrix C*_R_C (its axis-angle from Drake), with arrays."""
+    angle_axis = RotationMatrix(np.asarray(Cstar_R_C, dtype=float)).ToAngleAxis()
+    cmd = pbvs_law(C_t_Cstar, angle_axis.angle(), angle_axis.axis(), *feedforward)
+    return PbvsCommand(np.array(cmd.C_v_C), np.array(cmd.C_omega_C), cmd.k_l, cmd.k_fl, cmd.k_o)
+
+
 def test_avs_law_is_eq_14_without_feedforward() -> None:
     C_t_Cstar = np.array([0.3, -0.2, 1.0])
     theta_u = np.array([0.1, -0.2, 0.05])
-    cmd = pbvs_law(C_t_Cstar, Rotation.from_rotvec(theta_u).as_matrix())
+    cmd = law(C_t_Cstar, Rotation.from_rotvec(theta_u).as_matrix())
     k_l = gains.k_l(np.linalg.norm(C_t_Cstar))
     k_o = gains.k_o(np.linalg.norm(theta_u))
     np.testing.assert_allclose(cmd.C_v_C, k_l * C_t_Cstar)
@@ -52,16 +60,16 @@ def test_apvs_law_adds_the_gated_feedforward() -> None:
     C_t_Cstar = np.array([0.2, 0.1, 0.3])  # ||.|| inside (t_min, t_max)
     C_v_Cstar_kf, C_v_C_hat = np.array([0.1, 0.0, 0.2]), np.array([0.2, 0.1, -0.1])
     C_v_Cstar_FF = C_v_Cstar_kf + C_v_C_hat
-    cmd = pbvs_law(C_t_Cstar, np.eye(3), C_v_Cstar_kf, C_v_C_hat)
+    cmd = law(C_t_Cstar, np.eye(3), C_v_Cstar_kf, C_v_C_hat)
     k_fl = gains.k_fl(np.linalg.norm(C_t_Cstar), np.linalg.norm(C_v_Cstar_FF))
     assert k_fl > 0.0 and cmd.k_fl == pytest.approx(k_fl)
     np.testing.assert_allclose(cmd.C_v_C, cmd.k_l * C_t_Cstar + k_fl * C_v_Cstar_FF)
     np.testing.assert_allclose(cmd.C_omega_C, 0.0)
     # Far from {C*} (beyond t_max) the feedforward is off: APVS = AVS on the same C_t_C*.
-    far = pbvs_law(4.0 * C_t_Cstar / np.linalg.norm(C_t_Cstar), np.eye(3), C_v_Cstar_kf, C_v_C_hat)
+    far = law(4.0 * C_t_Cstar / np.linalg.norm(C_t_Cstar), np.eye(3), C_v_Cstar_kf, C_v_C_hat)
     assert far.k_fl == 0.0
     with pytest.raises(ValueError, match="both"):
-        pbvs_law(C_t_Cstar, np.eye(3), C_v_Cstar_kf)
+        law(C_t_Cstar, np.eye(3), C_v_Cstar_kf)
 
 
 @settings(max_examples=50, deadline=None)
@@ -69,7 +77,7 @@ def test_apvs_law_adds_the_gated_feedforward() -> None:
 def test_law_decreases_both_errors_for_a_static_target(C_t_Cstar, theta_u) -> None:
     """d/dt C_t_C* = -v - omega x C_t_C*; d/dt C*_R_C = C*_R_C [omega]x (camera twist in {C})."""
     Cstar_R_C = Rotation.from_rotvec(theta_u).as_matrix()
-    cmd = pbvs_law(C_t_Cstar, Cstar_R_C)
+    cmd = law(C_t_Cstar, Cstar_R_C)
     d_t = -cmd.C_v_C - np.cross(cmd.C_omega_C, C_t_Cstar)
     assert C_t_Cstar @ d_t <= 1e-12  # ||C_t_C*|| does not grow
     h = 1e-4
@@ -83,7 +91,7 @@ def test_law_decreases_both_errors_for_a_static_target(C_t_Cstar, theta_u) -> No
 @given(vectors, vectors, rotvecs, vectors)
 def test_flange_velocity_is_the_rigid_body_shift(C_v_C, C_omega_C, B_rotvec, C_t_E) -> None:
     B_R_C = Rotation.from_rotvec(B_rotvec).as_matrix()
-    B_V_E = camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, C_t_E)
+    B_V_E = np.array(camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, C_t_E))
     # A point p_E = p_C + R C_t_E of the body: differentiate along the motion numerically.
     h = 1e-6
     R_next = B_R_C @ Rotation.from_rotvec(h * C_omega_C).as_matrix()
@@ -122,13 +130,13 @@ def _closed_loop(mode: str, duration: float, p_CstarC0, rotvec_CstarC0, v_WT, ra
                 RotationMatrix(R_WC.T @ R_WT @ noise_R),
                 R_WC.T @ (p_WT - p_WC) + rng.normal(0.0, sigma_p, 3),
             )
-            C_t_Cstar, Cstar_R_C = measured_pose_error(X_CT, X_TCstar)
+            C_t_Cstar, Cstar_R_C = measured_pose_error(X_CT.GetAsMatrix4(), X_TCstar.GetAsMatrix4())
             kf.update(t, C_t_Cstar)
         if mode == "avs":
-            cmd = pbvs_law(C_t_Cstar, Cstar_R_C)
+            cmd = law(C_t_Cstar, Cstar_R_C)
         else:
             C_t_Cstar_kf, C_v_Cstar_kf = kf.predict_to(t)
-            cmd = pbvs_law(C_t_Cstar_kf, Cstar_R_C, C_v_Cstar_kf, C_v_C_hat)
+            cmd = law(C_t_Cstar_kf, Cstar_R_C, C_v_Cstar_kf, C_v_C_hat)
         C_v_C_hat = cmd.C_v_C
         p_WC = p_WC + R_WC @ cmd.C_v_C * dt
         R_WC = R_WC @ Rotation.from_rotvec(cmd.C_omega_C * dt).as_matrix()
@@ -215,8 +223,8 @@ def test_B_v_E_realised_by_the_robot_moves_the_camera_as_commanded(robot, robot_
     plant, instance = robot_plant
     x = _robot_state(4)
     B_R_C, _ = _camera(robot, x)
-    cmd = pbvs_law([0.3, -0.2, 1.5], RotationMatrix(RollPitchYaw(0.2, -0.1, 0.4)).matrix())
-    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E)
+    cmd = law([0.3, -0.2, 1.5], RotationMatrix(RollPitchYaw(0.2, -0.1, 0.4)).matrix())
+    B_V_E = np.array(camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E))
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, instance, x[:9])
     B = plant.GetFrameByName(BASE_FRAME, instance)
@@ -266,11 +274,8 @@ def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
 
 def _expected(robot, robot_state, C_t_Cstar, Cstar_R_C, kf=None) -> tuple[np.ndarray, np.ndarray]:
     B_R_C, C_v_C_hat = _camera(robot, robot_state)
-    if kf is None:
-        cmd = pbvs_law(C_t_Cstar, Cstar_R_C)
-    else:
-        cmd = pbvs_law(kf[0], Cstar_R_C, kf[1], C_v_C_hat)
-    B_V_E = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E)
+    cmd = law(C_t_Cstar, Cstar_R_C) if kf is None else law(kf[0], Cstar_R_C, kf[1], C_v_C_hat)
+    B_V_E = np.array(camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E))
     return B_V_E, np.array([cmd.k_l, cmd.k_fl, cmd.k_o])
 
 

@@ -18,7 +18,7 @@ from dt2c_drake.estimation.kalman import (
     process_noise,
     transition_matrix,
 )
-from dt2c_drake.estimation.measurement import measured_pose_error, measured_pose_error_rows
+from dt2c_drake.estimation.measurement import measured_pose_error
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.params import paper_params
 from dt2c_drake.perception.config import vision_config
@@ -210,16 +210,15 @@ def test_measured_pose_error_composes_X_CT_and_X_TCstar() -> None:
     C_t_Cstar = np.array([0.2, -0.1, 1.3])
     R = RollPitchYaw(0.1, -0.2, 0.3)
     m, Cstar_R_C = measured_pose_error(
-        _X_CT_for(C_t_Cstar, R), RigidTransform(paper_params().frames.X_TCstar())
-    )
+        _X_CT_for(C_t_Cstar, R).GetAsMatrix4(), paper_params().frames.X_TCstar())
     np.testing.assert_allclose(m, C_t_Cstar, atol=1e-12)
     np.testing.assert_allclose(Cstar_R_C, R.ToRotationMatrix().matrix().T, atol=1e-12)
 
 
-def test_measured_pose_error_rows_is_the_rigid_transform_product() -> None:
+def test_measured_pose_error_is_the_rigid_transform_product() -> None:
     X_CT = _X_CT_for(np.array([0.3, 0.2, -1.1]), RollPitchYaw(-0.4, 0.2, 1.3))
     X_TCstar = RigidTransform(paper_params().frames.X_TCstar())
-    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+    C_t_Cstar, Cstar_R_C = measured_pose_error(
         X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4()[:3].tolist())
     X_CCstar = X_CT @ X_TCstar
     np.testing.assert_allclose(C_t_Cstar, X_CCstar.translation(), atol=1e-15)

@@ -178,24 +178,27 @@ def test_rotation_average_is_sign_free(method):
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(2, 5), st.floats(0.0, 1.0),
-       st.floats(0.0, 3.1))
-def test_rotation_mean_and_slerp_are_scipys(seed, n, alpha, turn):
-    """The closed forms give scipy's Rotation.mean() and geodesic interpolation."""
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 1.0), st.floats(0.01, 3.1))
+def test_rotation_mean_and_slerp_are_the_geodesic_ones(seed, alpha, turn):
+    """Rotations spread symmetrically about R average to R; slerp goes alpha of the way along
+    the geodesic: its angles to both ends add up to the whole angle, in the ratio alpha."""
     from scipy.spatial.transform import Rotation
 
     rng = np.random.default_rng(seed)
     base = Rotation.from_rotvec(rng.uniform(-3.0, 3.0, 3))
-    Rs = [(base * Rotation.from_rotvec(rng.normal(0.0, 0.05, 3))).as_matrix()
-          for _ in range(n)]
-    np.testing.assert_allclose(rotation_mean(Rs),
-                               Rotation.from_matrix(np.stack(Rs)).mean().as_matrix(),
-                               atol=1e-12)
+    spread = Rotation.from_rotvec(rng.normal(0.0, 0.05, (2, 3)))
+    Rs = [(base * s).as_matrix() for s in spread] + [(base * s.inv()).as_matrix()
+                                                        for s in spread]
+    np.testing.assert_allclose(rotation_mean(Rs), base.as_matrix(), atol=1e-9)
     R0 = Rs[0]
     R1 = R0 @ Rotation.from_rotvec(turn * np.array([0.6, -0.64, 0.48])).as_matrix()
-    expected = R0 @ Rotation.from_rotvec(
-        alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()).as_matrix()
-    np.testing.assert_allclose(slerp(R0, R1, alpha), expected, atol=1e-12)
+    R = slerp(R0, R1, alpha)
+
+    def angle(A, B):
+        return RotationMatrix(A.T @ B).ToAngleAxis().angle()
+
+    assert angle(R0, R) == pytest.approx(alpha * turn, abs=1e-9)
+    assert angle(R, R1) == pytest.approx((1.0 - alpha) * turn, abs=1e-9)
 
 
 def test_estimator_state_copy_is_independent_of_the_original():

@@ -81,7 +81,7 @@ def test_fov_angular_velocity_turns_the_camera_to_centre_the_target(seed):
 
     angles = [off_axis_angle(R_BC)]
     for _ in range(1000):  # 10 s at k_fov = 0.8: the error decays like exp(-k_fov t)
-        B_omega = fov_angular_velocity(R_BC, B_e_p, k_fov)
+        B_omega = np.array(fov_angular_velocity(R_BC, B_e_p, k_fov))
         R_BC = Rotation.from_rotvec(B_omega * dt).as_matrix() @ R_BC
         angles.append(off_axis_angle(R_BC))
     assert np.all(np.diff(angles) <= 1e-12)  # turns toward the target all the way

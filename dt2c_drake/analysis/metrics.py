@@ -17,10 +17,12 @@ Sign convention of every angle error: the angle of {C*} minus the angle of {C}.
 """
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from dt2c_drake.params import ExperimentParams, paper_params
 
@@ -60,6 +62,10 @@ def wrap_deg(angle_deg: np.ndarray | float) -> np.ndarray:
     return a - 360.0 * np.ceil((a - 180.0) / 360.0)
 
 
+# The level camera looking along world x: columns -y_W, -z_W, x_W (camera_angles).
+_R_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
 def camera_angles(R_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Heading, elevation and bank [deg] of optical frames R_WC, shape (..., 3, 3).
 
@@ -70,16 +76,16 @@ def camera_angles(R_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     atan2((h x x) . z, h . x). They are Z-Y-X Euler angles of the camera: R_WC =
     Rz(heading) Ry(-elevation) R_level Rz(bank), R_level the level camera looking along world x
     (columns -y_W, -z_W, x_W). A positive bank turns x downwards. Heading and bank are undefined
-    for a vertical optical axis (atan2 then decides).
+    for a vertical optical axis (scipy then sets the bank to 0).
     """
     R = np.asarray(R_WC, dtype=float)
-    x, z = R[..., :, 0], R[..., :, 2]
-    heading = np.arctan2(z[..., 1], z[..., 0])
-    elevation = np.arctan2(z[..., 2], np.hypot(z[..., 0], z[..., 1]))
-    h = np.stack([np.sin(heading), -np.cos(heading), np.zeros_like(heading)], axis=-1)
-    bank = np.arctan2(np.einsum("...i,...i->...", np.cross(h, x), z),
-                      np.einsum("...i,...i->...", h, x))
-    return np.degrees(heading), np.degrees(elevation), np.degrees(bank)
+    # R_WC R_level^T = Rz(heading) Ry(-elevation) Rx(bank): scipy's intrinsic Z-Y-X angles.
+    with warnings.catch_warnings():  # a vertical optical axis: scipy's gimbal-lock warning
+        warnings.simplefilter("ignore", UserWarning)
+        ypr = Rotation.from_matrix((R @ _R_LEVEL.T).reshape(-1, 3, 3)).as_euler(
+            "ZYX", degrees=True)
+    heading, pitch, bank = (a.reshape(R.shape[:-2]) for a in ypr.T)
+    return heading, -pitch, bank
 
 
 def pose_errors(log: Log) -> dict[str, np.ndarray]:

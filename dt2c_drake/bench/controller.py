@@ -20,14 +20,13 @@ import os
 import time
 
 import numpy as np
-from pydrake.math import RigidTransform
 from scipy.spatial.transform import Rotation
 
 from dt2c_drake.control.pbvs import camera_to_flange_in_base, pbvs_law
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, WholeBodyQp
 from dt2c_drake.estimation.measurement import measured_pose_error
-from dt2c_drake.floatmath import rigid_inverse
+from dt2c_drake.floatmath import axis_angle, rigid_inverse
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import paper_params
 
@@ -71,7 +70,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     P = paper_params()
     qp = WholeBodyQp(controller, P, reference_scaling)
     dt = 1.0 / P.experiments.qp_rate_hz
-    X_TCstar = RigidTransform(P.frames.X_TCstar())
+    X_TCstar_rows = P.frames.X_TCstar().tolist()
     C_t_E = rigid_inverse(qp.kinematics.X_EC)[:3, 3]
     q_lower, q_upper = qp.kinematics.q_lower, qp.kinematics.q_upper
     x_lower, x_upper = qp.policy.x_lower[:N], qp.policy.x_upper[:N]
@@ -96,8 +95,8 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         X_CT[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, _NOISE_RAD, 3)).as_matrix() @ X_CT[
             :3, :3]
         X_CT[:3, 3] += rng.normal(0.0, _NOISE_M, 3)
-        C_t_Cstar, Cstar_R_C = measured_pose_error(RigidTransform(X_CT), X_TCstar)
-        command = pbvs_law(C_t_Cstar, Cstar_R_C)
+        C_t_Cstar, Cstar_R_C = measured_pose_error(X_CT.tolist(), X_TCstar_rows)
+        command = pbvs_law(C_t_Cstar, *axis_angle(Cstar_R_C))
         B_v_E = camera_to_flange_in_base(
             command.C_v_C, command.C_omega_C, kin.X_BC[:3, :3], C_t_E)
         c0, t0 = time.thread_time(), time.perf_counter()

@@ -15,13 +15,12 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
-from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error_rows
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
 from dt2c_drake.params import PbvsParams, paper_params
 
@@ -30,22 +29,23 @@ _log = logging.getLogger(__name__)
 SERVOS = ("avs", "apvs")  # the paper's AVS and APVS (Sec. VI)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(slots=True)
 class PbvsCommand:
     """The camera twist of eqs. (14a)-(14b), in {C}, and the gains that produced it."""
 
-    C_v_C: np.ndarray  # (3,) m/s
-    C_omega_C: np.ndarray  # (3,) rad/s
+    C_v_C: Vec3  # m/s
+    C_omega_C: Vec3  # rad/s
     k_l: float
     k_fl: float
     k_o: float
 
 
 def pbvs_law(
-    C_t_Cstar: ArrayLike,
-    Cstar_R_C: ArrayLike,
-    C_v_Cstar_kf: ArrayLike | None = None,
-    C_v_C_hat: ArrayLike | None = None,
+    C_t_Cstar: Sequence[float],
+    theta: float,
+    u: Sequence[float],
+    C_v_Cstar_kf: Sequence[float] | None = None,
+    C_v_C_hat: Sequence[float] | None = None,
     params: PbvsParams | None = None,
 ) -> PbvsCommand:
     """The Adaptive(-Predictive) PBVS law, eqs. (14a)-(14b).
@@ -54,9 +54,9 @@ def pbvs_law(
         C_omega_C = -k_o theta u                                        (14b)
 
     ``C_t_Cstar`` is the position of {C*}'s origin in {C} (C_t_C*,KF in APVS, the measured
-    C_t_C* in AVS); (theta, u) is the axis-angle of ``Cstar_R_C`` (the printed C_R_C is a
-    typo: paper_parameters.yaml, pbvs.readings.axis_angle). The axis of a rotation is the
-    same in both frames it relates (C*_R_C u = u), so "C_u_C" is u itself.
+    C_t_C* in AVS); (``theta``, ``u``) is the axis-angle of C*_R_C, theta in [0, pi] (the
+    printed C_R_C is a typo: paper_parameters.yaml, pbvs.readings.axis_angle). The axis of a
+    rotation is the same in both frames it relates (C*_R_C u = u), so "C_u_C" is u itself.
 
     Why it converges (static {C*}): d/dt C_t_C* = -C_v_C - C_omega_C x C_t_C*, and the
     cross term is orthogonal to C_t_C*, so d/dt ||C_t_C*||^2 = -2 k_l ||C_t_C*||^2; and
@@ -65,29 +65,12 @@ def pbvs_law(
 
     Gains (Sec. V-A): k_l(||C_t_C*||), k_o(theta), and, in APVS only (``C_v_Cstar_kf`` and
     ``C_v_C_hat`` given), k_fl(||C_t_C*||, ||C_v_C*,FF||), C_v_C*,FF = C_v_C*,KF + C_v_C_hat.
-    In AVS the feedforward term is absent and k_fl is reported as 0.
+    In AVS the feedforward term is absent and k_fl is reported as 0. Vectors are three
+    floats (arrays work too); the result's vectors are tuples of floats.
     """
     if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
         raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
-    # Eigen's axis-angle convention: theta in [0, pi]
-    theta, u = axis_angle(np.asarray(Cstar_R_C, dtype=float).tolist())
-    C_v_C, C_omega_C, k_l, k_fl, k_o = _pbvs_law(
-        _vec3(C_t_Cstar), theta, u, None if C_v_Cstar_kf is None else _vec3(C_v_Cstar_kf),
-        None if C_v_C_hat is None else _vec3(C_v_C_hat), params or paper_params().pbvs)
-    return PbvsCommand(C_v_C=np.array(C_v_C), C_omega_C=np.array(C_omega_C), k_l=k_l,
-                       k_fl=k_fl, k_o=k_o)
-
-
-def _vec3(v: ArrayLike) -> Vec3:
-    x, y, z = np.asarray(v, dtype=float).reshape(3).tolist()
-    return x, y, z
-
-
-def _pbvs_law(C_t_Cstar: Sequence[float], theta: float, u: Sequence[float],
-              C_v_Cstar_kf: Sequence[float] | None, C_v_C_hat: Sequence[float] | None,
-              p: PbvsParams) -> tuple[Vec3, Vec3, float, float, float]:
-    """:func:`pbvs_law` on floats, the rotation given by its axis-angle (theta, u):
-    (C_v_C, C_omega_C, k_l, k_fl, k_o)."""
+    p = params or paper_params().pbvs
     tx, ty, tz = C_t_Cstar
     ux, uy, uz = u
     t = math.sqrt(tx * tx + ty * ty + tz * tz)
@@ -104,12 +87,11 @@ def _pbvs_law(C_t_Cstar: Sequence[float], theta: float, u: Sequence[float],
         k_fl = gains.k_fl(t, math.sqrt(fx * fx + fy * fy + fz * fz), p.k_fl)
         vx, vy, vz = vx + k_fl * fx, vy + k_fl * fy, vz + k_fl * fz  # (14a), feedforward
     w = -k_o * theta  # (14b)
-    return (vx, vy, vz), (w * ux, w * uy, w * uz), k_l, k_fl, k_o
+    return PbvsCommand((vx, vy, vz), (w * ux, w * uy, w * uz), k_l, k_fl, k_o)
 
 
-def camera_to_flange_in_base(
-    C_v_C: ArrayLike, C_omega_C: ArrayLike, B_R_C: ArrayLike, C_t_E: ArrayLike
-) -> np.ndarray:
+def camera_to_flange_in_base(C_v_C: Sequence[float], C_omega_C: Sequence[float], B_R_C: Rows3,
+                             C_t_E: Sequence[float]) -> list[float]:
     """B_V_E = [B_v_E, B_omega_E] (6) from the camera twist in {C} (end of Sec. V).
 
     {C} and {E} are fixed to the same body, so they share the angular velocity:
@@ -118,15 +100,8 @@ def camera_to_flange_in_base(
     relative to C's origin; in {B}, p_CE = B_R_C C_t_E (C_t_E: E's origin in {C}). Hence
         B_v_E = B_R_C C_v_C + B_omega_E x (B_R_C C_t_E).
     (The paper prints "B_omega_E C_t_E": the cross product, with C_t_E rotated into {B}.)
+    Floats in (``B_R_C`` as rows; arrays work too), a list of six floats out.
     """
-    return np.array(_camera_to_flange_in_base(
-        _vec3(C_v_C), _vec3(C_omega_C), np.asarray(B_R_C, dtype=float).tolist(),
-        _vec3(C_t_E)))
-
-
-def _camera_to_flange_in_base(C_v_C: Vec3, C_omega_C: Vec3, B_R_C: Rows3, C_t_E: Vec3
-                              ) -> list[float]:
-    """:func:`camera_to_flange_in_base` on floats."""
     wx, wy, wz = mat_vec(B_R_C, C_omega_C)
     px, py, pz = mat_vec(B_R_C, C_t_E)
     vx, vy, vz = mat_vec(B_R_C, C_v_C)
@@ -190,7 +165,8 @@ class AdaptivePbvs(LeafSystem):
         )
         if not self._lost_timeout_s > 0.0:
             raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
-        self._C_t_E = _vec3(C_t_E)
+        x, y, z = (float(c) for c in C_t_E)
+        self._C_t_E = (x, y, z)
         self._X_TCstar = np.asarray(X_TCstar, dtype=float).tolist()
 
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
@@ -230,7 +206,7 @@ class AdaptivePbvs(LeafSystem):
         # (and counted) while it stays on the inputs.
         t_meas = self._measurement.new_time(context, memory[_T_LAST])
         if t_meas is not None:
-            C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
+            C_t_Cstar, Cstar_R_C = measured_pose_error(
                 self._measurement.X_CT_rows(context), self._X_TCstar)
             values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
             if all_finite(values):
@@ -258,7 +234,7 @@ class AdaptivePbvs(LeafSystem):
         _, *C_t_Cstar, theta, u_x, u_y, u_z = memory[_MEASUREMENT].tolist()
         u = (u_x, u_y, u_z)
         if self._mode == "avs":
-            command = _pbvs_law(C_t_Cstar, theta, u, None, None, self._params)
+            command = pbvs_law(C_t_Cstar, theta, u, None, None, self._params)
         else:
             prediction = predict(self._xi.Eval(context).tolist(), t)  # eq. (11)
             if prediction is None:  # the predictor has not fused a measurement yet
@@ -267,8 +243,7 @@ class AdaptivePbvs(LeafSystem):
             if not (all_finite(C_t_Cstar_kf) and all_finite(C_v_Cstar_kf)):
                 self._reject(memory, "Kalman prediction", t)
                 return None
-            command = _pbvs_law(C_t_Cstar_kf, theta, u, C_v_Cstar_kf, C_v_C_hat, self._params)
-        C_v_C, C_omega_C, k_l, k_fl, k_o = command
-        return (_camera_to_flange_in_base(C_v_C, C_omega_C, B_R_C, self._C_t_E),
-                [k_l, k_fl, k_o])
+            command = pbvs_law(C_t_Cstar_kf, theta, u, C_v_Cstar_kf, C_v_C_hat, self._params)
+        return (camera_to_flange_in_base(command.C_v_C, command.C_omega_C, B_R_C, self._C_t_E),
+                [command.k_l, command.k_fl, command.k_o])
 

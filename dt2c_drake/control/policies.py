@@ -35,8 +35,8 @@ def sigmoid(x: float, k_sigma: float, d0: float) -> float:
     return e / (1.0 + e)
 
 
-def fov_angular_velocity(R_BC: np.ndarray, B_e_p: np.ndarray, k_fov: float) -> np.ndarray:
-    """B_omega_E,FOV (3) that turns {C} toward the FoV frame {F} (Sec. IV-C).
+def fov_angular_velocity(R_BC: Rows3, B_e_p: Vec3, k_fov: float) -> Vec3:
+    """B_omega_E,FOV (3, floats) that turns {C} toward the FoV frame {F} (Sec. IV-C).
 
     ``R_BC``: the camera orientation in {B}; ``B_e_p`` = B_p_T - B_p_C, the target seen from
     the camera, in {B}. {F}: z_F = e_p / ||e_p||, x_F = (-z_B) x z_F normalised,
@@ -47,14 +47,9 @@ def fov_angular_velocity(R_BC: np.ndarray, B_e_p: np.ndarray, k_fov: float) -> n
     exp(theta [u]x) [-k_fov theta u]x: the same axis with theta_dot = -k_fov theta.
     {C} and {E} share the angular velocity: B_omega_E,FOV = B_R_C C_omega_E,FOV.
     Zero when the target is at the camera or straight above or below it (z_F parallel to
-    z_B: {F} undefined).
+    z_B: {F} undefined). ``R_BC`` as rows, ``B_e_p`` as three floats (arrays work too, at the
+    cost of numpy scalars).
     """
-    return np.array(_fov_angular_velocity(
-        np.asarray(R_BC, dtype=float).tolist(), np.asarray(B_e_p, dtype=float).tolist(), k_fov))
-
-
-def _fov_angular_velocity(R_BC: Rows3, B_e_p: Vec3, k_fov: float) -> Vec3:
-    """:func:`fov_angular_velocity` on floats (``R_BC`` as rows)."""
     zx, zy, zz = B_e_p
     norm_z = math.sqrt(zx * zx + zy * zy + zz * zz)
     norm_xy = math.hypot(zx, zy)  # ||(-z_B) x e_p|| = ||(e_y, -e_x, 0)||

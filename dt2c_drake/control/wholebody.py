@@ -69,7 +69,7 @@ from dt2c_drake.control.policies import (
     ControllerName,
     CostWeights,
     TrackingErrors,
-    _fov_angular_velocity,
+    fov_angular_velocity,
     make_policy,
 )
 from dt2c_drake.control.qp import (
@@ -184,7 +184,7 @@ class WholeBodyQp:
         linear, angular = weights.delta_linear, weights.delta_angular
         self._W_diag_delta[:] = (linear, linear, linear, angular, angular, angular)
         if two_h > 0.0 and X_CT is not None:  # -2 J^T W_FOV v_FOV (5), v_FOV = [0; omega_FOV]
-            wx, wy, wz = _fov_angular_velocity(kin.R_BC, errors.B_e_p, pol.fov_gain)
+            wx, wy, wz = fov_angular_velocity(kin.R_BC, errors.B_e_p, pol.fov_gain)
             c_q = [-two_h * (x * wx + y * wy + z * wz)
                    for x, y, z in zip(*J_w.tolist(), strict=True)]
         else:

@@ -11,7 +11,6 @@ times count as one) is the same measurement, read once.
 
 from collections.abc import Sequence
 
-import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem
@@ -48,19 +47,12 @@ class TargetMeasurementInputs:
 
 
 def measured_pose_error(
-    X_CT: RigidTransform, X_TCstar: RigidTransform
-) -> tuple[np.ndarray, np.ndarray]:
-    """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m."""
-    C_t_Cstar, Cstar_R_C = measured_pose_error_rows(
-        X_CT.GetAsMatrix4().tolist(), X_TCstar.GetAsMatrix4().tolist())
-    return np.array(C_t_Cstar), np.array(Cstar_R_C)
-
-
-def measured_pose_error_rows(
     X_CT: Sequence[Sequence[float]], X_TCstar: Sequence[Sequence[float]]
 ) -> tuple[Vec3, Rows3]:
-    """:func:`measured_pose_error` on floats: ``X_CT``, ``X_TCstar`` as rows of their 4x4
-    (or 3x4) matrices (``tolist()``); (C_t_C*, C*_R_C as rows)."""
+    """(C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (Sec. V); C_t_C* is the Kalman measurement m.
+
+    ``X_CT``, ``X_TCstar``: their 4x4 (or 3x4) matrices as rows of floats (``tolist()``;
+    arrays work too); C*_R_C is returned as rows."""
     (a, b, c, x), (d, e, f, y), (g, h, i, z) = X_CT[:3]
     R_TCstar = [row[:3] for row in X_TCstar[:3]]
     t_x, t_y, t_z = (row[3] for row in X_TCstar[:3])

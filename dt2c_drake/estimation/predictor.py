@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor
-from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error_rows
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error
 from dt2c_drake.params import KalmanParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -75,7 +75,7 @@ class TargetPredictor(LeafSystem):
         core.load_vector(discrete_state.get_value(self._filter_state))
         discrete_state.set_value(self._last_seen_state, [t_meas])
         rejected_nan = core.num_rejected_nan
-        m, _ = measured_pose_error_rows(self._measurement.X_CT_rows(context), self._X_TCstar)
+        m, _ = measured_pose_error(self._measurement.X_CT_rows(context), self._X_TCstar)
         accepted = core.update(t_meas, m)
         discrete_state.set_value(self._filter_state, core.to_vector())  # rejected: the counters
         if accepted:

@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
+from scipy.spatial.transform import Rotation
 
-from dt2c_drake.floatmath import axis_angle, quaternion
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.params import paper_params
 from dt2c_drake.perception.camera_model import (
@@ -73,25 +73,17 @@ class _Pose:
 
 
 def _rotation_mean(Rs: list[np.ndarray]) -> np.ndarray:
-    """The chordal L2 mean of rotation matrices (quaternion eigenvector mean, sign free):
-    the rotation of the unit eigenvector of sum_i q_i q_i^T with the largest eigenvalue."""
+    """The chordal L2 mean of rotation matrices (scipy's ``Rotation.mean``); one is itself."""
     if len(Rs) == 1:
         return Rs[0]
-    q = np.array([quaternion(R.tolist()) for R in Rs])
-    w, x, y, z = np.linalg.eigh(q.T @ q)[1][:, -1].tolist()
-    return np.array([[1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-                     [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-                     [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
+    return Rotation.from_matrix(np.stack(Rs)).mean().as_matrix()
 
 
 def _slerp(R0: np.ndarray, R1: np.ndarray, alpha: float) -> np.ndarray:
-    """The rotation alpha of the way from R0 to R1 along the geodesic: R0 exp(alpha theta
-    [u]x), (theta, u) the axis-angle of R0^T R1 (Rodrigues' formula)."""
-    theta, (x, y, z) = axis_angle((R0.T @ R1).tolist())
-    s, c = math.sin(alpha * theta), 1.0 - math.cos(alpha * theta)
-    return R0 @ np.array([[1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
-                          [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
-                          [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)]])
+    """The rotation alpha of the way from R0 to R1 along the geodesic: R0 exp(alpha log(R0^T
+    R1)) (scipy's rotation vectors)."""
+    return R0 @ Rotation.from_rotvec(
+        alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()).as_matrix()
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
