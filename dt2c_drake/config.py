@@ -43,7 +43,8 @@ def load_typed(schema: type[T], filename: str | Path, defaults: T | None = None,
     try:
         raw = yaml_load(filename=str(path))
     except Exception as exc:  # the YAML parser's own error types vary
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+        message = " ".join(str(exc).split())  # one line: the parser's spans several
+        raise ConfigError(f"{path}: not valid YAML ({message})") from exc
     if raw is None:
         raw = {}
     source = str(path)
@@ -109,6 +110,17 @@ def _check(tp: Any, value: Any, key: str) -> str | None:
             choices = fields[name].metadata.get("choices")
             if choices is not None and sub not in choices:
                 return f"key '{_join(key, name)}': expected one of {list(choices)}, got {sub!r}"
+        return None
+    if origin is dict:  # {name: value}; the names are strings, each value checked as its key
+        _, item = typing.get_args(tp)
+        if not isinstance(value, dict):
+            return f"{where}: expected a mapping, got {value!r}"
+        for name, sub in value.items():
+            if not isinstance(name, str):
+                return f"{where}: expected string keys, got {name!r}"
+            problem = _check(item, sub, _join(key, name))
+            if problem:
+                return problem
         return None
     if origin is list:
         (item,) = typing.get_args(tp)
