@@ -21,6 +21,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("profile",): ("bench.profile", "where a simulated second goes, per stage"),
     ("compare",): ("commands.compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
     ("diagrams",): ("commands.diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
+    ("tables",): ("commands.tables", "regenerate README's and docs/' results tables from "
+                  "docs/results/ (--check)"),
     ("bench", "controller"): ("bench.controller", "time per DT2C / HMC controller step"),
     ("bench", "vision"): ("bench.vision", "detector accuracy, detector and render time"),
     ("bench", "plant"): ("bench.plant", "measured step responses of the simulated robot"),
