@@ -91,6 +91,12 @@ def test_text_without_markers_is_unchanged():
     assert marked_blocks("no blocks\n") == {}
 
 
+def test_a_marker_is_a_line_of_its_own():
+    text = "Blocks sit between `<!-- results:NAME -->` and\n  <!-- /results:NAME -->\n"
+    assert marked_blocks(text) == {}
+    assert fill_blocks(text, {}) == text
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ("a\n<!-- results:x -->\n| t |\n", r"^doc.md:2: <!-- results:x --> has no closing"),
     ("<!-- results:x -->\n<!-- results:y -->\n<!-- /results:y -->\n",

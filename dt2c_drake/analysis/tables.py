@@ -1,6 +1,6 @@
 """The results tables of README.md and docs/*.md, made from committed ``results.json`` files.
 
-A Markdown file marks each generated table with a pair of comments::
+A Markdown file marks each generated table with a pair of comments, each a line of its own::
 
     <!-- results:dynamic_projected -->
     | Strategy | ... |
@@ -34,7 +34,8 @@ MANIFEST = RESULTS_DIR / "results.yaml"
 # RMSE in Table IV's layout, the settling times, or `dt2c compare`'s table of labelled results.
 KINDS = ("table_iv", "whole_run", "settling_times", "comparison")
 
-_MARKER = re.compile(r"<!--\s*(/?)results:([A-Za-z0-9_.-]+)\s*-->")
+# A marker is a line of its own (a mention inside a sentence or `code` is not one).
+_MARKER = re.compile(r"^<!-- *(/?)results:([A-Za-z0-9_.-]+) *-->[ \t]*$", re.MULTILINE)
 
 
 @dataclasses.dataclass
