@@ -1,11 +1,11 @@
-"""The worker-process pool of ``dt2c benchmark`` and ``dt2c sweep``, on a stdlib function (it
+"""The worker-process pool of ``dt2c benchmark``, ``sweep`` and ``study``, on a stdlib function (it
 pickles by name, so the spawned workers need not import this module)."""
 
 import math
 
 import pytest
 
-from dt2c_drake.commands.parallel import run_in_processes
+from dt2c_drake.parallel import run_in_processes
 
 
 def test_every_task_runs_and_its_result_reaches_the_callback():

@@ -20,11 +20,11 @@ import numpy as np
 
 from dt2c_drake.analysis.metrics import RunErrors, pose_errors, strategy_table
 from dt2c_drake.analysis.report import markdown_report, plot_strategies
-from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
+from dt2c_drake.parallel import run_in_processes
 from dt2c_drake.sim.scenario import load_scenario, parse_strategy
 
 ALL_STRATEGIES = tuple(f"{s}+{c}" for c in CONTROLLERS for s in reversed(SERVOS))

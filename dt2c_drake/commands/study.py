@@ -74,10 +74,10 @@ from dt2c_drake.analysis.loss import (
 )
 from dt2c_drake.analysis.metrics import pose_errors, rmse_until
 from dt2c_drake.analysis.report import plot_study_maps
-from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
+from dt2c_drake.parallel import run_in_processes
 from dt2c_drake.sim.camera import CAMERA_MODES
 from dt2c_drake.sim.scenario import Scenario, TargetConfig, load_scenario
 from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, SIDES, TargetTrajectory, line_arc_line

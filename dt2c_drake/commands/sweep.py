@@ -18,8 +18,8 @@ import numpy as np
 
 from dt2c_drake.analysis.report import plot_sweep
 from dt2c_drake.commands.benchmark import parse_strategies
-from dt2c_drake.commands.parallel import run_in_processes
 from dt2c_drake.experiment import configure, run
+from dt2c_drake.parallel import run_in_processes
 from dt2c_drake.sim.camera import CAMERA_MODES
 from dt2c_drake.sim.scenario import load_scenario
 from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, random_path

@@ -1,5 +1,5 @@
-"""Running many independent simulations in worker processes, for ``dt2c benchmark`` and
-``dt2c sweep``."""
+"""Running many independent simulations in worker processes (``dt2c benchmark``, ``dt2c sweep``
+and ``dt2c study`` run their runs with it)."""
 
 import concurrent.futures
 import multiprocessing
