@@ -1,4 +1,5 @@
-"""``dt2c study``: the declared path family, its arguments, a tiny run and its resumption."""
+"""The loss study: the declared path family and its grids (``analysis.study``); ``dt2c study``'s
+arguments, a tiny run and its resumption."""
 
 import dataclasses
 import json
@@ -7,10 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from dt2c_drake import parallel
 from dt2c_drake.analysis.loss import FAILURE_CAUSES
-from dt2c_drake.cli import main as dt2c
-from dt2c_drake.commands import study
-from dt2c_drake.commands.study import (
+from dt2c_drake.analysis.study import (
     EXIT_M,
     GRIDS,
     LEAD_IN_M,
@@ -18,8 +18,9 @@ from dt2c_drake.commands.study import (
     after_stop_s,
     grid_cases,
     study_scenario,
-    summary_lines,
+    summary_counts,
 )
+from dt2c_drake.cli import main as dt2c
 from dt2c_drake.sim.scenario import load_scenario
 
 SHIPPED = load_scenario("dynamic_target")
@@ -101,17 +102,25 @@ def test_bad_input_gives_one_line_naming_the_option_and_nothing_runs(option, val
     assert not out.exists()
 
 
+def no_pool(*args, **kwargs):
+    raise AssertionError("a run was started")
+
+
 def test_plan_counts_the_runs_and_runs_nothing(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(study, "run_in_processes", None)  # calling it would fail
+    monkeypatch.setattr(parallel, "run_in_processes", no_pool)
     assert dt2c(["study", "--plan", "--out", str(tmp_path)]) == 0
+    # the plan is printed only (it writes no study.json)
     assert "192 runs in the grid, 0 done" in capsys.readouterr().out
+    assert not (tmp_path / "study.json").exists() and not any((tmp_path / "runs").iterdir())
 
 
-def test_a_tiny_study_writes_its_records_and_resumes(tmp_path, capsys, monkeypatch):
+@pytest.mark.slow
+def test_a_tiny_study_writes_its_records_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "study"
     assert dt2c([*TINY, "--out", str(out)]) == 0
     result = json.loads((out / "study.json").read_text())
     assert result["grid"]["turns_deg"] == [45.0] and result["grid"]["after_stop_s"] == 0.5
+    assert result["grid"]["runs"] == 1 and result["grid"]["overrides"] == []
     [record] = result["runs"]
     for field in RECORD_FIELDS:
         assert field in record, field
@@ -122,25 +131,37 @@ def test_a_tiny_study_writes_its_records_and_resumes(tmp_path, capsys, monkeypat
     assert 0.0 <= record["peak_view_angle_deg"] <= 180.0
     assert record["sim_s"] == pytest.approx(record["duration_s"], abs=0.03)
     assert np.isfinite(record["rmse_to_settling_position_m"])
-    assert (out / "runs" / f"{record['key']}.json").exists()
+    run_file = out / "runs" / f"{record['key']}.json"
+    assert run_file.exists()
     assert (out / "study_maps.png").stat().st_size > 10_000
-    capsys.readouterr()
-    # the same call again: the run is done, nothing starts
-    monkeypatch.setattr(study, "run_in_processes", None)
+    written = run_file.stat().st_mtime_ns
+    # the same call again: the run is done, nothing starts, its record is kept as it was
+    monkeypatch.setattr(parallel, "run_in_processes", no_pool)
     assert dt2c([*TINY, "--out", str(out)]) == 0
-    assert "1 runs in the grid, 1 done" in capsys.readouterr().out
-    assert json.loads((out / "study.json").read_text())["runs"] == [record]
-    # a variant (--set) in the same folder: its own run, the scenario changed
+    again = json.loads((out / "study.json").read_text())
+    assert again["grid"]["runs"] == 1 and again["runs"] == [record]
+    assert run_file.stat().st_mtime_ns == written
+    # a variant (--set) in the same folder: its own run (not one done), the scenario changed
     monkeypatch.undo()
     assert dt2c([*TINY, "--set", "loss_policy=hold_fov", "--out", str(out)]) == 0
-    assert "1 runs in the grid, 0 done" in capsys.readouterr().out
-    [variant] = json.loads((out / "study.json").read_text())["runs"]
+    variant_study = json.loads((out / "study.json").read_text())
+    assert variant_study["grid"]["runs"] == 1
+    assert variant_study["grid"]["overrides"] == ["loss_policy=hold_fov"]
+    [variant] = variant_study["runs"]
     assert variant["overrides"] == ["loss_policy=hold_fov"] and variant["key"] != record["key"]
+    assert sorted(p.name for p in (out / "runs").glob("*.json")) == sorted(
+        f"{key}.json" for key in (record["key"], variant["key"]))
 
 
 def test_the_summary_counts_successes_and_causes_per_strategy_and_speed():
     records = [{"strategy": "apvs+dt2c", "peak_speed": 1.5, "success": ok, "failure_cause": c}
-               for ok, c in [(True, None), (False, "left_fov"), (False, "left_fov"),
-                             (False, "too_oblique")]]
-    [line] = summary_lines(records)
-    assert "1/4" in line and "left_fov 2, too_oblique 1" in line
+               for ok, c in [(True, None), (False, "left_fov"), (False, "too_oblique"),
+                             (False, "left_fov")]]
+    records.append({"strategy": "apvs+hmc", "peak_speed": 1.0, "success": False,
+                    "failure_cause": "qp_failure"})
+    [dt2c_counts, hmc] = summary_counts(records)  # sorted by strategy, then speed
+    assert dt2c_counts == {"strategy": "apvs+dt2c", "peak_speed": 1.5, "runs": 4,
+                           "successes": 1, "causes": {"left_fov": 2, "too_oblique": 1}}
+    assert list(dt2c_counts["causes"]) == ["left_fov", "too_oblique"]  # the most frequent first
+    assert hmc == {"strategy": "apvs+hmc", "peak_speed": 1.0, "runs": 1, "successes": 0,
+                   "causes": {"qp_failure": 1}}
