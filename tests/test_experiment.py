@@ -6,10 +6,10 @@ import re
 import numpy as np
 import pytest
 
+from dt2c_drake.analysis.benchmark import write_report
 from dt2c_drake.analysis.loss import bearing_deg
 from dt2c_drake.analysis.metrics import pose_errors, run_summary
 from dt2c_drake.cli import main as dt2c
-from dt2c_drake.commands.benchmark import write_report
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
 from dt2c_drake.params import paper_params
 from dt2c_drake.sim.camera import EyeInHandCamera

@@ -11,15 +11,12 @@ The runs of a strategy differ by seed: initial-pose perturbation and projected-c
 """
 
 import argparse
-import json
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from dt2c_drake.analysis.metrics import RunErrors, pose_errors, strategy_table
-from dt2c_drake.analysis.report import markdown_report, plot_strategies
+from dt2c_drake.analysis.benchmark import save_run, write_report
 from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
@@ -44,42 +41,6 @@ def run_one(scenario_file: str, overrides: list[str], strategy: str, seed: int,
                          duration_s, renderer)
     result, summary = run(scenario)
     return summary, result.log
-
-
-def _save_run(folder: Path, summary: dict, log: dict[str, np.ndarray]) -> None:
-    stem = f"{summary['strategy']}_seed{summary['seed']}"
-    np.savez_compressed(folder / f"{stem}.npz", **log)
-    (folder / f"{stem}.json").write_text(json.dumps(summary, indent=2))
-
-
-def load_finished_runs(folder: Path) -> tuple[dict[str, list[RunErrors]], dict[str, dict]]:
-    """The runs saved in ``folder``: errors per strategy and one log per strategy (lowest
-    seed) for the figure."""
-    runs: dict[str, list[RunErrors]] = {}
-    representative: dict[str, tuple[int, dict]] = {}
-    for path in sorted(folder.glob("*.json")):
-        summary = json.loads(path.read_text())
-        with np.load(path.with_suffix(".npz")) as data:
-            log = {k: data[k] for k in data.files}
-        strategy = summary["strategy"]
-        runs.setdefault(strategy, []).append(
-            RunErrors(t=log["t"], errors=pose_errors(log), success=bool(summary["success"])))
-        if strategy not in representative or summary["seed"] < representative[strategy][0]:
-            representative[strategy] = (summary["seed"], log)
-    return runs, {s: log for s, (_, log) in representative.items()}
-
-
-def write_report(out: Path, strategies: list[str], complete: bool,
-                 overrides: Sequence[str] = ()) -> dict:
-    runs, representative = load_finished_runs(out / "runs")
-    table = strategy_table({s: runs[s] for s in strategies if s in runs})
-    results = {"complete": complete, "overrides": list(overrides), **table}
-    (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "table.md").write_text(markdown_report(table))
-    if representative:
-        plot_strategies({s: representative[s] for s in strategies if s in representative},
-                        out / "strategies.png")
-    return table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def save(result: tuple[dict, dict[str, np.ndarray]]) -> str:
         summary, log = result
-        _save_run(out / "runs", summary, log)
+        save_run(out / "runs", summary, log)
         return (f"{summary['strategy']} seed {summary['seed']}: "
                 f"{'ok' if summary['success'] else 'fail'}")
 
