@@ -5,10 +5,12 @@ import re
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform, RotationMatrix
 
 from dt2c_drake.analysis.benchmark import write_report
 from dt2c_drake.analysis.loss import bearing_deg
 from dt2c_drake.analysis.metrics import pose_errors, run_summary
+from dt2c_drake.analysis.report import markdown_report
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
 from dt2c_drake.params import paper_params
@@ -35,6 +37,7 @@ def static_runs() -> dict[str, dict]:
     return logs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["apvs+dt2c", "apvs+hmc"])
 def test_closed_loop_approaches_the_static_target_keeping_it_in_view(static_runs, strategy):
     log = static_runs[strategy]
@@ -46,6 +49,7 @@ def test_closed_loop_approaches_the_static_target_keeping_it_in_view(static_runs
     assert log["qp_failures"][-1] == 0
 
 
+@pytest.mark.slow
 def test_the_log_holds_every_sample_not_the_last_one(static_runs):
     # Each signal is copied when sampled (the context's values change in place).
     log = static_runs["apvs+dt2c"]
@@ -55,11 +59,16 @@ def test_the_log_holds_every_sample_not_the_last_one(static_runs):
     for key in ("p_WB", "p_WC", "R_WC", "B_v_E", "velocity_command"):
         assert np.ptp(log[key], axis=0).max() > 1e-3, key  # the robot moved: rows differ
     assert np.all(np.diff(log["t"]) > 0.0)
-    # the target's orientation: X_WC* = X_WT X_TC*
-    R_TCstar = paper_params().frames.X_TCstar()[:3, :3]
-    np.testing.assert_allclose(log["R_WT"] @ R_TCstar, log["R_WCstar"], atol=1e-12)
+    # {C*} is fixed to the target: seen from {T} it is X_TC* at every sample
+    X_TCstar = paper_params().frames.X_TCstar()
+    for k in range(log["t"].size):
+        X_WT = RigidTransform(RotationMatrix(log["R_WT"][k]), log["p_WT"][k])
+        X_WCstar = RigidTransform(RotationMatrix(log["R_WCstar"][k]), log["p_WCstar"][k])
+        np.testing.assert_allclose((X_WT.inverse() @ X_WCstar).GetAsMatrix4(), X_TCstar,
+                                   atol=1e-12)
 
 
+@pytest.mark.slow
 def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
     # The static target starts 17 degrees off the optical axis; DT²C's FoV terms (Sec. IV-C)
     # turn the camera toward {T} while the robot is still far (||e_p|| > d0), as long as the
@@ -75,6 +84,7 @@ def test_far_from_the_target_dt2c_turns_the_camera_toward_it(static_runs):
         assert np.all(bearing[(log["t"] > 2.0) & far] < 6.0) == (key.endswith("slack_box"))
 
 
+@pytest.mark.slow
 def test_the_exact_factor_approaches_sooner_and_leaves_hmc_unchanged(static_runs):
     # DT²C's reference, unreachable at first, is realised as far as the bounds allow instead
     # of cut down to what the slack alone could realise; HMC's slack bounds (+-10) realise
@@ -94,6 +104,7 @@ def test_the_exact_factor_approaches_sooner_and_leaves_hmc_unchanged(static_runs
                                static_runs["apvs+hmc/slack_box"]["p_WC"], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs):
     # The paper's static result (Sec. VI-A): DT²C's yaw RMSE is higher than HMC's, because
     # DT²C centres the target while far and turns to {C*}'s orientation only near it: so it
@@ -105,6 +116,7 @@ def test_hmc_aligns_with_Cstar_sooner_than_dt2c_on_the_static_target(static_runs
     assert rmse["apvs+dt2c"] < rmse["apvs+hmc"]
 
 
+@pytest.mark.slow
 def test_rendered_camera_detects_the_target_in_closed_loop(monkeypatch):
     scenario = configure(load_scenario("dynamic_target"), "avs+dt2c", camera="rendered",
                          duration_s=1.0)
@@ -128,6 +140,7 @@ def test_rendered_camera_detects_the_target_in_closed_loop(monkeypatch):
     assert e[-1] < e[0] - 0.3  # it has started to move toward {C*}
 
 
+@pytest.mark.slow
 def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, capsys):
     out = tmp_path / "run"
     html = tmp_path / "playback.html"
@@ -138,18 +151,19 @@ def test_run_command_writes_summary_time_series_plot_and_playback(tmp_path, caps
     for key in SUMMARY_KEYS:
         assert key in summary
     assert summary["sim_s"] == pytest.approx(1.0, abs=0.03) and summary["seed"] == 2
+    assert (summary["scenario"], summary["strategy"], summary["camera"]) == (
+        "static_target", "apvs+dt2c", "projected")
     # the simulation's CPU time: one thread with the projected camera, so at most its wall time
     assert 0.0 < summary["cpu_s"] <= summary["wall_s"] + 0.05
     assert summary["success"] is False  # one second is not enough to reach {C*}
+    assert summary["failure_reasons"]
     with np.load(out / "timeseries.npz") as data:
         assert data["t"].shape[0] >= 50 and data["R_WC"].shape[1:] == (3, 3)
     assert (out / "run.png").stat().st_size > 10_000
     assert (out / "visibility.png").stat().st_size > 10_000
     text = html.read_text()
     assert "<html" in text.lower() and "meshcat" in text.lower() and len(text) > 100_000
-    printed = capsys.readouterr().out
-    assert "static_target apvs+dt2c seed 2 (projected camera): FAILURE" in printed
-    assert "summary.json" in printed
+    assert "summary.json" in capsys.readouterr().out  # where it wrote the summary
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -185,6 +199,7 @@ def test_unusable_output_places_fail_before_the_run(tmp_path, capsys):
     assert not (tmp_path / "out" / "summary.json").exists()  # nothing ran
 
 
+@pytest.mark.slow
 def test_a_playback_that_cannot_be_written_keeps_the_run(tmp_path, capsys, monkeypatch):
     def disk_full(self, filename):
         raise OSError(28, "No space left on device")
@@ -205,6 +220,7 @@ def test_bad_scenario_file_is_named(tmp_path, capsys):
     assert f"{bad}: key 'strategy.servo'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_benchmark_writes_results_table_and_plot(tmp_path):
     out = tmp_path / "bench"
     code = dt2c(["benchmark", "static_target", "--strategies", "apvs+dt2c,avs+hmc", "--runs",
@@ -219,7 +235,9 @@ def test_benchmark_writes_results_table_and_plot(tmp_path):
         assert entry["runs"] == 1 and entry["successes"] == 0  # half a second: not there yet
         for metric in ("position_m", "roll_deg", "pitch_deg", "yaw_deg"):
             assert {"mean", "sd", "whole_run_mean", "whole_run_sd"} <= set(entry[metric])
-    assert "| APVS + DT2C | 0/1 |" in (out / "table.md").read_text()
+    # the table is the one of results.json
+    assert (out / "table.md").read_text() == markdown_report(
+        {s: results[s] for s in ("apvs+dt2c", "avs+hmc")})
     assert (out / "strategies.png").exists()
 
 
@@ -237,6 +255,7 @@ def test_an_interrupted_benchmark_keeps_the_runs_it_finished(tmp_path):
     assert table["avs+dt2c"]["runs"] == 1 and "apvs+hmc" not in table
 
 
+@pytest.mark.slow
 def test_sweep_writes_one_result_per_run(tmp_path):
     out = tmp_path / "sweep"
     code = dt2c(["sweep", "--strategies", "apvs+dt2c", "--speeds", "0.5,2.0", "--paths", "1",
