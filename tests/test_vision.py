@@ -1,7 +1,7 @@
 """The marker detector (Sec. III): core on projected corners, rendered images, the systems
 and the projected-camera mode.
 
-Thresholds on rendered images come from ``dt2c_drake.bench.vision`` (848 x 480,
+Thresholds on rendered images come from ``dt2c bench vision`` (848 x 480,
 whole-board method, one frame): worst over the bench runs made (8 and 12 jittered poses)
 0.23 % / 0.3 deg at 1 m, 0.12 % / 0.5 deg at 2.5 m and 45 deg, 0.45 % / 3.9 deg at 4.75 m
 and 45 deg, 1.6 % / 11.6 deg at 6 m straight on (where one frame's tilt is ill-conditioned);
@@ -25,8 +25,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from dt2c_drake.bench import vision as bench_vision
-from dt2c_drake.bench.vision import TargetScene, pose_errors
+from dt2c_drake.analysis.accuracy import estimate_errors
+from dt2c_drake.cli import main as dt2c
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import add_robot, add_target
@@ -45,6 +45,7 @@ from dt2c_drake.perception.projection import (
 from dt2c_drake.sim.camera import add_target_sensing
 from dt2c_drake.sim.noise import sensor_noise
 from dt2c_drake.sim.projected import ProjectedMarkerDetector, TargetVisibility
+from dt2c_drake.sim.scene import TargetScene
 
 CONFIG = vision_config()
 CONFIG.detector.latency_s = 0.0  # each frame's output at its capture (latency: its own tests)
@@ -226,7 +227,7 @@ def test_a_far_single_marker_does_not_flip_after_a_board_start(method):
             estimate = e.update(state, corners_of(X, [1], 0.3, rng), k * PERIOD)
             if estimate is not None:
                 accepted += 1
-                flips += pose_errors(X, estimate.R_CT, estimate.p_CT)[1] > 20.0
+                flips += estimate_errors(X, estimate.R_CT, estimate.p_CT)[1] > 20.0
     assert flips == 0
     assert accepted >= 0.8 * 30 * 5
 
@@ -370,7 +371,7 @@ def test_rendered_pose_accuracy(scene, method, distance, angle, n_min, pos_pct, 
     e = estimator(method=method)
     estimate = e.update_from_image(e.new_state(), scene.render(), 0.0, RENDERED_PIXEL_OFFSET_PX)
     assert estimate.num_markers >= n_min
-    position, orientation = pose_errors(X, estimate.R_CT, estimate.p_CT)
+    position, orientation = estimate_errors(X, estimate.R_CT, estimate.p_CT)
     assert position < pos_pct and orientation < rot_deg
 
 
@@ -392,8 +393,8 @@ def test_bench_vision_limits_measures_markers_found_and_poses(tmp_path):
     """``dt2c bench vision --limits`` on a small grid: straight on at 2 m every marker is
     found and gives a pose; at 85 degrees none is."""
     path = tmp_path / "limits.json"
-    assert bench_vision.main(["--limits", "--frames", "2", "--limit-distances", "2",
-                              "--limit-angles", "0", "85", "--json", str(path)]) == 0
+    assert dt2c(["bench", "vision", "--limits", "--frames", "2", "--limit-distances", "2",
+                 "--limit-angles", "0", "85", "--json", str(path)]) == 0
     figures = json.loads(path.read_text())
     front, edge_on = figures["cells"]
     assert (front["angle_deg"], front["found_fraction"], edge_on["found_fraction"]) == (
@@ -462,11 +463,11 @@ def test_detector_system_with_occlusion_no_markers_and_bad_images(scene):
     frame(image, 0)
     valid, t, n, X_CT = outputs()
     assert (valid, t, n) == (1.0, 0.0, 4.0)
-    assert pose_errors(X, X_CT.rotation().matrix(), X_CT.translation())[0] < 0.5
+    assert estimate_errors(X, X_CT.rotation().matrix(), X_CT.translation())[0] < 0.5
     frame(paint_out(image, X, [0, 2]), 1)  # two markers hidden
     valid, t, n, X_CT = outputs()
     assert (valid, n) == (1.0, 2.0) and t == pytest.approx(PERIOD)
-    assert pose_errors(X, X_CT.rotation().matrix(), X_CT.translation())[0] < 0.5
+    assert estimate_errors(X, X_CT.rotation().matrix(), X_CT.translation())[0] < 0.5
     held = X_CT
     frame(paint_out(image, X, LAYOUT.ids), 2)  # all hidden: invalid, pose and time held
     valid, t, n, X_CT = outputs()
@@ -572,7 +573,7 @@ def test_projected_and_rendered_modes_agree(scene, method, distance, angle, pos_
     X_r, X_p = rendered.X_CT.Eval(r_context), detector.X_CT.Eval(p_context)
     assert abs(rendered.num_markers.Eval(r_context)[0]
                - detector.num_markers.Eval(p_context)[0]) <= markers_apart
-    position, orientation = pose_errors(X_p, X_r.rotation().matrix(), X_r.translation())
+    position, orientation = estimate_errors(X_p, X_r.rotation().matrix(), X_r.translation())
     assert position < pos_pct and orientation < rot_deg
 
 

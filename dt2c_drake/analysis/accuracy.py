@@ -1,0 +1,30 @@
+"""The detector's accuracy against ground truth, for one frame's estimate of {T} in {C}
+(``dt2c bench vision``; the vision tests' bounds are in the same figures)."""
+
+import math
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from dt2c_drake.perception.pose import MarkerPoseEstimator
+from dt2c_drake.perception.projection import project_points
+
+
+def estimate_errors(X_true: RigidTransform, R_CT: np.ndarray, p_CT: np.ndarray
+                    ) -> tuple[float, float]:
+    """(position error in % of the distance, orientation error in degrees) of the estimate
+    (R_CT, p_CT) of the true X_CT."""
+    distance = np.linalg.norm(X_true.translation())
+    dp = np.linalg.norm(p_CT - X_true.translation())
+    dR = X_true.rotation().matrix().T @ R_CT
+    angle = math.degrees(math.acos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
+    return 100.0 * dp / distance, angle
+
+
+def corner_errors(X_true: RigidTransform, corners: dict[int, np.ndarray],
+                  estimator: MarkerPoseEstimator) -> np.ndarray:
+    """Detected minus ground-truth-projected corners (N x 2, px)."""
+    R, p = X_true.rotation().matrix(), X_true.translation()
+    return np.concatenate([c - project_points(R, p, estimator.layout.corners_T(k),
+                                              estimator.info)[0]
+                           for k, c in corners.items()] or [np.zeros((0, 2))])
