@@ -15,8 +15,9 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -112,6 +113,24 @@ def test_any_visible_marker_gives_the_exact_pose_from_exact_corners(distance, ya
     assert estimate is not None and estimate.num_markers == len(corners)
     assert np.allclose(estimate.p_CT, X.translation(), atol=1e-5 * distance)
     assert np.allclose(estimate.R_CT, X.rotation().matrix(), atol=1e-5)
+
+
+@settings(max_examples=50, deadline=None)
+@given(distance=st.floats(0.5, 8.0), yaw=st.floats(-70.0, 70.0), angle=st.floats(0.0, 3.1),
+       axis=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
+       offset=st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3))
+def test_estimate_errors_are_the_offset_per_distance_and_the_turn(distance, yaw, angle, axis,
+                                                                  offset):
+    """An estimate turned by ``angle`` about any axis (Drake's AngleAxis) and moved by
+    ``offset``: the errors are |offset| in % of the distance and the angle in degrees."""
+    assume(np.linalg.norm(axis) > 0.1)
+    X = X_CT_at(distance, yaw, x=0.1)
+    turn = RotationMatrix(AngleAxis(angle, np.asarray(axis) / np.linalg.norm(axis)))
+    position, orientation = estimate_errors(X, (X.rotation() @ turn).matrix(),
+                                            X.translation() + offset)
+    assert position == pytest.approx(
+        100.0 * np.linalg.norm(offset) / np.linalg.norm(X.translation()), abs=1e-9)
+    assert orientation == pytest.approx(math.degrees(angle), abs=1e-5)
 
 
 def test_no_usable_marker_gives_no_pose():
