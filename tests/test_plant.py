@@ -246,7 +246,7 @@ def test_drives_split_the_pd_into_joint_damping_and_actuation():
 def test_bench_plant_responses_do_not_depend_on_the_plant_step():
     """The scenarios step the plant once per control period (2 ms); at 1 ms the base's step
     response reaches 90 % 3 ms sooner (0.235 against 0.238 s, measured): within two steps."""
-    from dt2c_drake.bench.plant import step_response
+    from dt2c_drake.sim.response import step_response
 
     at_2ms, at_1ms = step_response(0, 1.0), step_response(0, 1.0, time_step_s=0.001)
     assert abs(at_2ms["t90_s"] - at_1ms["t90_s"]) <= 2 * 0.002 + 1e-9
