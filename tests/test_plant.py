@@ -3,7 +3,9 @@ the target follows its trajectory, ground truth is consistent."""
 
 import numpy as np
 import pytest
+from pydrake.math import RotationMatrix
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.controllers import PidController
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
@@ -37,9 +39,9 @@ def _simulate(command, heading=0.0, duration=1.5, scenario=None):
 
 
 def _base_frame_rates(x: np.ndarray) -> np.ndarray:
+    """[v_x^B, v_y^B, yaw rate] of the state x: the world-frame base rates seen in {B}."""
     yaw, v = x[2], x[9:12]
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+    return np.r_[(RotationMatrix.MakeZRotation(yaw).inverse() @ np.r_[v[:2], 0.0])[:2], v[2]]
 
 
 def test_command_mapping_rotates_base_velocities_into_the_world():
@@ -222,8 +224,8 @@ def test_robot_target_contact_option(contact):
 
 
 def test_drives_split_the_pd_into_joint_damping_and_actuation():
-    """tau = kp (q_d - q) + kd (v_d - v): the plant's joints carry -kd v as damping, the
-    drive's actuation output is kp (q_d - q) + kd v_d."""
+    """tau = kp (q_d - q) + kd (v_d - v), Drake's PidController without the integral: the
+    plant's joints carry -kd v as damping, the drive's actuation output is the rest."""
     from dt2c_drake.models import ARM_JOINTS, BASE_JOINTS
     from dt2c_drake.sim.plant import DriveGains
 
@@ -239,8 +241,14 @@ def test_drives_split_the_pd_into_joint_damping_and_actuation():
     x, x_d = rng.normal(size=18), rng.normal(size=18)
     drives.GetInputPort("state").FixValue(context, x)
     drives.GetInputPort("desired_state").FixValue(context, x_d)
-    np.testing.assert_allclose(drives.GetOutputPort("actuation").Eval(context),
-                               kp * (x_d[:9] - x[:9]) + kd * x_d[9:], rtol=1e-12)
+    pid = PidController(kp, np.zeros(9), kd)
+    pid_context = pid.CreateDefaultContext()
+    pid.get_input_port_estimated_state().FixValue(pid_context, x)
+    pid.get_input_port_desired_state().FixValue(pid_context, x_d)
+    damping = -kd * x[9:]
+    np.testing.assert_allclose(drives.GetOutputPort("actuation").Eval(context) + damping,
+                               pid.get_output_port_control().Eval(pid_context), rtol=1e-12,
+                               atol=1e-12)
 
 
 def test_bench_plant_responses_do_not_depend_on_the_plant_step():
