@@ -1,10 +1,12 @@
-"""The adaptive PBVS gains (Sec. V-A, Table II) against their closed forms and invariants."""
+"""The adaptive PBVS gains (Sec. V-A, Table II): each piece identified by a polynomial fit
+(numpy) as the Table II polynomial, breakpoints (numpy's roots), known values and invariants."""
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from dt2c_drake.cli import main as dt2c
 from dt2c_drake.control import gains
 from dt2c_drake.params import paper_params
 
@@ -16,12 +18,26 @@ speeds = st.floats(min_value=0.0, max_value=10.0, allow_nan=False)
 angles = st.floats(min_value=-np.pi, max_value=np.pi, allow_nan=False)
 
 
+def _positive_root(coefficients: list[float]) -> float:
+    """The one positive real root of the polynomial (numpy's roots)."""
+    roots = np.roots(coefficients)
+    [root] = roots[(np.abs(roots.imag) < 1e-12) & (roots.real > 0.0)].real
+    return float(root)
+
+
 def _breakpoints_k_l() -> list[float]:
-    """Where the active piece of k_l changes: quadratic = k_l_max and hyperbola = k_l_max."""
-    a, b, c = KL.a_l, KL.b_l, KL.c_l - KL.k_l_max
-    t_quad = (-b + np.sqrt(b * b - 4 * a * c)) / (2 * a)
-    t_hyp = KL.a_h / (KL.k_l_max - KL.b_h)
-    return [t_quad, t_hyp]
+    """Where the active piece of k_l changes: quadratic = k_l_max (a_l t^2 + b_l t + c_l -
+    k_l_max = 0) and hyperbola = k_l_max ((b_h - k_l_max) t + a_h = 0)."""
+    return [_positive_root([KL.a_l, KL.b_l, KL.c_l - KL.k_l_max]),
+            _positive_root([KL.b_h - KL.k_l_max, KL.a_h])]
+
+
+def _fit(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
+    """The coefficients (highest power first) of the polynomial through the samples, which
+    must fit it exactly (residual at rounding level)."""
+    coefficients, residuals, *_ = np.polyfit(x, y, degree, full=True)
+    assert residuals.size == 0 or residuals[0] < 1e-20, residuals
+    return coefficients
 
 
 def _assert_continuous(f, x0: float, h: float = 1e-7, tol: float = 1e-5) -> None:
@@ -30,13 +46,15 @@ def _assert_continuous(f, x0: float, h: float = 1e-7, tol: float = 1e-5) -> None
 
 
 def test_k_l_closed_form_on_each_piece() -> None:
+    """Near: the quadratic (a_l, b_l, c_l); between: k_l_max; far: the hyperbola a_h / t + b_h,
+    i.e. t k_l(t) the line b_h t + a_h."""
     t_quad, t_hyp = _breakpoints_k_l()
-    for t in np.linspace(0.0, t_quad, 7):
-        assert gains.k_l(t) == pytest.approx(KL.a_l * t**2 + KL.b_l * t + KL.c_l)
+    t = np.linspace(0.0, t_quad, 13)
+    np.testing.assert_allclose(_fit(t, gains.k_l(t), 2), [KL.a_l, KL.b_l, KL.c_l], atol=1e-9)
     for t in np.linspace(t_quad, t_hyp, 7):
         assert gains.k_l(t) == pytest.approx(KL.k_l_max)
-    for t in np.linspace(t_hyp, 20.0, 7):
-        assert gains.k_l(t) == pytest.approx(KL.a_h / t + KL.b_h)
+    t = np.linspace(t_hyp, 20.0, 13)
+    np.testing.assert_allclose(_fit(t, t * gains.k_l(t), 1), [KL.b_h, KL.a_h], atol=1e-9)
     assert gains.k_l(0.0) == pytest.approx(KL.c_l)
     # The reading in paper_parameters.yaml: flat from ~0.22 m to ~3.58 m.
     assert t_quad == pytest.approx(0.22, abs=0.01) and t_hyp == pytest.approx(3.58, abs=0.01)
@@ -79,10 +97,14 @@ def test_gamma_values_at_breakpoints() -> None:
 
 
 def test_k_o_closed_form_and_continuity() -> None:
-    for theta in (0.0, 0.1, -0.2, 0.3):
-        assert gains.k_o(theta) == pytest.approx(KO.a_o * theta**2 + KO.b_o * abs(theta) + KO.c_o)
+    """Below saturation the quadratic (a_o, b_o, c_o) in |theta|: even in theta."""
+    theta_sat = _positive_root([KO.a_o, KO.b_o, KO.c_o - KO.k_o_max])
+    theta = np.linspace(0.0, theta_sat, 13)
+    np.testing.assert_allclose(_fit(theta, gains.k_o(theta), 2), [KO.a_o, KO.b_o, KO.c_o],
+                               atol=1e-9)
+    np.testing.assert_array_equal(gains.k_o(-theta), gains.k_o(theta))
     assert gains.k_o(np.pi) == pytest.approx(KO.k_o_max)
-    theta_sat = (-KO.b_o + np.sqrt(KO.b_o**2 - 4 * KO.a_o * (KO.c_o - KO.k_o_max))) / (2 * KO.a_o)
+    assert gains.k_o(theta_sat + 0.1) == pytest.approx(KO.k_o_max)
     _assert_continuous(gains.k_o, theta_sat)
     _assert_continuous(gains.k_o, 0.0)
 
@@ -125,10 +147,8 @@ def test_k_fl_off_outside_and_saturated_on_plateau() -> None:
 
 
 def test_plot_gains_command_writes_a_png(tmp_path) -> None:
-    from dt2c_drake.commands import plot_gains
-
     out = tmp_path / "fig2" / "gains.png"
-    assert plot_gains.main(["--out", str(out)]) == 0
+    assert dt2c(["plot", "gains", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
