@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import R_LOOK_X, rot_y, rot_z
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_metrics import R_LOOK_X, rot_y, rot_z
 
 from dt2c_drake.analysis.loss import (
     FAILURE_CAUSES,

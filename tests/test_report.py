@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from test_metrics import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
+from helpers import RUN_A, RUN_B, RUN_FAILED, TS, record, synthetic_log
 
 from dt2c_drake.analysis.loss import FAILURE_CAUSES
 from dt2c_drake.analysis.metrics import strategy_table
