@@ -246,7 +246,9 @@ def test_a_converging_run_with_steady_detections_succeeds():
     assert s["lost_max_s"] == pytest.approx(0.03)
     assert s["final_position_error_m"] == pytest.approx(4.75 * math.exp(-20.0))
     assert s["final_yaw_error_deg"] == pytest.approx(30.0 * math.exp(-20.0), abs=1e-9)
-    assert s["rmse_position_m"] == pytest.approx(rmse(4.75 * np.exp(-T)))
+    # the samples 4.75 q^k, q = exp(-dt): the mean of their squares is a geometric series
+    r, n = math.exp(-2.0 * (T[1] - T[0])), T.size
+    assert s["rmse_position_m"] == pytest.approx(4.75 * math.sqrt((1.0 - r**n) / ((1.0 - r) * n)))
     assert s["settling_time_s"]["position_m"] == pytest.approx(math.log(4.75 / 0.005), abs=0.01)
     assert s["settling_time_s"]["yaw_deg"] == pytest.approx(math.log(30.0 / 2.0), abs=0.01)
     assert s["qp_failures"] == 0
@@ -311,7 +313,8 @@ def test_run_summary_names_a_missing_key():
 # ------------------------------------------------------------------------------ strategy_table
 
 def hand_rmse(values: list[float]) -> float:
-    return math.sqrt(sum(v * v for v in values) / len(values))
+    """The RMSE as the Euclidean norm over sqrt(n) (numpy.linalg)."""
+    return float(np.linalg.norm(values)) / math.sqrt(len(values))
 
 
 def test_settling_time_is_the_largest_over_runs_and_rmse_runs_up_to_it():
@@ -342,6 +345,13 @@ def test_a_metric_settled_at_start_in_one_run_only_takes_the_others_rmse():
     assert pos["settling_time_s"] == 3.0
     assert pos["settled_at_start"] is False
     assert pos["mean"] == pytest.approx((hand_rmse(late[:4]) + hand_rmse(settled[:4])) / 2)
+
+
+def test_rmse_of_known_samples_and_of_none():
+    assert rmse(np.array([3.0, -4.0])) == pytest.approx(math.sqrt(12.5))
+    assert rmse(np.full(7, -2.0)) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="empty"):
+        rmse(np.array([]))
 
 
 def test_rmse_until_needs_two_samples():
