@@ -119,12 +119,14 @@ def test_too_oblique():
 
 
 def test_the_view_angle_rule_is_per_marker():
-    # turned by 60 degrees: its near markers are seen at over 60 degrees, its far ones under
+    # Turned by 60 degrees at 3 m: every marker lies in the board's plane, 3 cos 60 = 1.5 m
+    # from the camera, so a marker at distance d is seen at acos(1.5 / d): the nearer markers
+    # under 60 degrees, the farther ones over.
+    plane_m = 3.0 * math.cos(math.radians(60.0))
     angles = []
     for marker in LAYOUT.ids:
-        p_CM = turned(60.0) @ LAYOUT.p_TM(marker) + [0.0, 0.0, 3.0]
-        normal = turned(60.0)[:, 2]
-        angles.append(math.degrees(math.acos(-p_CM @ normal / np.linalg.norm(p_CM))))
+        distance = np.linalg.norm(turned(60.0) @ LAYOUT.p_TM(marker) + [0.0, 0.0, 3.0])
+        angles.append(math.degrees(math.acos(plane_m / distance)))
     limit = float(np.mean(angles))
     assert min(angles) < limit < max(angles)
     assert cause(turned(60.0), [0.0, 0.0, 3.0], max_view_angle_deg=limit) != "too_oblique"
