@@ -639,6 +639,7 @@ def measurement_times(drop_probability: float, seed: int, frames: int = 150,
     return np.array(times)
 
 
+@pytest.mark.slow
 def test_projected_dropped_frames_are_seeded_and_hold_the_output():
     times = measurement_times(0.3, seed=1)
     frame_times = np.arange(len(times)) * PERIOD
@@ -660,11 +661,14 @@ def test_projected_latency(latency_s, frames_late):
     assert np.allclose(times[frames_late:], (k - frames_late) * PERIOD)
 
 
-@pytest.mark.parametrize("latency_s", [0.0, 0.05, 0.07, 0.1])
-def test_a_frame_is_released_at_its_capture_time_plus_the_latency(latency_s):
+@pytest.mark.parametrize("latency_s, frames_whole", [(0.0, 0), (0.05, 1), (0.07, 2), (0.1, 3)])
+def test_a_frame_is_released_at_its_capture_time_plus_the_latency(latency_s, frames_whole):
+    """The release event's offset in the frame period: what the latency leaves after its whole
+    frame periods (0.1 s is three periods at 30 Hz: released with the frame events)."""
+    assert CONFIG.camera.rate_hz == 30.0
     detector = ProjectedMarkerDetector(CONFIG.camera, CONFIG.projected,
                                        dataclasses.replace(CONFIG.detector, latency_s=latency_s))
-    assert detector.release_offset_s == pytest.approx(math.fmod(latency_s + 1e-12, PERIOD),
+    assert detector.release_offset_s == pytest.approx(latency_s - frames_whole / 30.0,
                                                       abs=1e-9)
     context = detector.CreateDefaultContext()
     detector.X_WC.FixValue(context, RigidTransform())
