@@ -140,6 +140,7 @@ def _closed_loop(mode: str, duration: float, p_CstarC0, rotvec_CstarC0, v_WT, ra
     return np.array(log).T
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["avs", "apvs"])
 def test_kinematic_camera_converges_to_Cstar_from_4_m(mode: str) -> None:
     p0 = np.array([0.8, -0.5, -3.88])  # behind {C*}, off axis: ||.|| = 4 m
@@ -155,6 +156,7 @@ def test_kinematic_camera_converges_to_Cstar_from_4_m(mode: str) -> None:
     assert np.all(np.diff(dist[t < 10.0]) < 1e-3)  # no overshoot on the way in
 
 
+@pytest.mark.slow
 def test_apvs_feedforward_reduces_the_tracking_lag_of_a_moving_target() -> None:
     v_WT = np.array([0.0, 0.3, 0.0])
     errors = {}

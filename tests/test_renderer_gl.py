@@ -60,6 +60,7 @@ def test_gl_pose_accuracy(gl_vision, distance, angle, pos_pct, rot_deg):
     assert case["board_rotation_deg_median"] < rot_deg
 
 
+@pytest.mark.slow
 def test_run_command_with_the_gl_renderer_detects_the_target(x_display, tmp_path):
     """Seed 3 of the paper's start (4.75 m, straight on): on GL's images the board's two
     IPPE poses fit alike with normals 30.5 degrees apart; the detector takes their midpoint
