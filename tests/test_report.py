@@ -11,6 +11,7 @@ from dt2c_drake.analysis.metrics import strategy_table
 from dt2c_drake.analysis.report import (
     SETTLED_AT_START,
     STUDY_COLOURS,
+    comparison_table,
     display_name,
     markdown_report,
     markdown_table,
@@ -128,14 +129,10 @@ def test_plot_study_maps_writes_a_png_with_a_colour_per_cause(tmp_path):
         plot_study_maps(records, {**grid, "seeds": []}, tmp_path / "bad.png")
 
 
-def test_comparison_table_puts_benchmarks_side_by_side(tmp_path, capsys):
+def test_comparison_table_puts_benchmarks_side_by_side():
     table = table_iv_like()
-    for label in ("a", "b"):
-        (tmp_path / label).mkdir()
-        (tmp_path / label / "results.json").write_text(json.dumps(
-            {"complete": True, "overrides": [], **table}))
-    assert dt2c(["compare", f"first={tmp_path / 'a'}", f"second={tmp_path / 'b'}"]) == 0
-    lines = rows(capsys.readouterr().out)
+    results = {"complete": True, "overrides": [], **table}
+    lines = rows(comparison_table({"first": results, "second": results}))
     assert lines[0][:3] == ["Variant", "Strategy", "Success"]
     first = lines[2]
     assert first[:3] == ["first", "APVS + DT2C", "2/2"]
@@ -143,6 +140,18 @@ def test_comparison_table_puts_benchmarks_side_by_side(tmp_path, capsys):
     assert first[4] == SETTLED_AT_START  # zero yaw error throughout
     assert lines[3][:4] == ["first", "APVS + HMC", "0/2", "-"]
     assert [row[0] for row in lines[2:]] == ["first", "first", "second", "second"]
+
+
+def test_compare_prints_the_table_of_the_folders_results(tmp_path, capsys):
+    results = {label: {"complete": True, "overrides": [], **table_iv_like()}
+               for label in ("first", "second")}
+    for label, content in results.items():
+        (tmp_path / label).mkdir()
+        (tmp_path / label / "results.json").write_text(json.dumps(content))
+    out = tmp_path / "compare.md"
+    assert dt2c(["compare", f"first={tmp_path / 'first'}", f"second={tmp_path / 'second'}",
+                 "--out", str(out)]) == 0
+    assert capsys.readouterr().out == out.read_text() == comparison_table(results)
     assert dt2c(["compare", f"x={tmp_path / 'missing'}"]) == 2
     assert "results.json: cannot read" in capsys.readouterr().err
 
