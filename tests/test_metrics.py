@@ -6,13 +6,24 @@ import statistics
 
 import numpy as np
 import pytest
+from helpers import (
+    R_LOOK_X,
+    RUN_A,
+    RUN_B,
+    RUN_FAILED,
+    TS,
+    camera,
+    record,
+    rot_x,
+    rot_z,
+    synthetic_log,
+)
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dt2c_drake.analysis.metrics import (
     METRICS,
-    RunErrors,
     camera_angles,
     longest_detection_gap,
     pose_errors,
@@ -26,64 +37,6 @@ from dt2c_drake.analysis.metrics import (
 from dt2c_drake.params import paper_params
 
 P = paper_params().experiments
-
-# Camera looking horizontally along world +x: z_C = x_W, x_C = -y_W (right), y_C = -z_W (down).
-R_LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def camera(heading_deg: float, elevation_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
-    """R_WC of a camera whose optical axis has this heading and elevation, rolled about it."""
-    return (rot_z(math.radians(heading_deg)) @ rot_y(-math.radians(elevation_deg)) @ R_LOOK_X
-            @ rot_z(math.radians(roll_deg)))
-
-
-def synthetic_log(t: np.ndarray, position_error: np.ndarray | None = None,
-                  yaw_error_deg: np.ndarray | None = None,
-                  detection_age_s: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """A run log of the runner's format with the given e_p* and yaw error (C* minus C).
-
-    {C*} looks along +x from (0, 0, 1) while the target vehicle drives along x; {C} sits
-    ``position_error`` behind it and is turned by -yaw_error about the vertical.
-    """
-    t = np.asarray(t, dtype=float)
-    k = t.size
-    e_p = np.zeros(k) if position_error is None else np.asarray(position_error, dtype=float)
-    e_yaw = np.zeros(k) if yaw_error_deg is None else np.asarray(yaw_error_deg, dtype=float)
-    p_WV = np.column_stack([0.5 * t, 0.1 * np.sin(t), np.zeros(k)])
-    p_WCstar = p_WV + np.array([-0.7, 0.0, 1.0])
-    p_WC = p_WCstar - np.column_stack([e_p, np.zeros(k), np.zeros(k)])
-    return {
-        "t": t,
-        "p_WC": p_WC,
-        "R_WC": np.stack([camera(-y) for y in e_yaw]),
-        "p_WCstar": p_WCstar,
-        "R_WCstar": np.repeat(camera(0.0)[None], k, axis=0),
-        "p_WT": p_WV + np.array([0.0, 0.0, 1.0]),
-        "p_WB": p_WC - np.array([0.6, 0.0, 1.0]),
-        "p_WV": p_WV,
-        "target_in_image": np.ones(k, dtype=bool),
-        "markers_visible": np.full(k, 4),
-        "detection_age_s": (np.full(k, 0.03) if detection_age_s is None
-                            else np.asarray(detection_age_s, dtype=float)),
-        "B_v_E": np.zeros((k, 6)),
-        "velocity_command": np.zeros((k, 9)),
-        "qp_failures": np.zeros(k, dtype=int),
-    }
 
 
 def one_pose_log(R_WC: np.ndarray, R_WCstar: np.ndarray,
@@ -295,7 +248,9 @@ def test_a_converging_run_with_steady_detections_succeeds():
     assert s["lost_max_s"] == pytest.approx(0.03)
     assert s["final_position_error_m"] == pytest.approx(4.75 * math.exp(-20.0))
     assert s["final_yaw_error_deg"] == pytest.approx(30.0 * math.exp(-20.0), abs=1e-9)
-    assert s["rmse_position_m"] == pytest.approx(rmse(4.75 * np.exp(-T)))
+    # the samples 4.75 q^k, q = exp(-dt): the mean of their squares is a geometric series
+    r, n = math.exp(-2.0 * (T[1] - T[0])), T.size
+    assert s["rmse_position_m"] == pytest.approx(4.75 * math.sqrt((1.0 - r**n) / ((1.0 - r) * n)))
     assert s["settling_time_s"]["position_m"] == pytest.approx(math.log(4.75 / 0.005), abs=0.01)
     assert s["settling_time_s"]["yaw_deg"] == pytest.approx(math.log(30.0 / 2.0), abs=0.01)
     assert s["qp_failures"] == 0
@@ -359,22 +314,9 @@ def test_run_summary_names_a_missing_key():
 
 # ------------------------------------------------------------------------------ strategy_table
 
-def record(t: np.ndarray, position: list[float], success: bool = True) -> RunErrors:
-    """A run whose position error is given and whose angle errors are zero."""
-    e = np.asarray(position, dtype=float)
-    zeros = np.zeros_like(e)
-    return RunErrors(t=t, errors={"position_m": e, "roll_deg": zeros, "pitch_deg": zeros,
-                                  "yaw_deg": zeros}, success=success)
-
-
-TS = np.arange(6.0)
-RUN_A = [4.0, 2.0, 0.001, 0.0, 0.0, 0.0]   # settles at t = 2
-RUN_B = [4.0, 3.0, 1.0, 0.001, 0.0, 0.0]   # settles at t = 3
-RUN_FAILED = [4.0, 4.0, 4.0, 4.0, 4.0, 4.0]
-
-
 def hand_rmse(values: list[float]) -> float:
-    return math.sqrt(sum(v * v for v in values) / len(values))
+    """The RMSE as the Euclidean norm over sqrt(n) (numpy.linalg)."""
+    return float(np.linalg.norm(values)) / math.sqrt(len(values))
 
 
 def test_settling_time_is_the_largest_over_runs_and_rmse_runs_up_to_it():
@@ -405,6 +347,13 @@ def test_a_metric_settled_at_start_in_one_run_only_takes_the_others_rmse():
     assert pos["settling_time_s"] == 3.0
     assert pos["settled_at_start"] is False
     assert pos["mean"] == pytest.approx((hand_rmse(late[:4]) + hand_rmse(settled[:4])) / 2)
+
+
+def test_rmse_of_known_samples_and_of_none():
+    assert rmse(np.array([3.0, -4.0])) == pytest.approx(math.sqrt(12.5))
+    assert rmse(np.full(7, -2.0)) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="empty"):
+        rmse(np.array([]))
 
 
 def test_rmse_until_needs_two_samples():
