@@ -13,7 +13,6 @@ from pydrake.geometry import kHasRenderEngineGl
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from dt2c_drake.bench.vision import TargetScene
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout, marker_meshes
 from dt2c_drake.models import add_robot, add_target
@@ -27,6 +26,7 @@ from dt2c_drake.perception.camera_model import (
 from dt2c_drake.perception.config import vision_config
 from dt2c_drake.perception.projection import project_points
 from dt2c_drake.sim.camera import add_eye_in_hand_camera
+from dt2c_drake.sim.scene import TargetScene
 
 
 def small_camera(renderer: str = "vtk") -> CameraConfig:

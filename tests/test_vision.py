@@ -25,8 +25,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from dt2c_drake.bench import vision as bench_vision
-from dt2c_drake.bench.vision import TargetScene, pose_errors
+from dt2c_drake.bench.vision_limits import limits_figures, measure_limits
 from dt2c_drake.config import ConfigError
 from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import add_robot, add_target
@@ -45,6 +44,7 @@ from dt2c_drake.perception.projection import (
 from dt2c_drake.sim.camera import add_target_sensing
 from dt2c_drake.sim.noise import sensor_noise
 from dt2c_drake.sim.projected import ProjectedMarkerDetector, TargetVisibility
+from dt2c_drake.sim.scene import TargetScene, pose_errors
 
 CONFIG = vision_config()
 CONFIG.detector.latency_s = 0.0  # each frame's output at its capture (latency: its own tests)
@@ -388,13 +388,12 @@ def test_an_oblique_board_is_found_anywhere_in_the_image(scene, lateral):
     assert len(estimator().detect_corners(scene.render(), RENDERED_PIXEL_OFFSET_PX)) == 4
 
 
-def test_bench_vision_limits_measures_markers_found_and_poses(tmp_path):
-    """``dt2c bench vision --limits`` on a small grid: straight on at 2 m every marker is
-    found and gives a pose; at 85 degrees none is."""
-    path = tmp_path / "limits.json"
-    assert bench_vision.main(["--limits", "--frames", "2", "--limit-distances", "2",
-                              "--limit-angles", "0", "85", "--json", str(path)]) == 0
-    figures = json.loads(path.read_text())
+def test_bench_vision_limits_measures_markers_found_and_poses(scene):
+    """``dt2c bench vision --limits``'s measurement on a small grid: straight on at 2 m every
+    marker is found and gives a pose; at 85 degrees none is."""
+    cells = measure_limits(scene, CONFIG.camera, CONFIG.detector, [2.0], [0.0, 85.0],
+                           frames=2, seed=0)
+    figures = json.loads(json.dumps(limits_figures(CONFIG.camera, 2, cells)))
     front, edge_on = figures["cells"]
     assert (front["angle_deg"], front["found_fraction"], edge_on["found_fraction"]) == (
         0.0, 1.0, 0.0)
