@@ -30,7 +30,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="override the simulated time (s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scenario key (YAML value; repeatable), e.g. --set "
-                             "detector.method=markers --set controller.loss_policy=hold_fov")
+                             "detector.method=markers --set loss_policy=hold_fov")
 
 
 def main(argv: list[str] | None = None) -> int:
