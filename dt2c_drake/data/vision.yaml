@@ -21,11 +21,11 @@ camera:
   noise_sigma: 2.0
   # Drake's renderer: "vtk" (RenderEngineVtk on EGL: headless, no X display) or "gl"
   # (RenderEngineGl: needs an X display, e.g. Xvfb). The same pixel convention; GL's edges
-  # are aliased (accuracy: camera.py, README "Renderers"). On this machine's software
-  # rasteriser a whole frame cost about 17 ms in the loop with VTK (its colour pipeline runs
-  # a full-screen FXAA pass) and about 7 ms with GL (llvmpipe's two threads); with the
-  # detector's region of interest both run the scenarios about as fast. The reference tables
-  # use VTK.
+  # are aliased (accuracy: camera.py, docs/renderers.md "Accuracy: VTK against GL"). On
+  # this machine's software rasteriser a whole frame costs about 17 ms in the loop with VTK
+  # (its colour pipeline runs a full-screen FXAA pass) and about 7 ms with GL (llvmpipe's
+  # two threads); with the detector's region of interest both run the scenarios about as
+  # fast. The reference tables use VTK.
   renderer: vtk
 detector:
   # "markers": one pose per marker (IPPE square), each smoothed by its moving average, fused

@@ -147,8 +147,9 @@ class MarkerPoseEstimator:
     A memory older than ``history_timeout_s`` is forgotten (the moving averages and the
     low-pass restart from the new measurement).
 
-    Default "board", measured with ``dt2c_drake.bench.vision`` (848 x 480, one
-    frame, medians per case): position error 0.06-1.02 % of the distance against 0.09-1.34 %
+    Default "markers" (the paper's; ``detector.method`` in ``data/vision.yaml``). "board"
+    against it, measured with ``dt2c_drake.bench.vision`` (848 x 480, one frame, medians per
+    case): position error 0.06-1.02 % of the distance against 0.09-1.34 %
     for the fused single markers on rendered images, 0.05-0.57 % against 0.12-1.65 % on
     projected corners (0.3 px noise); orientation at 45 degrees 0.08-1.04 against
     0.21-3.28 deg (rendered), 0.09-1.59 against 0.24-2.00 deg (projected). Straight on at

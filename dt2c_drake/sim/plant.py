@@ -168,7 +168,7 @@ def velocity_interface(period: float, q0: np.ndarray,
     needs setting): x_next = [x_q + period qdot; qdot], output [x_q + q0; x_v]. Only the
     rotation is symbolic (Drake evaluates a symbolic system through a hash map of its
     variables): 6 us per control period alone, against 9.5 with the whole update symbolic
-    and 18.4 in Python (measured; README: Speed)."""
+    and 18.4 in Python (measured; docs/performance.md, "Design choices and their cost")."""
     q0 = np.asarray(q0, dtype=float)
     u = MakeVectorVariable(N + 1, "u")  # [velocity_command, yaw]
     command, yaw = u[:N], u[N]
@@ -339,7 +339,8 @@ def _set_joint_damping(plant: MultibodyPlant, instance: ModelInstanceIndex,
     """The -kd v part of the drives: viscous joint damping (before ``Finalize``). The plant
     clamps the actuation to the actuators' effort limits, but the actuation of a split drive
     holds kd v_d, which the damping cancels: the limits are lifted (the net drive torques
-    stay inside them in the scenarios, measured: see README)."""
+    stay inside them in the scenarios, measured: docs/robot.md, "The split drive against
+    Drake's PD-controlled actuators")."""
     for name, d in zip(joints, kd, strict=True):
         plant.GetJointByName(name, instance).set_default_damping(float(d))
         plant.GetJointActuatorByName(name, instance).set_effort_limit(np.inf)
