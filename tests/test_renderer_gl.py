@@ -63,7 +63,7 @@ def test_gl_pose_accuracy(gl_vision, distance, angle, pos_pct, rot_deg):
 def test_run_command_with_the_gl_renderer_detects_the_target(x_display, tmp_path):
     """Seed 3 of the paper's start (4.75 m, straight on): on GL's images the board's two
     IPPE poses fit alike with normals 30.5 degrees apart; the detector takes their midpoint
-    (before it did, every frame of the first 5.3 s was rejected)."""
+    (rejecting such frames instead would reject every frame of the first 5.3 s)."""
     out = tmp_path / "run"
     dt2c_in_subprocess("run", "dynamic_target", "--strategy", "avs+dt2c", "--renderer", "gl",
                        "--seed", "3", "--duration", "1.0", "--out", str(out))

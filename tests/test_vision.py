@@ -377,8 +377,9 @@ def test_rendered_pose_accuracy(scene, method, distance, angle, n_min, pos_pct, 
 @pytest.mark.parametrize("lateral", [0.0, 0.77, -0.77])
 def test_an_oblique_board_is_found_anywhere_in_the_image(scene, lateral):
     """At 2.6 m and 60 degrees all four markers are found on the optical axis and 0.77 m to
-    either side, also where the board's normal is 76.5 degrees off the axis (the U-turn's
-    loss: lit along the axis, the board was dark there and two markers, then none, found)."""
+    either side, also where the board's normal is 76.5 degrees off the axis (as in the
+    U-turn: a light along the optical axis would leave the board dark there, and two markers,
+    then none, found)."""
     X = scene.place_seen_at(2.6, -60.0, lateral)
     R, p = X.rotation().matrix(), X.translation()
     assert math.degrees(math.acos(-R[:, 2] @ p / np.linalg.norm(p))) == pytest.approx(

@@ -2,7 +2,7 @@
 (``avs``: no predictor; ``apvs``), written into ``docs/diagrams/`` by ``dt2c diagrams``.
 
 Each SVG carries, in a comment, a fingerprint of the diagram's systems and connections;
-``tests/test_diagrams.py`` fails when a committed SVG no longer matches the diagram the code
+``tests/test_diagrams.py`` fails when a committed SVG differs from the diagram the code
 builds. Needs Graphviz's ``dot`` (Debian package ``graphviz``).
 """
 

@@ -1,7 +1,7 @@
 """``dt2c study``: beyond the paper — where each controller loses the moving target, and why.
 
-The family of target paths, declared before any result was seen (the family, the gains and
-the scenario stay fixed whatever the outcomes):
+The family of target paths, fixed in advance of the results (the family, the gains and the
+scenario stay fixed whatever the outcomes):
 
 - The shipped dynamic scenario (``diagrams/dynamic_target.yaml``): its robot, its target's
   start pose, its hold (6 s) and everything else; only the target's waypoints, its cubic
@@ -257,7 +257,8 @@ def grid_cases(grid: dict[str, list]) -> list[StudyCase]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    """Writes ``data`` to ``path`` whole or not at all (an interrupted write leaves the old)."""
+    """Writes ``data`` to ``path`` whole or not at all (an interrupted write leaves ``path``
+    as it is)."""
     partial = path.with_name(path.name + ".partial")
     partial.write_text(json.dumps(data, indent=1))
     os.replace(partial, path)

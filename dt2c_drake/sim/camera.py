@@ -106,10 +106,10 @@ def _make_render_engine(renderer: str) -> RenderEngine:
     # Mesa's llvmpipe (the OpenGL of a machine without a GPU, as here; a GPU driver ignores
     # this) rasterises in a thread per core by default. For the small regions of interest
     # the hand-offs cost more than they save, and those threads share the caches with the
-    # control loop: rendered in the calling thread, the dynamic scenario ran 1.59x and 1.63x
-    # real time against 1.49x and 1.36x, on 1.1 cores instead of 1.2 (interleaved runs,
-    # 2026-12-15). Read when Mesa makes its first context, i.e. after this; a value already
-    # in the environment is kept.
+    # control loop: rendered in the calling thread, the dynamic scenario runs at 1.59x and
+    # 1.63x real time against 1.49x and 1.36x with two threads, on 1.1 cores instead of 1.2
+    # (interleaved single runs; docs/performance.md, "Renderer threads"). Read when Mesa
+    # makes its first context, i.e. after this; a value already in the environment is kept.
     os.environ.setdefault("LP_NUM_THREADS", "0")
     if renderer == "vtk":
         # EGL renders headless (no X display); GLX fails here.

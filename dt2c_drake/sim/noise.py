@@ -15,9 +15,9 @@ class SensorNoise:
     Drawing 848 x 480 normal samples costs about 1.1 ms a frame (cv2.randn; numpy's normal
     5 ms); instead ``bank_size`` larger fields are drawn once (seeded) and each frame takes
     one of them at an offset of up to ``2 margin`` pixels both ways, chosen from (seed,
-    frame): a view, added with saturation (measured on 2026-12-15: 0.3 ms on a grey frame,
-    0.65 ms from the rendered RGBA frame with its grey conversion, 0.85 ms in the simulation
-    loop; a fresh draw costs the 1.1 ms above on top). Two frames share a pixel's noise
+    frame): a view, added with saturation (measured: 0.3 ms on a grey frame, 0.65 ms from the
+    rendered RGBA frame with its grey conversion, 0.85 ms in the simulation loop; a fresh
+    draw costs the 1.1 ms above on top). Two frames share a pixel's noise
     only if they draw the same field and offset (probability 1 / (bank_size (2 margin + 1)^2),
     about 3e-5): the noise is independent from pixel to pixel and, in effect, frame to frame.
     """

@@ -204,9 +204,9 @@ def velocity_interface(period: float, q0: np.ndarray,
 def target_driver(trajectory: TargetTrajectory, duration_s: float) -> TrajectorySource:
     """The target vehicle's desired state [pose, rates] as a C++ ``TrajectorySource``: a
     cubic Hermite spline through the trajectory's poses and rates every 10 ms (exact to the
-    sampling). (A Python driver cost 8 us + a callback per step. With SAP's implicit PD the
-    samples had to lead by one plant step; with the split drives they lead by none: 0.9 mm
-    worst error against 1.6 mm with the lead, measured.)"""
+    sampling). (A Python driver costs 8 us + a callback per step. With SAP's implicit PD the
+    samples need to lead by one plant step; with the split drives they lead by none: 0.9 mm
+    worst error, against 1.6 mm with a one-step lead, measured.)"""
     times = np.arange(0.0, duration_s + _TARGET_SAMPLE_S + 1e-9, _TARGET_SAMPLE_S)
     samples = [trajectory.state(t) for t in times]
     spline = PiecewisePolynomial.CubicHermite(
