@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 
 # 32 frames per simulated second: smooth playback, small HTML files.
 _PUBLISH_PERIOD_S = 1.0 / 32.0
+# The framing's samples of the run: 8 a simulated second. Between two, the robot's base (at
+# most 1 m/s) and the target (1.5 m/s at the shipped scenarios' peak) move at most 0.19 m,
+# which the framing's margin holds; a sample costs about 0.1 ms (nine bodies).
+_EXTENT_PERIOD_S = 1.0 / 8.0
 
 # Meshcat's default camera (its viewer's ``create_camera``): a three.js PerspectiveCamera with
 # a 75 degree vertical field of view, near 0.01 m, far 100 m; the horizontal field of view
@@ -105,7 +109,7 @@ class SceneExtent(LeafSystem):
 
     Publishing only (no state): the boxes live in this object, one simulation per diagram."""
 
-    def __init__(self, period_s: float = _PUBLISH_PERIOD_S) -> None:
+    def __init__(self, period_s: float = _EXTENT_PERIOD_S) -> None:
         super().__init__()
         self.query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._corners: dict[FrameId, np.ndarray] | None = None
@@ -118,8 +122,11 @@ class SceneExtent(LeafSystem):
             self._corners = _corners_by_frame(query.inspector())
         if not self._corners:
             return
-        p_W = np.hstack([query.GetPoseInWorld(frame).multiply(corners)
-                         for frame, corners in self._corners.items()])
+        p_W = []
+        for frame, corners_F in self._corners.items():
+            X_WF = query.GetPoseInWorld(frame).GetAsMatrix34()
+            p_W.append(X_WF[:, :3] @ corners_F + X_WF[:, 3:])
+        p_W = np.hstack(p_W)
         self._boxes.append(np.stack([p_W.min(axis=1), p_W.max(axis=1)]))
 
     def points(self) -> np.ndarray:
@@ -147,7 +154,7 @@ class Playback:
             builder, scene_graph.get_query_output_port(), self.meshcat, params)
         self.visualizer.set_name("meshcat_visualizer")
         self.visualizer.StartRecording(set_transforms_while_recording=live)
-        self.extent = builder.AddNamedSystem("playback_extent", SceneExtent(_PUBLISH_PERIOD_S))
+        self.extent = builder.AddNamedSystem("playback_extent", SceneExtent())
         builder.Connect(scene_graph.get_query_output_port(), self.extent.query)
 
     def frame_run(self) -> tuple[np.ndarray, np.ndarray] | None:
