@@ -5,7 +5,9 @@ import math
 
 import numpy as np
 from pydrake.math import RigidTransform
+from pydrake.systems.sensors import CameraInfo
 
+from dt2c_drake.markers import MarkerLayout
 from dt2c_drake.perception.pose import MarkerPoseEstimator
 from dt2c_drake.perception.projection import project_points
 
@@ -28,3 +30,12 @@ def corner_errors(X_true: RigidTransform, corners: dict[int, np.ndarray],
     return np.concatenate([c - project_points(R, p, estimator.layout.corners_T(k),
                                               estimator.info)[0]
                            for k, c in corners.items()] or [np.zeros((0, 2))])
+
+
+def marker_sides_px(X_CT: RigidTransform, layout: MarkerLayout, info: CameraInfo
+                    ) -> np.ndarray:
+    """Every marker's shortest projected side (px, layout order) at the true X_CT."""
+    R, p = X_CT.rotation().matrix(), X_CT.translation()
+    return np.array([np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1).min()
+                     for uv in (project_points(R, p, layout.corners_T(m.id), info)[0]
+                                for m in layout.markers)])
