@@ -2,8 +2,8 @@
 
 camera (rendered or projected) -> MarkerDetector -> TargetPredictor (APVS only) ->
 AdaptivePbvs -> WholeBodyController -> station (velocity-controlled robot, moving target),
-plus the Meshcat visualizer and a :class:`RunLogger` of every signal the metrics need
-(ground truth from the plant: the paper's Vicon).
+plus the Meshcat visualizer and the :class:`~dt2c_drake.analysis.run_log.RunLog` of every
+signal the metrics need (ground truth from the plant: the paper's Vicon).
 """
 
 import dataclasses
@@ -18,7 +18,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 
 from dt2c_drake.analysis.metrics import run_summary
-from dt2c_drake.analysis.run_log import RunLogger
+from dt2c_drake.analysis.run_log import RunLog
 from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
@@ -42,7 +42,7 @@ class Experiment:
     predictor: TargetPredictor | None
     pbvs: AdaptivePbvs
     controller: WholeBodyController
-    logger: RunLogger
+    run_log: RunLog
     playback: Playback | None
 
 
@@ -89,16 +89,13 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(pbvs.GetOutputPort("tracking"), controller.GetInputPort("tracking"))
     builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
 
-    logger = builder.AddNamedSystem("run_logger", RunLogger(scenario))
-    for name in ("X_WC", "X_WT", "X_WB"):
-        builder.Connect(truth.GetOutputPort(name), logger.GetInputPort(name))
-    builder.Connect(station.plant.get_state_output_port(station.target), logger.target_state)
-    for name in ("valid", "measurement_time", "num_markers"):
-        builder.Connect(detector.GetOutputPort(name), logger.GetInputPort(name))
-    builder.Connect(pbvs.GetOutputPort("B_v_E"), logger.B_v_E)
-    builder.Connect(controller.GetOutputPort("velocity_command"), logger.velocity_command)
-    builder.Connect(controller.GetOutputPort("failures"), logger.qp_failures)
-    builder.Connect(controller.GetOutputPort("qp_info"), logger.qp_info)
+    run_log = RunLog(builder, scenario, station, {
+        **{name: detector.GetOutputPort(name)
+           for name in ("valid", "measurement_time", "num_markers")},
+        "B_v_E": pbvs.GetOutputPort("B_v_E"),
+        "velocity_command": controller.GetOutputPort("velocity_command"),
+        "qp_failures": controller.GetOutputPort("failures"),
+        "qp_info": controller.GetOutputPort("qp_info")})
 
     playback = None
     if visualize or meshcat is not None:
@@ -106,7 +103,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     diagram = builder.Build()
     diagram.set_name(f"dt2c_{scenario.name}_{strategy.name}_{scenario.camera_mode}")
     return Experiment(scenario, diagram, station, detector, predictor, pbvs, controller,
-                      logger, playback)
+                      run_log, playback)
 
 
 @dataclasses.dataclass
@@ -159,7 +156,8 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
         except OSError as exc:  # the run itself is kept
             log.error("could not save the playback to %s: %s", record, exc)
     context = simulator.get_context()
-    return RunResult(experiment.logger.arrays(), wall, context.get_time(), error, cpu, playback,
+    return RunResult(experiment.run_log.arrays(context), wall, context.get_time(), error, cpu,
+    playback,
                      context)
 
 

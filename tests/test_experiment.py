@@ -274,7 +274,7 @@ def test_profile_reports_every_stage_and_restores_the_callbacks(capsys):
     out = capsys.readouterr().out
     for stage in ("WholeBodyController._update", "AdaptivePbvs._update",
                   "TargetPredictor._update",
-                  "RunLogger._publish", "plant step and Drake"):
+                  "plant step and Drake"):
         assert stage in out
     assert WholeBodyController.__dict__["_update"] is original
     assert "rendered frames" not in out  # projected: no images

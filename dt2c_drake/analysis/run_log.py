@@ -1,96 +1,100 @@
-"""The run's log: ground truth and the pipeline's signals sampled at ``LOG_RATE_HZ``."""
+"""The run's log, the Drake way: a ``VectorLogSink`` per vector signal, sampled at
+``LOG_RATE_HZ``; the poses are derived after the run from the logged positions.
+
+Logged: the plant's robot and target states (ground truth: the paper's Vicon), the detector's
+``valid``, ``measurement_time`` and ``num_markers``, the PBVS's ``B_v_E`` and the controller's
+``velocity_command``, ``failures`` and ``qp_info``. :meth:`RunLog.arrays` turns the logs
+into the metrics' arrays: the camera, target and base poses (the frames
+:class:`~dt2c_drake.sim.plant.GroundTruth` gives, on a context of the same plant), the desired
+pose {C*}, whether the target is in the image, the detection age.
+"""
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
+from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, TARGET_FRAME
 from dt2c_drake.perception.camera_model import camera_info
 from dt2c_drake.perception.projection import target_visibility
+from dt2c_drake.sim.plant import Station
 from dt2c_drake.sim.scenario import Scenario
 
-# Rate at which the logger samples the run (the metrics' time base).
+# Rate at which the run is sampled (the metrics' time base).
 LOG_RATE_HZ = 50.0
 
-# What RunLogger records every sample (RunLogger.arrays derives the rest).
-_RAW_KEYS = ("t", "X_WC", "X_WT", "p_WB", "p_WV", "detection_valid", "measurement_time",
-             "markers_used", "B_v_E", "velocity_command", "qp_failures", "qp_info")
 
+class RunLog:
+    """The sinks of one run's signals (``signals``: name -> output port), named
+    ``log_<name>``; :meth:`arrays` reads them from the simulation's context."""
 
-class RunLogger(LeafSystem):
-    """Samples ground truth and the pipeline's signals at ``rate_hz`` into numpy rows.
-
-    Publishing only (no state): the rows live in this object, one simulation per diagram.
-    The publish event only copies the signals; what derives from them (the desired pose
-    {C*}, whether the target is in the image, the detection age) is computed for all
-    samples at once by :meth:`arrays`, outside the simulation loop.
-    """
-
-    def __init__(self, scenario: Scenario, rate_hz: float = LOG_RATE_HZ) -> None:
-        super().__init__()
-        pose = AbstractValue.Make(RigidTransform())
-        self.X_WC = self.DeclareAbstractInputPort("X_WC", pose)
-        self.X_WT = self.DeclareAbstractInputPort("X_WT", pose)
-        self.X_WB = self.DeclareAbstractInputPort("X_WB", pose)
-        self.target_state = self.DeclareVectorInputPort("target_state", 6)
-        self.valid = self.DeclareVectorInputPort("valid", 1)
-        self.measurement_time = self.DeclareVectorInputPort("measurement_time", 1)
-        self.num_markers = self.DeclareVectorInputPort("num_markers", 1)
-        self.B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
-        self.velocity_command = self.DeclareVectorInputPort("velocity_command", 9)
-        self.qp_failures = self.DeclareVectorInputPort("qp_failures", 1)
-        self.qp_info = self.DeclareVectorInputPort("qp_info", 4)
+    def __init__(self, builder: DiagramBuilder, scenario: Scenario, station: Station,
+                 signals: dict[str, OutputPort], rate_hz: float = LOG_RATE_HZ) -> None:
+        self._station = station
         self._info = camera_info(scenario.camera)
         self._X_TCstar = scenario.X_TCstar()
-        self._rows: dict[str, list] = {key: [] for key in _RAW_KEYS}
-        self.DeclarePeriodicPublishEvent(1.0 / rate_hz, 0.0, self._publish)
+        sources = {"robot_state": station.robot_state,
+                   "target_state": station.plant.get_state_output_port(station.target),
+                   **signals}
+        self.sinks: dict[str, VectorLogSink] = {}
+        for name, port in sources.items():
+            sink = LogVectorOutput(port, builder, 1.0 / rate_hz)
+            sink.set_name(f"log_{name}")
+            self.sinks[name] = sink
 
-    def _publish(self, context: Context) -> None:
-        rows = self._rows
-        rows["t"].append(context.get_time())
-        # Copies throughout: Eval's values are the context's cache, translation() a view.
-        rows["X_WC"].append(self.X_WC.Eval(context).GetAsMatrix4())  # a new matrix
-        rows["X_WT"].append(self.X_WT.Eval(context).GetAsMatrix4())
-        rows["p_WB"].append(self.X_WB.Eval(context).translation().copy())
-        rows["p_WV"].append(self.target_state.Eval(context)[:2].copy())
-        rows["detection_valid"].append(self.valid.Eval(context)[0] > 0.5)
-        rows["measurement_time"].append(self.measurement_time.Eval(context)[0])
-        rows["markers_used"].append(self.num_markers.Eval(context)[0])
-        rows["B_v_E"].append(self.B_v_E.Eval(context).copy())
-        rows["velocity_command"].append(self.velocity_command.Eval(context).copy())
-        rows["qp_failures"].append(self.qp_failures.Eval(context)[0])
-        rows["qp_info"].append(self.qp_info.Eval(context).copy())
+    def _poses(self, robot_q: np.ndarray, target_q: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """X_WC, X_WT, X_WB (K x 4 x 4) at the logged positions (columns of the logs)."""
+        plant, robot, target = self._station.plant, self._station.robot, self._station.target
+        context = plant.CreateDefaultContext()
+        frames = (plant.GetFrameByName(CAMERA_FRAME, robot),
+                  plant.GetFrameByName(TARGET_FRAME, target),
+                  plant.GetFrameByName(BASE_FRAME, robot))
+        poses = np.empty((3, robot_q.shape[1], 4, 4))
+        for k, (q_robot, q_target) in enumerate(zip(robot_q.T, target_q.T, strict=True)):
+            plant.SetPositions(context, robot, q_robot)
+            plant.SetPositions(context, target, q_target)
+            for i, frame in enumerate(frames):
+                poses[i, k] = (frame.body().EvalPoseInWorld(context)
+                               @ frame.GetFixedPoseInBodyFrame()).GetAsMatrix4()
+        return poses[0], poses[1], poses[2]
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The run so far as arrays (K samples along the first axis): ``t``; the camera
-        pose ``p_WC``, ``R_WC``, the desired one ``p_WCstar``, ``R_WCstar``, the target's
-        ``p_WT``, ``R_WT``, ``p_WB``, the vehicle's ``p_WV`` (z = 0); ``target_in_image`` and
-        ``markers_visible`` (true poses, :func:`target_visibility`); ``detection_valid``,
-        ``markers_used``, ``detection_age_s`` (time since the latest valid measurement
-        was captured, inf before the first); ``B_v_E``, ``velocity_command``,
-        ``qp_failures``, ``reference_scale`` (the factor the controller scaled B_v_E by, 1:
-        none; ``WholeBodyQp.reference_factor``) and ``qp_status`` (its ``qp_info``)."""
-        raw = {key: np.asarray(values) for key, values in self._rows.items()}
-        K = len(raw["t"])
-        X_WC = raw.pop("X_WC").reshape(K, 4, 4)
-        X_WT = raw.pop("X_WT").reshape(K, 4, 4)
+    def arrays(self, context: Context) -> dict[str, np.ndarray]:
+        """The run so far (``context``: the simulation's root context) as arrays, K samples
+        along the first axis: ``t``; the camera pose ``p_WC``, ``R_WC``, the desired one
+        ``p_WCstar``, ``R_WCstar``, the target's ``p_WT``, ``R_WT``, ``p_WB``, the vehicle's
+        ``p_WV`` (z = 0); ``target_in_image`` and ``markers_visible`` (true poses,
+        :func:`target_visibility`); ``detection_valid``, ``markers_used``,
+        ``detection_age_s`` (time since the latest valid measurement was captured, inf
+        before the first); ``B_v_E``, ``velocity_command``, ``qp_failures``,
+        ``reference_scale`` (the factor the controller scaled B_v_E by, 1: none;
+        ``WholeBodyQp.reference_factor``) and ``qp_status`` (its ``qp_info``)."""
+        logs = {name: sink.FindLog(context) for name, sink in self.sinks.items()}
+        data = {name: log.data() for name, log in logs.items()}
+        t = logs["robot_state"].sample_times().copy()
+        K = len(t)
+        n_robot = self._station.plant.num_positions(self._station.robot)
+        n_target = self._station.plant.num_positions(self._station.target)
+        X_WC, X_WT, X_WB = self._poses(data["robot_state"][:n_robot],
+                                       data["target_state"][:n_target])
         X_WCstar = X_WT @ self._X_TCstar
         visibility = [target_visibility(RigidTransform(X).inverse() @ RigidTransform(Y),
                                         self._info) for X, Y in zip(X_WC, X_WT, strict=True)]
-        seen = np.maximum.accumulate(raw["detection_valid"]) if K else np.zeros(0, bool)
-        t_meas = raw.pop("measurement_time")
+        detection_valid = data["valid"][0] > 0.5
+        seen = np.maximum.accumulate(detection_valid) if K else np.zeros(0, bool)
+        qp_info = data["qp_info"].T
         return {
-            "t": raw["t"], "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
+            "t": t, "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
             "p_WCstar": X_WCstar[:, :3, 3], "R_WCstar": X_WCstar[:, :3, :3],
-            "p_WT": X_WT[:, :3, 3], "R_WT": X_WT[:, :3, :3], "p_WB": raw["p_WB"].reshape(K, 3),
-            "p_WV": np.column_stack([raw["p_WV"].reshape(K, 2), np.zeros(K)]),
+            "p_WT": X_WT[:, :3, 3], "R_WT": X_WT[:, :3, :3], "p_WB": X_WB[:, :3, 3],
+            "p_WV": np.column_stack([data["target_state"][:2].T, np.zeros(K)]),
             "target_in_image": np.array([v[0] for v in visibility], dtype=bool),
             "markers_visible": np.array([v[1] for v in visibility], dtype=int),
-            "detection_valid": raw["detection_valid"], "markers_used": raw["markers_used"],
-            "detection_age_s": np.where(seen, raw["t"] - t_meas, np.inf),
-            "B_v_E": raw["B_v_E"].reshape(K, 6),
-            "velocity_command": raw["velocity_command"].reshape(K, 9),
-            "qp_failures": raw["qp_failures"],
-            "reference_scale": raw["qp_info"].reshape(K, 4)[:, 3],
-            "qp_status": raw["qp_info"].reshape(K, 4)[:, 2],
+            "detection_valid": detection_valid, "markers_used": data["num_markers"][0].copy(),
+            "detection_age_s": np.where(seen, t - data["measurement_time"][0], np.inf),
+            "B_v_E": data["B_v_E"].T.copy(),
+            "velocity_command": data["velocity_command"].T.copy(),
+            "qp_failures": data["qp_failures"][0].copy(),
+            "reference_scale": qp_info[:, 3].copy(),
+            "qp_status": qp_info[:, 2].copy(),
         }
