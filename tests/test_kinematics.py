@@ -192,3 +192,25 @@ def test_results_are_independent_arrays_and_X_BE_X_WB_are_the_poses(kinematics, 
     np.testing.assert_allclose(a.X_WC, fk.X(QS[1], fk.W, fk.C), atol=1e-12)
     np.testing.assert_allclose(a.X_WB @ a.X_BE, fk.X(QS[1], fk.W, fk.E), atol=1e-12)
     np.testing.assert_allclose(a.R_BC, a.X_BC[:3, :3], atol=0.0)
+
+
+def test_the_diagram_evaluates_the_kinematics_once_per_control_period():
+    """The PBVS and the controller read one ControllerKinematics, on one robot plant: in
+    a closed loop its kinematics run once per control period, not once per reader."""
+    from dt2c_drake.experiment import build_experiment, simulate
+    from dt2c_drake.sim.scenario import load_scenario
+
+    # hold_fov: the controller reads the kinematics every period, the PBVS while it tracks
+    scenario = load_scenario("static_target", ["camera_mode=projected", "loss_policy=hold_fov"])
+    experiment = build_experiment(scenario)
+    system = experiment.diagram.GetSubsystemByName("controller_kinematics")
+    assert experiment.controller._qp.kinematics is system.robot_kinematics
+    calls = []
+    compute = system.robot_kinematics.compute
+    system.robot_kinematics.compute = lambda q, v=None: calls.append(1) or compute(q, v)
+    duration = 0.2
+    result = simulate(experiment, duration_s=duration)
+    pbvs = experiment.pbvs
+    assert pbvs.GetOutputPort("tracking").Eval(pbvs.GetMyContextFromRoot(result.context))[0] == 1.0
+    ticks = round(duration * scenario.control_rate_hz)  # t = 0, ..., duration - period
+    assert len(calls) == ticks
