@@ -3,7 +3,7 @@
 # 4.75 m ({C} to {C*}) ahead with its marker board facing the robot, holds for 6 s, then
 # drives a 10 m path that turns it by 100 degrees to the left (cubic timing law over 10 s:
 # peak speed 1.5 m/s), so that {C*} rotates a lot about the world z axis.
-# Schema: dt2c_drake/scenario.py. Checked against the paper's figures in tests/test_scenario.py.
+# Schema: dt2c_drake/sim/scenario.py. Checked against the paper's figures in tests/test_scenario.py.
 # The arm starts from a home pose a robot operator would set (whole degrees, as a teach
 # pendant shows them: -19, -82, 55, 30, 71, -1): the camera 1.2 m above the ground, 0.8 m
 # ahead of the base, its image rows level and its optical axis pitched 2.8 degrees down,

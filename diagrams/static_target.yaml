@@ -1,7 +1,7 @@
 # The paper's static-target experiment (Sec. VI-A, Fig. 3).
 # The target vehicle stands still 4.1 m ({C} to {C*}) from the camera, 1.6 m to the left,
 # turned by 30 degrees, so that reaching {C*} needs the camera to turn as well.
-# Schema: dt2c_drake/scenario.py. Checked against the paper's figures in tests/test_scenario.py.
+# Schema: dt2c_drake/sim/scenario.py. Checked against the paper's figures in tests/test_scenario.py.
 # The arm starts from a home pose a robot operator would set (whole degrees, as a teach
 # pendant shows them: -19, -82, 55, 30, 71, -1): the camera 1.2 m above the ground, 0.8 m
 # ahead of the base, its image rows level and its optical axis pitched 2.8 degrees down,

@@ -20,7 +20,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("study",): ("commands.study", "where each controller loses the target, and why"),
     ("profile",): ("bench.profile", "where a simulated second goes, per stage"),
     ("compare",): ("commands.compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
-    ("diagrams",): ("commands.diagrams", "write each built diagram as Graphviz SVG into diagrams/"),
+    ("diagrams",): ("commands.diagrams",
+                    "write each built diagram as Graphviz SVG into docs/diagrams/"),
     ("tables",): ("commands.tables", "regenerate README's and docs/' results tables from "
                   "docs/results/ (--check)"),
     ("bench", "controller"): ("bench.controller", "time per DT2C / HMC controller step"),

@@ -121,17 +121,17 @@ class MarkerPoseEstimator:
        of each other (it is then within that of both), else the frame is rejected. (A board
        straight on, far away, is such a flip: both poses tilt by about the same angle to
        either side of the line of sight; on GL-rendered images at the paper's 4.75 m start
-       they were 30.5 degrees apart, and every frame was rejected for 5.3 s before the
-       midpoint rule.) With projected corners (0.3 px, 300 seeds) the rule makes every
-       first frame of two markers at 6 m straight on (90 % before) and of the board at 6 m
-       and 20 degrees (94 % before) usable; the worst normal errors are 18 and 20 degrees
-       (18 and 4 before, of fewer frames). It changes no figure of ``bench_vision`` and no
-       projected run. Measured before it (projected corners, 0.3 px, 200 seeds each): one
-       marker at 6 m / 45 deg and at 4.75 m / 30 deg after a 4-marker start, 0 flips in
-       2000 frames each (4 % rejected); first frames at 4.75 and 6 m, 0 / 20 / 45 deg:
-       4 markers, 3, or 2 side by side 86-100 % accepted, none off by more than 20 deg; 2 one
-       above the other 6-97 % accepted, 0-4.5 % off; one marker 9-69 % accepted, 2.5-8.5 %
-       off.
+       they are 30.5 degrees apart, and rejecting such frames loses the board for 5.3 s.)
+       The midpoint rule against rejecting (projected corners, 0.3 px, 300 seeds): the first
+       frame of two markers at 6 m straight on is usable in every seed against 90 %, of the
+       board at 6 m and 20 degrees in every seed against 94 %; the worst normal errors are
+       18 and 20 degrees against 18 and 4 (of fewer frames). It changes no figure of
+       ``dt2c bench vision`` and no projected run. The flip handling as a whole (projected
+       corners, 0.3 px, 200 seeds each, without the midpoint rule): one marker at 6 m / 45
+       deg and at 4.75 m / 30 deg after a 4-marker start, 0 flips in 2000 frames each (4 %
+       rejected); first frames at 4.75 and 6 m, 0 / 20 / 45 deg: 4 markers, 3, or 2 side by
+       side 86-100 % accepted, none off by more than 20 deg; 2 one above the other 6-97 %
+       accepted, 0-4.5 % off; one marker 9-69 % accepted, 2.5-8.5 % off.
     2. the distance-dependent low-pass (Sec. III): gain (weight of the new pose) 1 up to
        ``no_filter_below_m`` (the paper's 2.5 m), falling linearly to ``lowpass_gain_far`` at
        ``lowpass_far_m`` and constant beyond; positions blend linearly, rotations along the
