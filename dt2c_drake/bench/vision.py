@@ -129,31 +129,6 @@ def _rendered_figures(camera: CameraConfig, cases: dict[tuple[float, float], _Ca
             "cases": figures}
 
 
-def _rendered_figures(camera: CameraConfig, cases: dict[tuple[float, float], _Case],
-                      render_s: list[float], detect_s: list[float], regions: _Regions
-                      ) -> dict:
-    """The rendered cases as ``--json`` writes them."""
-    figures = []
-    for (distance, angle), case in cases.items():
-        e = np.concatenate(case.corner_errors)
-        board = np.array(case.errors.get("board", [(math.nan, math.nan)]))
-        figures.append({
-            "distance_m": distance, "angle_deg": angle, "markers_min": min(case.markers),
-            "markers_mean": float(np.mean(case.markers)),
-            "corner_rms_px": float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))),
-            "corner_bias_px": e.mean(axis=0).tolist(),
-            "board_frames": len(case.errors.get("board", [])),
-            "board_position_pct_median": float(np.median(board[:, 0])),
-            "board_rotation_deg_median": float(np.median(board[:, 1]))})
-    return {"renderer": camera.renderer, "width": camera.width, "height": camera.height,
-            "render_ms_median": 1e3 * float(np.median(render_s)),
-            "detect_ms_median": 1e3 * float(np.median(detect_s)),
-            "region_frames": len(regions.render_s), "region_same_markers": regions.same_markers,
-            "region_corner_max_diff_px": regions.max_diff_px,
-            "region_render_ms_median": 1e3 * float(np.median(regions.render_s or [math.nan])),
-            "cases": figures}
-
-
 def _add_pose_errors(case: _Case, estimators: dict[str, MarkerPoseEstimator],
                      X_true: RigidTransform, corners: dict[int, np.ndarray]) -> None:
     """One frame's pose from ``corners`` by every method, scored against ``X_true``."""
