@@ -22,6 +22,7 @@ from dt2c_drake.analysis.run_log import RunLog
 from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
+from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
 from dt2c_drake.sim.plant import Station, add_station
@@ -46,6 +47,15 @@ class Experiment:
     playback: Playback | None
 
 
+def _connect_measurement(builder: DiagramBuilder, detector: LeafSystem, goal: GoalMeasurement,
+                         consumer: LeafSystem) -> None:
+    """The detector's measurement into ``consumer``'s TargetMeasurementInputs ports."""
+    builder.Connect(goal.goal, consumer.GetInputPort("goal"))
+    for name in ("valid", "measurement_time", "X_CT"):
+        if consumer.HasInputPort(name):
+            builder.Connect(detector.GetOutputPort(name), consumer.GetInputPort(name))
+
+
 def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
                      visualize: bool = False) -> Experiment:
     """Builds the whole diagram of ``scenario`` (its strategy, camera mode and seed).
@@ -62,27 +72,27 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
 
     X_TCstar = scenario.X_TCstar()
 
-    # The robot's kinematics, once per control period for the PBVS and the controller.
+    # X_CC* once per measurement, and the robot's kinematics once per control period, for
+    # the predictor, the PBVS and the controller.
+    goal = builder.AddNamedSystem("goal_measurement", GoalMeasurement(X_TCstar))
+    builder.Connect(detector.GetOutputPort("X_CT"), goal.X_CT)
     kinematics = builder.AddNamedSystem("controller_kinematics", ControllerKinematics())
     builder.Connect(station.robot_state, kinematics.robot_state)
     robot = kinematics.robot_kinematics
     predictor = None
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
-        strategy.servo, rate, robot.C_t_E, X_TCstar))
+        strategy.servo, rate, robot.C_t_E))
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
-            scenario.camera.period_s, X_TCstar, frame_offset_s=detector.release_offset_s))
-        for name in ("X_CT", "valid", "measurement_time"):
-            builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
+            scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
+        _connect_measurement(builder, detector, goal, predictor)
         builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
     controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar))
-    for name in ("X_CT", "valid", "measurement_time"):
-        builder.Connect(detector.GetOutputPort(name), pbvs.GetInputPort(name))
-    for name in ("X_CT", "valid"):
-        builder.Connect(detector.GetOutputPort(name), controller.GetInputPort(name))
+    _connect_measurement(builder, detector, goal, pbvs)
+    _connect_measurement(builder, detector, goal, controller)
     builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))
     builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
     builder.Connect(pbvs.GetOutputPort("B_v_E"), controller.GetInputPort("B_v_E"))

@@ -1,12 +1,16 @@
 """Plain helpers shared by the test files (fixtures are in ``conftest.py``): camera
-orientations, a synthetic run log of the runner's format and short per-run records."""
+orientations, a synthetic run log of the runner's format, short per-run records, and the
+detector's estimate on a system's measurement inputs."""
 
 import math
 
 import numpy as np
-from pydrake.math import RotationMatrix
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
 
 from dt2c_drake.analysis.metrics import RunErrors
+from dt2c_drake.estimation.measurement import measured_pose_error
+from dt2c_drake.params import paper_params
 
 # Camera looking horizontally along world +x: z_C = x_W, x_C = -y_W (right), y_C = -z_W (down).
 R_LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -79,3 +83,13 @@ TS = np.arange(6.0)
 RUN_A = [4.0, 2.0, 0.001, 0.0, 0.0, 0.0]   # settles at t = 2
 RUN_B = [4.0, 3.0, 1.0, 0.001, 0.0, 0.0]   # settles at t = 3
 RUN_FAILED = [4.0, 4.0, 4.0, 4.0, 4.0, 4.0]
+
+
+def fix_target(system, context, X_CT: RigidTransform) -> None:
+    """The detector's estimate ``X_CT`` on ``system``'s measurement inputs: the goal's pose
+    error GoalMeasurement would give (the paper's X_TC*) and, where it reads it, X_CT."""
+    goal = measured_pose_error(X_CT.GetAsMatrix4().tolist(),
+                               paper_params().frames.X_TCstar().tolist())
+    system.GetInputPort("goal").FixValue(context, AbstractValue.Make(goal))
+    if system.HasInputPort("X_CT"):
+        system.GetInputPort("X_CT").FixValue(context, X_CT)

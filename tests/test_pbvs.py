@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import fix_target
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
@@ -250,7 +251,7 @@ def _X_CT(C_t_Cstar, rpy_CCstar) -> RigidTransform:
 
 
 def _pbvs(robot, mode: str) -> AdaptivePbvs:
-    return AdaptivePbvs(mode, CONTROL_HZ, robot.C_t_E, X_TCstar.GetAsMatrix4())
+    return AdaptivePbvs(mode, CONTROL_HZ, robot.C_t_E)
 
 
 def _pbvs_fixture(robot, mode: str):
@@ -264,7 +265,7 @@ def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
     kin = (ROBOT.compute(robot_state[:9], robot_state[9:]) if np.isfinite(robot_state).all()
            else None)
     system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(kin))
-    system.GetInputPort("X_CT").FixValue(context, X_CT)
+    fix_target(system, context, X_CT)
     system.GetInputPort("valid").FixValue(context, [valid])
     system.GetInputPort("measurement_time").FixValue(context, [t_meas])
     if kf is not None:  # the predictor's model of (C_t_C*,KF, C_v_C*,KF): no acceleration,
@@ -284,7 +285,7 @@ def _expected(robot, robot_state, C_t_Cstar, Cstar_R_C, kf=None) -> tuple[np.nda
 def test_ports_and_mode_validation(robot) -> None:
     avs, apvs = _pbvs(robot, "avs"), _pbvs(robot, "apvs")
     names = {avs.get_input_port(i).get_name() for i in range(avs.num_input_ports())}
-    assert names == {"kinematics", "X_CT", "valid", "measurement_time"}
+    assert names == {"kinematics", "goal", "valid", "measurement_time"}
     assert apvs.num_input_ports() == 5 and apvs.HasInputPort("xi")
     assert avs.GetOutputPort("B_v_E").size() == 6 and avs.GetOutputPort("gains").size() == 3
     assert avs.GetOutputPort("tracking").size() == 1

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import fix_target
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
@@ -18,7 +19,7 @@ from dt2c_drake.estimation.kalman import (
     process_noise,
     transition_matrix,
 )
-from dt2c_drake.estimation.measurement import measured_pose_error
+from dt2c_drake.estimation.measurement import GoalMeasurement, measured_pose_error
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.params import paper_params
 from dt2c_drake.perception.config import vision_config
@@ -194,14 +195,14 @@ def _X_CT_for(C_t_Cstar: np.ndarray, X_CCstar_R: RollPitchYaw) -> RigidTransform
 
 
 def _fixture():
-    system = TargetPredictor(CAMERA_PERIOD, X_TCSTAR)
+    system = TargetPredictor(CAMERA_PERIOD)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     return system, simulator, context
 
 
 def _fix_inputs(system, context, X_CT: RigidTransform, valid: float, t_meas: float) -> None:
-    system.GetInputPort("X_CT").FixValue(context, X_CT)
+    fix_target(system, context, X_CT)
     system.GetInputPort("valid").FixValue(context, [valid])
     system.GetInputPort("measurement_time").FixValue(context, [t_meas])
 
@@ -272,12 +273,15 @@ def test_system_fuses_each_frame_at_the_frame_event(latency_s) -> None:
     detector = builder.AddSystem(ProjectedMarkerDetector(
         config.camera, detector=dataclasses.replace(config.detector, latency_s=latency_s)))
     predictor = builder.AddSystem(TargetPredictor(
-        config.camera.period_s, X_TCSTAR, frame_offset_s=detector.release_offset_s))
+        config.camera.period_s, frame_offset_s=detector.release_offset_s))
     X_CT = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, 2.0])
     for port, X in ((detector.X_WC, RigidTransform()), (detector.X_WT, X_CT)):
         source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X)))
         builder.Connect(source.get_output_port(), port)
-    for name in ("X_CT", "valid", "measurement_time"):
+    goal = builder.AddSystem(GoalMeasurement(X_TCSTAR))
+    builder.Connect(detector.GetOutputPort("X_CT"), goal.X_CT)
+    builder.Connect(goal.goal, predictor.GetInputPort("goal"))
+    for name in ("valid", "measurement_time"):
         builder.Connect(detector.GetOutputPort(name), predictor.GetInputPort(name))
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -287,9 +291,9 @@ def test_system_fuses_each_frame_at_the_frame_event(latency_s) -> None:
         assert predictor.filter_state(context).t_last == pytest.approx(
             k * config.camera.period_s, abs=1e-12)
     with pytest.raises(ValueError, match="frame_period_s"):
-        TargetPredictor(0.0, X_TCSTAR)
+        TargetPredictor(0.0)
     with pytest.raises(ValueError, match="frame_offset_s"):
-        TargetPredictor(0.1, X_TCSTAR, frame_offset_s=0.1)
+        TargetPredictor(0.1, frame_offset_s=0.1)
 
 
 def test_system_ignores_a_nan_measurement() -> None:

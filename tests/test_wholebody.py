@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import fix_target
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
@@ -18,6 +19,7 @@ from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
 from dt2c_drake.control.kinematics import ControllerKinematics, RobotKinematics, manipulability
 from dt2c_drake.control.policies import CONTROLLERS, fov_angular_velocity
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, STATUS_NONFINITE_INPUT, WholeBodyQp
+from dt2c_drake.estimation.measurement import measured_pose_error
 from dt2c_drake.floatmath import rigid_inverse
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
@@ -354,8 +356,8 @@ def _controller_context(controller: str, B_v_E: np.ndarray, valid: float = 1.0,
     system.GetInputPort("kinematics").FixValue(
         context, AbstractValue.Make(RobotKinematics().compute(Q_HOME, np.zeros(N))))
     system.GetInputPort("B_v_E").FixValue(context, B_v_E)
-    system.GetInputPort("X_CT").FixValue(
-        context, RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))
+    fix_target(system, context,
+               RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))
     system.GetInputPort("valid").FixValue(context, [valid])
     system.GetInputPort("tracking").FixValue(context, [tracking])
     return system, context
@@ -399,7 +401,7 @@ def test_hold_fov_holds_a_lost_target_in_the_world_frame():
     simulator = Simulator(system, context)
     simulator.AdvanceTo(0.01)
     seen = system.GetOutputPort("velocity_command").Eval(context).copy()
-    system.GetInputPort("X_CT").FixValue(context, RigidTransform())  # stale and meaningless
+    fix_target(system, context, RigidTransform())  # stale and meaningless
     system.GetInputPort("valid").FixValue(context, [0.0])
     simulator.AdvanceTo(0.02)
     held = system.GetOutputPort("velocity_command").Eval(context)
@@ -452,10 +454,13 @@ def test_on_the_station_the_flange_moves_as_referenced():
     station = add_station(builder, load_scenario("static_target"))
     controller = builder.AddSystem(WholeBodyController("dt2c"))
     B_v_E = np.array([0.2, 0.1, 0.0, 0.0, 0.0, 0.1])
+    X_CT = RigidTransform(target_in_camera(np.linalg.norm(P.frames.T_t_Cstar)))  # near: the
+    # command is followed
     sources = {
         "B_v_E": ConstantVectorSource(B_v_E),
-        "X_CT": ConstantValueSource(AbstractValue.Make(RigidTransform(target_in_camera(
-            np.linalg.norm(P.frames.T_t_Cstar))))),  # near: the command is followed
+        "X_CT": ConstantValueSource(AbstractValue.Make(X_CT)),
+        "goal": ConstantValueSource(AbstractValue.Make(measured_pose_error(
+            X_CT.GetAsMatrix4().tolist(), P.frames.X_TCstar().tolist()))),
         "valid": ConstantVectorSource([1.0]),
         "tracking": ConstantVectorSource([1.0]),
     }

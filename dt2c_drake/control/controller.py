@@ -40,7 +40,8 @@ class WholeBodyController(LeafSystem):
     """DT²C or HMC at ``rate_hz`` as a periodic discrete update (default: the paper's QP rate).
 
     Inputs: ``kinematics`` (the robot's at this instant,
-    :class:`~dt2c_drake.control.kinematics.ControllerKinematics`), ``B_v_E`` (6), ``X_CT``
+    :class:`~dt2c_drake.control.kinematics.ControllerKinematics`), ``B_v_E`` (6), ``goal`` (X_CT's
+    X_CC*, :class:`~dt2c_drake.estimation.measurement.GoalMeasurement`), ``X_CT``
     (AbstractValue RigidTransform, the target pose estimate),
     ``valid`` (1; > 0.5: X_CT is a current estimate), ``tracking`` (1; > 0.5: B_v_E is the
     servo's command from a live measurement, :class:`~dt2c_drake.control.pbvs.AdaptivePbvs`).
@@ -84,7 +85,7 @@ class WholeBodyController(LeafSystem):
         self._logged = False
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
-        self._measurement = TargetMeasurementInputs(self, with_time=False)
+        self._measurement = TargetMeasurementInputs(self, with_time=False, with_X_CT=True)
         self._tracking = self.DeclareVectorInputPort("tracking", 1)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
@@ -108,9 +109,10 @@ class WholeBodyController(LeafSystem):
             discrete_state.set_value(self._info, _STOPPED_INFO)
             return _SUCCEEDED
         kin = self._kinematics.Eval(context)
-        X_CT = X_WT = None
+        X_CT = X_WT = goal = None
         if self._measurement.is_valid(context):
             X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
+            goal = self._measurement.goal_of(context)
         else:  # the update starts from the context's values: the memory is there
             memory = discrete_state.get_value(self._target)
             if memory[_TARGET_KNOWN] > 0.5:
@@ -119,7 +121,7 @@ class WholeBodyController(LeafSystem):
         if kin is None:  # a non-finite robot state
             solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         else:
-            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin)
+            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin, goal)
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
             np.maximum(solution.qdot, self._command_lower), self._command_upper))
         discrete_state.set_value(self._info, [

@@ -20,7 +20,7 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
-from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
 from dt2c_drake.params import PbvsParams, paper_params
 
@@ -119,7 +119,8 @@ class AdaptivePbvs(LeafSystem):
     """The AVS / APVS reference generator at the control rate (Sec. V, Sec. VI).
 
     Inputs: ``kinematics`` (the robot's, :class:`~dt2c_drake.control.kinematics.
-    ControllerKinematics`), ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1),
+    ControllerKinematics`), ``goal`` (C_t_C* and C*_R_C of the measurement, from
+    :class:`~dt2c_drake.estimation.measurement.GoalMeasurement`), ``valid`` (1),
     ``measurement_time`` (1)
     (:class:`~dt2c_drake.estimation.measurement.TargetMeasurementInputs`); in APVS mode also
     ``xi``, the Kalman predictor's model
@@ -132,7 +133,7 @@ class AdaptivePbvs(LeafSystem):
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
-    :class:`~dt2c_drake.estimation.predictor.TargetPredictor`: X_CT is read only when the time
+    :class:`~dt2c_drake.estimation.predictor.TargetPredictor`: the goal is read only when the time
     is new or the last one was rejected). The target is lost, and both outputs are zero, if no valid
     measurement was ever seen or the latest is older than ``lost_timeout_s``. Otherwise:
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
@@ -147,12 +148,10 @@ class AdaptivePbvs(LeafSystem):
         mode: str,
         control_rate_hz: float,
         C_t_E: Sequence[float],
-        X_TCstar: np.ndarray,
         lost_timeout_s: float | None = None,
         params: PbvsParams | None = None,
     ) -> None:
-        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``X_TCstar``
-        (4 x 4): the goal {C*} in {T} (``PaperParams.frames.X_TCstar()``)."""
+        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``)."""
         super().__init__()
         if mode not in SERVOS:
             raise ValueError(f"AdaptivePbvs: mode must be one of {SERVOS}, got {mode!r}")
@@ -167,7 +166,6 @@ class AdaptivePbvs(LeafSystem):
             raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
         x, y, z = (float(c) for c in C_t_E)
         self._C_t_E = (x, y, z)
-        self._X_TCstar = np.asarray(X_TCstar, dtype=float).tolist()
 
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
         self._measurement = TargetMeasurementInputs(self)
@@ -206,8 +204,7 @@ class AdaptivePbvs(LeafSystem):
         # (and counted) while it stays on the inputs.
         t_meas = self._measurement.new_time(context, memory[_T_LAST])
         if t_meas is not None:
-            C_t_Cstar, Cstar_R_C = measured_pose_error(
-                self._measurement.X_CT_rows(context), self._X_TCstar)
+            C_t_Cstar, Cstar_R_C = self._measurement.goal_of(context)
             values = [t_meas, *C_t_Cstar, *Cstar_R_C[0], *Cstar_R_C[1], *Cstar_R_C[2]]
             if all_finite(values):
                 theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement

@@ -80,6 +80,7 @@ from dt2c_drake.control.qp import (
     QpSolution,
     WarmStartedQp,
 )
+from dt2c_drake.estimation.measurement import Goal, measured_pose_error
 from dt2c_drake.floatmath import all_finite, mat_vec, rigid_inverse
 from dt2c_drake.models import N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
@@ -145,30 +146,37 @@ class WholeBodyQp:
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
         self._slack_bound_list = self._slack_bound.tolist()
         self._zero_in_box = True  # qdot = 0 within the box (a damper beyond rho_s excludes it)
-        self._T_p_Cstar = tuple(self._X_TCstar[:3, 3].tolist())
+        self._X_TCstar_rows = self._X_TCstar.tolist()
         self._X_CE = self.kinematics.compute(np.zeros(N)).X_CE
 
-    def errors(self, kin: KinematicsResult, X_CT: np.ndarray) -> TrackingErrors:
-        """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and X_TC*; and, for
-        a policy that asks, E_p_E*, the flange's goal X_WC* X_CE seen from the flange."""
-        (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z), _ = X_CT.tolist()
-        C_p_T = (x, y, z)
-        T_p_Cstar = mat_vec(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), self._T_p_Cstar)
-        C_p_Cstar = (x + T_p_Cstar[0], y + T_p_Cstar[1], z + T_p_Cstar[2])
+    def errors(self, kin: KinematicsResult, X_CT: np.ndarray, goal: Goal | None = None
+               ) -> TrackingErrors:
+        """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and the goal's
+        (C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (``goal``; None: computed here); and, for a
+        policy that asks, E_p_E*, the flange's goal X_WC* X_CE seen from the flange."""
+        if goal is None:
+            goal = measured_pose_error(X_CT.tolist(), self._X_TCstar_rows)
+        C_p_Cstar, Cstar_R_C = goal
+        C_p_T = tuple(X_CT[:3, 3].tolist())
         errors = TrackingErrors(mat_vec(kin.R_BC, C_p_T), mat_vec(kin.R_BC, C_p_Cstar),
                                 C_p_Cstar)
-        if self.policy.flange_error:  # X_EE* = X_EC X_CC* X_CE, X_CC* = X_CT X_TC*
-            X_EEstar = rigid_inverse(self._X_CE) @ X_CT @ self._X_TCstar @ self._X_CE
-            x, y, z = X_EEstar[:3, 3].tolist()
+        if self.policy.flange_error:  # X_EE* = X_EC X_CC* X_CE
+            X_CCstar = np.eye(4)
+            X_CCstar[:3, :3] = np.transpose(Cstar_R_C)
+            X_CCstar[:3, 3] = C_p_Cstar
+            x, y, z = (rigid_inverse(self._X_CE) @ X_CCstar @ self._X_CE)[:3, 3].tolist()
             errors.E_p_Estar = (x, y, z)
         return errors
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
-              X_CT: np.ndarray | None) -> CostWeights:
+              X_CT: np.ndarray | None, goal: Goal | None = None) -> CostWeights:
         """Fills W (4), c (5), G (2), b = B_v_E and the damper bounds (3) for this step.
-        ``X_CT`` None: no target known (see the module docstring)."""
+        ``X_CT`` None: no target known (see the module docstring); ``goal``: its X_CC*
+        (see :meth:`errors`)."""
         pol = self.policy
-        errors = self.errors(kin, self._X_CT_fallback if X_CT is None else X_CT)
+        if X_CT is None:
+            X_CT, goal = self._X_CT_fallback, None
+        errors = self.errors(kin, X_CT, goal)
         weights = pol.weights(errors)
         J = kin.B_J_E
         J_w = J[3:]
@@ -275,10 +283,11 @@ class WholeBodyQp:
         return 1.0 / max(worst, 1.0)
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
-             X_WT: np.ndarray | None = None, kin: KinematicsResult | None = None
-             ) -> QpSolution:
+             X_WT: np.ndarray | None = None, kin: KinematicsResult | None = None,
+             goal: Goal | None = None) -> QpSolution:
         """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6);
-        ``kin``: the kinematics at ``q`` if already evaluated (else computed here).
+        ``kin``: the kinematics at ``q`` if already evaluated (else computed here); ``goal``:
+        X_CT's (C_t_C*, C*_R_C) if already evaluated (:meth:`errors`).
 
         The target: ``X_CT`` (4x4), its pose measured in {C}; else ``X_WT`` (4x4), a pose
         held in {W}, seen from the current camera pose; neither: no target known. Never
@@ -293,8 +302,8 @@ class WholeBodyQp:
         t1 = time.perf_counter()
         X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:
-            X_CT = rigid_inverse(X_WC) @ X_WT
-        self.build(kin, q, B_v_E, X_CT)
+            X_CT, goal = rigid_inverse(X_WC) @ X_WT, None
+        self.build(kin, q, B_v_E, X_CT, goal)
         scale = self.reference_factor()
         if scale < 1.0:
             self.b *= scale

@@ -2,32 +2,62 @@
 
 Every detector of :mod:`dt2c_drake.perception` outputs ``X_CT`` (RigidTransform: {T} in {C}),
 ``valid`` (1; > 0.5 while X_CT is a current estimate) and ``measurement_time`` (1; the
-capture time of that estimate). :class:`TargetMeasurementInputs` declares the matching input
-ports on a consumer (the predictor, the PBVS, the whole-body controller) and applies one rule
-for "a new measurement": a measurement is identified by its time; the same time (all NaN
-times count as one) is the same measurement, read once.
+capture time of that estimate). :class:`GoalMeasurement` turns X_CT into the goal's pose
+error X_CC* = X_CT X_TC* once per measurement (:func:`measured_pose_error`), for every stage.
+:class:`TargetMeasurementInputs` declares the matching input ports on a consumer (the
+predictor, the PBVS, the whole-body controller) and applies one rule for "a new
+measurement": a measurement is identified by its time; the same time (all NaN times count as
+one) is the same measurement, read once.
 """
 
 
 from collections.abc import Sequence
 
+import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem
 
 from dt2c_drake.floatmath import Rows3, Vec3, mat_vec
 
+# measured_pose_error's result: (C_t_C*, C*_R_C as rows).
+Goal = tuple[Vec3, Rows3]
+
+
+class GoalMeasurement(LeafSystem):
+    """X_CC* = X_CT X_TC* (Sec. V) once per measurement: input ``X_CT`` (the detector's),
+    output ``goal`` = (C_t_C*, C*_R_C as rows) of :func:`measured_pose_error`. Computed when
+    pulled and cached on ``X_CT``: the predictor, the PBVS and the controller read one
+    evaluation per detector output. ``X_TCstar`` (4 x 4): the goal {C*} in {T}."""
+
+    def __init__(self, X_TCstar: Sequence[Sequence[float]]) -> None:
+        super().__init__()
+        self._X_TCstar = [[float(x) for x in row] for row in X_TCstar]
+        self.X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+        self.goal = self.DeclareAbstractOutputPort(
+            "goal", lambda: AbstractValue.Make(measured_pose_error(
+                RigidTransform().GetAsMatrix4().tolist(), self._X_TCstar)), self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self.X_CT.get_index())})
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(measured_pose_error(
+            self.X_CT.Eval(context).GetAsMatrix4().tolist(), self._X_TCstar))
+
 
 class TargetMeasurementInputs:
-    """The input ports ``X_CT``, ``valid`` and (``with_time``) ``measurement_time`` of
-    ``system``, declared in this order; their handles are ``X_CT``, ``valid`` and
-    ``measurement_time``."""
+    """The input ports ``goal`` (a :data:`Goal`, from :class:`GoalMeasurement`), ``valid``,
+    (``with_time``) ``measurement_time`` and (``with_X_CT``) ``X_CT`` of ``system``,
+    declared in this order; their handles are the ports' names."""
 
-    def __init__(self, system: LeafSystem, with_time: bool = True) -> None:
-        self.X_CT = system.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+    def __init__(self, system: LeafSystem, with_time: bool = True,
+                 with_X_CT: bool = False) -> None:
+        self.goal = system.DeclareAbstractInputPort(
+            "goal", AbstractValue.Make(measured_pose_error(np.eye(4).tolist(), np.eye(4).tolist())))
         self.valid = system.DeclareVectorInputPort("valid", 1)
         self.measurement_time = (system.DeclareVectorInputPort("measurement_time", 1)
                                  if with_time else None)
+        self.X_CT = (system.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
+                     if with_X_CT else None)
 
     def is_valid(self, context: Context) -> bool:
         return self.valid.Eval(context)[0] > 0.5
@@ -41,9 +71,9 @@ class TargetMeasurementInputs:
             return None
         return t_meas if self.is_valid(context) else None
 
-    def X_CT_rows(self, context: Context) -> list[list[float]]:
-        """X_CT's 4 x 4 matrix as rows of floats."""
-        return self.X_CT.Eval(context).GetAsMatrix4().tolist()
+    def goal_of(self, context: Context) -> Goal:
+        """(C_t_C*, C*_R_C as rows) of the measurement on the inputs."""
+        return self.goal.Eval(context)
 
 
 def measured_pose_error(

@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor
-from dt2c_drake.estimation.measurement import TargetMeasurementInputs, measured_pose_error
+from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.params import KalmanParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -18,7 +18,8 @@ _log = logging.getLogger(__name__)
 class TargetPredictor(LeafSystem):
     """The Kalman predictor as a discrete system (Sec. V), updated at every camera frame.
 
-    Inputs: ``X_CT`` (AbstractValue RigidTransform), ``valid`` (1), ``measurement_time`` (1).
+    Inputs: ``goal`` (:class:`~dt2c_drake.estimation.measurement.GoalMeasurement`'s: m =
+    C_t_C* is its translation), ``valid`` (1), ``measurement_time`` (1).
     Output (state read): ``xi`` (``ConstantAccelerationPredictor.MODEL_SIZE``) = the filter's
     :meth:`~ConstantAccelerationPredictor.model` [xi (eq. 9), t_last, horizon cap]; a
     consumer evaluates the prediction at its own time with :func:`predict` (eq. 11), so the
@@ -37,9 +38,8 @@ class TargetPredictor(LeafSystem):
     holding ``ConstantAccelerationPredictor.to_vector()``); the core object is only scratch.
     """
 
-    def __init__(self, frame_period_s: float, X_TCstar: np.ndarray,
-                 params: KalmanParams | None = None, frame_offset_s: float = 0.0) -> None:
-        """``X_TCstar`` (4 x 4): the goal {C*} in {T}, which turns X_CT into m = C_t_C*."""
+    def __init__(self, frame_period_s: float, params: KalmanParams | None = None,
+                 frame_offset_s: float = 0.0) -> None:
         super().__init__()
         if not frame_period_s > 0.0:
             raise ValueError(f"TargetPredictor: frame_period_s must be > 0, got {frame_period_s}")
@@ -48,7 +48,6 @@ class TargetPredictor(LeafSystem):
                              f"got {frame_offset_s}")
         self._params = params or paper_params().kalman
         self._core = ConstantAccelerationPredictor(self._params)
-        self._X_TCstar = np.asarray(X_TCstar, dtype=float).tolist()
         self._measurement = TargetMeasurementInputs(self)
         self._filter_state = self.DeclareDiscreteState(self._core.to_vector())
         # measurement_time of the last measurement handed to the filter (accepted or not).
@@ -75,7 +74,7 @@ class TargetPredictor(LeafSystem):
         core.load_vector(discrete_state.get_value(self._filter_state))
         discrete_state.set_value(self._last_seen_state, [t_meas])
         rejected_nan = core.num_rejected_nan
-        m, _ = measured_pose_error(self._measurement.X_CT_rows(context), self._X_TCstar)
+        m, _ = self._measurement.goal_of(context)
         accepted = core.update(t_meas, m)
         discrete_state.set_value(self._filter_state, core.to_vector())  # rejected: the counters
         if accepted:
