@@ -31,7 +31,7 @@ def test_every_stage_is_a_named_system_in_the_diagram():
     names = {s.get_name() for s in diagram.GetSystems()}
     for stage in ("plant", "marker_detector", "target_predictor", "adaptive_pbvs",
                   "whole_body_controller", "velocity_interface", "target_driver",
-                  "eye_in_hand_camera", "log_robot_state", "log_qp_info"):
+                  "eye_in_hand_camera", "run_log", "run_log_signals"):
         assert stage in names
     assert "target_predictor" not in {
         s.get_name() for s in build_experiment(VARIANTS["dynamic_target_avs"]).diagram.GetSystems()}

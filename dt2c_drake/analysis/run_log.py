@@ -1,4 +1,4 @@
-"""The run's log, the Drake way: a ``VectorLogSink`` per vector signal, sampled at
+"""The run's log, the Drake way: the vector signals in a ``VectorLogSink``, sampled at
 ``LOG_RATE_HZ``; the poses are derived after the run from the logged positions.
 
 Logged: the plant's robot and target states (ground truth: the paper's Vicon), the detector's
@@ -12,7 +12,7 @@ pose {C*}, whether the target is in the image, the detection age.
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, TARGET_FRAME
 from dt2c_drake.perception.camera_model import camera_info
@@ -25,8 +25,9 @@ LOG_RATE_HZ = 50.0
 
 
 class RunLog:
-    """The sinks of one run's signals (``signals``: name -> output port), named
-    ``log_<name>``; :meth:`arrays` reads them from the simulation's context."""
+    """One ``VectorLogSink`` (``run_log``) of the run's signals (``signals``: name -> vector
+    output port) and the plant's states, stacked by a ``Multiplexer`` (``run_log_signals``):
+    one publish event per sample. :meth:`arrays` reads it from the simulation's context."""
 
     def __init__(self, builder: DiagramBuilder, scenario: Scenario, station: Station,
                  signals: dict[str, OutputPort], rate_hz: float = LOG_RATE_HZ) -> None:
@@ -36,11 +37,18 @@ class RunLog:
         sources = {"robot_state": station.robot_state,
                    "target_state": station.plant.get_state_output_port(station.target),
                    **signals}
-        self.sinks: dict[str, VectorLogSink] = {}
+        self._rows: dict[str, slice] = {}
+        start = 0
         for name, port in sources.items():
-            sink = LogVectorOutput(port, builder, 1.0 / rate_hz)
-            sink.set_name(f"log_{name}")
-            self.sinks[name] = sink
+            self._rows[name] = slice(start, start + port.size())
+            start += port.size()
+        mux = builder.AddNamedSystem("run_log_signals",
+                                     Multiplexer([port.size() for port in sources.values()]))
+        for i, port in enumerate(sources.values()):
+            builder.Connect(port, mux.get_input_port(i))
+        self.sink: VectorLogSink = LogVectorOutput(mux.get_output_port(), builder,
+                                                   1.0 / rate_hz)
+        self.sink.set_name("run_log")
 
     def _poses(self, robot_q: np.ndarray, target_q: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,9 +77,9 @@ class RunLog:
         before the first); ``B_v_E``, ``velocity_command``, ``qp_failures``,
         ``reference_scale`` (the factor the controller scaled B_v_E by, 1: none;
         ``WholeBodyQp.reference_factor``) and ``qp_status`` (its ``qp_info``)."""
-        logs = {name: sink.FindLog(context) for name, sink in self.sinks.items()}
-        data = {name: log.data() for name, log in logs.items()}
-        t = logs["robot_state"].sample_times().copy()
+        log = self.sink.FindLog(context)
+        data = {name: log.data()[rows] for name, rows in self._rows.items()}
+        t = log.sample_times().copy()
         K = len(t)
         n_robot = self._station.plant.num_positions(self._station.robot)
         n_target = self._station.plant.num_positions(self._station.target)

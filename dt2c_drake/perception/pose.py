@@ -73,17 +73,19 @@ class _Pose:
 
 
 def _rotation_mean(Rs: list[np.ndarray]) -> np.ndarray:
-    """The chordal L2 mean of rotation matrices (scipy's ``Rotation.mean``); one is itself."""
+    """The chordal L2 mean of rotation matrices: scipy's ``Rotation.mean`` of their
+    quaternions (Drake's); one is itself."""
     if len(Rs) == 1:
         return Rs[0]
-    return Rotation.from_matrix(np.stack(Rs)).mean().as_matrix()
+    quaternions = [RotationMatrix(R).ToQuaternion().wxyz() for R in Rs]
+    return Rotation.from_quat(quaternions, scalar_first=True).mean().as_matrix()
 
 
 def _slerp(R0: np.ndarray, R1: np.ndarray, alpha: float) -> np.ndarray:
-    """The rotation alpha of the way from R0 to R1 along the geodesic: R0 exp(alpha log(R0^T
-    R1)) (scipy's rotation vectors)."""
-    return R0 @ Rotation.from_rotvec(
-        alpha * Rotation.from_matrix(R0.T @ R1).as_rotvec()).as_matrix()
+    """The rotation alpha of the way from R0 to R1 along the geodesic (Drake's quaternion
+    slerp)."""
+    q0, q1 = RotationMatrix(R0).ToQuaternion(), RotationMatrix(R1).ToQuaternion()
+    return RotationMatrix(q0.slerp(alpha, q1)).matrix()
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
