@@ -210,6 +210,9 @@ def test_rotation_mean_and_slerp_are_the_geodesic_ones(seed, alpha, turn):
     Rs = [(base * s).as_matrix() for s in spread] + [(base * s.inv()).as_matrix()
                                                         for s in spread]
     np.testing.assert_allclose(rotation_mean(Rs), base.as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(rotation_mean(Rs[1:]),  # any set: scipy's chordal mean
+                               Rotation.from_matrix(np.stack(Rs[1:])).mean().as_matrix(),
+                               atol=1e-12)
     R0 = Rs[0]
     R1 = R0 @ Rotation.from_rotvec(turn * np.array([0.6, -0.64, 0.48])).as_matrix()
     R = slerp(R0, R1, alpha)

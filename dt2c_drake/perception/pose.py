@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
-from scipy.spatial.transform import Rotation
 
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.params import paper_params
@@ -73,12 +72,12 @@ class _Pose:
 
 
 def _rotation_mean(Rs: list[np.ndarray]) -> np.ndarray:
-    """The chordal L2 mean of rotation matrices: scipy's ``Rotation.mean`` of their
-    quaternions (Drake's); one is itself."""
+    """The chordal L2 mean of rotation matrices, the rotation nearest (Frobenius) to their
+    arithmetic mean: Drake's ``ProjectToRotationMatrix`` of it (scipy's ``Rotation.mean``
+    to rounding); one is itself."""
     if len(Rs) == 1:
         return Rs[0]
-    quaternions = [RotationMatrix(R).ToQuaternion().wxyz() for R in Rs]
-    return Rotation.from_quat(quaternions, scalar_first=True).mean().as_matrix()
+    return RotationMatrix.ProjectToRotationMatrix(sum(Rs) / len(Rs)).matrix()
 
 
 def _slerp(R0: np.ndarray, R1: np.ndarray, alpha: float) -> np.ndarray:
