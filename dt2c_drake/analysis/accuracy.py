@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
 
 from dt2c_drake.markers import MarkerLayout
@@ -18,9 +18,8 @@ def estimate_errors(X_true: RigidTransform, R_CT: np.ndarray, p_CT: np.ndarray
     (R_CT, p_CT) of the true X_CT."""
     distance = np.linalg.norm(X_true.translation())
     dp = np.linalg.norm(p_CT - X_true.translation())
-    dR = X_true.rotation().matrix().T @ R_CT
-    angle = math.degrees(math.acos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
-    return 100.0 * dp / distance, angle
+    dR = X_true.rotation().InvertAndCompose(RotationMatrix(R_CT))
+    return 100.0 * dp / distance, math.degrees(dR.ToAngleAxis().angle())
 
 
 def corner_errors(X_true: RigidTransform, corners: dict[int, np.ndarray],

@@ -63,8 +63,7 @@ class RunLog:
             plant.SetPositions(context, robot, q_robot)
             plant.SetPositions(context, target, q_target)
             for i, frame in enumerate(frames):
-                poses[i, k] = (frame.body().EvalPoseInWorld(context)
-                               @ frame.GetFixedPoseInBodyFrame()).GetAsMatrix4()
+                poses[i, k] = frame.CalcPoseInWorld(context).GetAsMatrix4()
         return poses[0], poses[1], poses[2]
 
     def arrays(self, context: Context) -> dict[str, np.ndarray]:

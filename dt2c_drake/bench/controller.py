@@ -20,6 +20,7 @@ import os
 import time
 
 import numpy as np
+from pydrake.math import RotationMatrix
 from scipy.spatial.transform import Rotation
 
 from dt2c_drake.control.pbvs import camera_to_flange_in_base, pbvs_law
@@ -45,11 +46,6 @@ def _resident_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def _rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
     """X_WT at time t: still, then driving a circle with its board facing back at the robot."""
     X = X_WT0.copy()
@@ -60,7 +56,7 @@ def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
     heading = _TARGET_TURN_RATE * s
     # Drive along the initial +x_W direction, turning left; the board turns with the vehicle.
     X[:3, 3] += [r * np.sin(heading), r * (1.0 - np.cos(heading)), 0.0]
-    X[:3, :3] = _rot_z(heading) @ X_WT0[:3, :3]
+    X[:3, :3] = RotationMatrix.MakeZRotation(heading).matrix() @ X_WT0[:3, :3]
     return X
 
 
@@ -112,7 +108,8 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
             scaled += solution.reference_scale < 1.0
         qdot = np.clip(solution.qdot, x_lower, x_upper)
         yaw = q[2]
-        q[:2] += dt * _rot_z(yaw)[:2, :2] @ qdot[:2]  # base-frame rates -> world-frame
+        R_WB = RotationMatrix.MakeZRotation(yaw).matrix()
+        q[:2] += dt * R_WB[:2, :2] @ qdot[:2]  # base-frame rates -> world-frame
         q[2:] += dt * qdot[2:]
         np.clip(q, q_lower, q_upper, out=q)
         kin = qp.kinematics.compute(q)

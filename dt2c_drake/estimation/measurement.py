@@ -13,7 +13,6 @@ one) is the same measurement, read once.
 
 from collections.abc import Sequence
 
-import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem
@@ -22,6 +21,8 @@ from dt2c_drake.floatmath import Rows3, Vec3, mat_vec
 
 # measured_pose_error's result: (C_t_C*, C*_R_C as rows).
 Goal = tuple[Vec3, Rows3]
+# The goal ports' model value (allocation only): {C*} at {C}.
+_AT_GOAL: Goal = ((0.0, 0.0, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
 
 
 class GoalMeasurement(LeafSystem):
@@ -35,8 +36,7 @@ class GoalMeasurement(LeafSystem):
         self._X_TCstar = [[float(x) for x in row] for row in X_TCstar]
         self.X_CT = self.DeclareAbstractInputPort("X_CT", AbstractValue.Make(RigidTransform()))
         self.goal = self.DeclareAbstractOutputPort(
-            "goal", lambda: AbstractValue.Make(measured_pose_error(
-                RigidTransform().GetAsMatrix4().tolist(), self._X_TCstar)), self._calc,
+            "goal", lambda: AbstractValue.Make(_AT_GOAL), self._calc,
             prerequisites_of_calc={self.input_port_ticket(self.X_CT.get_index())})
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
@@ -51,8 +51,7 @@ class TargetMeasurementInputs:
 
     def __init__(self, system: LeafSystem, with_time: bool = True,
                  with_X_CT: bool = False) -> None:
-        self.goal = system.DeclareAbstractInputPort(
-            "goal", AbstractValue.Make(measured_pose_error(np.eye(4).tolist(), np.eye(4).tolist())))
+        self.goal = system.DeclareAbstractInputPort("goal", AbstractValue.Make(_AT_GOAL))
         self.valid = system.DeclareVectorInputPort("valid", 1)
         self.measurement_time = (system.DeclareVectorInputPort("measurement_time", 1)
                                  if with_time else None)
