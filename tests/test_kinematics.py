@@ -207,7 +207,7 @@ def test_the_diagram_evaluates_the_kinematics_once_per_control_period():
     assert experiment.controller._qp.kinematics is system.robot_kinematics
     calls = []
     compute = system.robot_kinematics.compute
-    system.robot_kinematics.compute = lambda q, v=None: calls.append(1) or compute(q, v)
+    system.robot_kinematics.compute = lambda x: calls.append(1) or compute(x)
     duration = 0.2
     result = simulate(experiment, duration_s=duration)
     pbvs = experiment.pbvs

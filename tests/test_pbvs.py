@@ -191,7 +191,7 @@ def robot_plant():
 
 def _camera(robot, x) -> tuple[np.ndarray, np.ndarray]:
     """(B_R_C, C_v_C_hat) of the robot's kinematics at the state ``x``."""
-    kin = robot.compute(x[:9], x[9:])
+    kin = robot.compute(x)
     return np.array(kin.R_BC), np.array(kin.C_v_C_hat)
 
 
@@ -262,7 +262,7 @@ def _pbvs_fixture(robot, mode: str):
 
 def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
     # The kinematics input as ControllerKinematics gives it: None for a non-finite state.
-    kin = (ROBOT.compute(robot_state[:9], robot_state[9:]) if np.isfinite(robot_state).all()
+    kin = (ROBOT.compute(robot_state) if np.isfinite(robot_state).all()
            else None)
     system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(kin))
     fix_target(system, context, X_CT)

@@ -353,8 +353,8 @@ def _controller_context(controller: str, B_v_E: np.ndarray, valid: float = 1.0,
                         loss_policy: str = "stop", tracking: float = 1.0):
     system = WholeBodyController(controller, params=params, loss_policy=loss_policy)
     context = system.CreateDefaultContext()
-    system.GetInputPort("kinematics").FixValue(
-        context, AbstractValue.Make(RobotKinematics().compute(Q_HOME, np.zeros(N))))
+    at_rest = RobotKinematics().compute(np.concatenate([Q_HOME, np.zeros(N)]))
+    system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(at_rest))
     system.GetInputPort("B_v_E").FixValue(context, B_v_E)
     fix_target(system, context,
                RigidTransform(target_in_camera(2.0, azimuth=0.2) if X_CT is None else X_CT))

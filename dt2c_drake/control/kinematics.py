@@ -226,14 +226,16 @@ class RobotKinematics:
             self._context, self._frame_C, self._frame_E).translation().tolist())
         self._p_EoEo = np.zeros(3)
 
-    def compute(self, q: np.ndarray, v: np.ndarray | None = None) -> KinematicsResult:
-        """All quantities at the robot positions ``q`` (9); with the velocities ``v`` (9:
-        the plant's, world-frame base rates) also ``C_v_C_hat``."""
+    def compute(self, x: np.ndarray) -> KinematicsResult:
+        """All quantities at the robot positions ``x`` (9); or at the robot state ``x`` (18)
+        = [q, v] (v: the plant's, world-frame base rates), then also ``C_v_C_hat``."""
         plant, context = self.plant, self._context
-        if v is None:
-            plant.SetPositions(context, q)
+        with_velocities = len(x) == 2 * N
+        q = x[:N]
+        if with_velocities:
+            plant.SetPositionsAndVelocities(context, x)
         else:
-            plant.SetPositionsAndVelocities(context, np.concatenate((q, v)))
+            plant.SetPositions(context, x)
         # Drake's rows are [angular; linear]; measured in {B} (the arm columns), expressed in {B}.
         w0, w1, w2, v0, v1, v2 = plant.CalcJacobianSpatialVelocity(
             context, JacobianWrtVariable.kV, self._frame_E, self._p_EoEo,
@@ -256,7 +258,7 @@ class RobotKinematics:
             B_J_E=np.array((v0, v1, v2, w0, w1, w2)), X_WC=X_WC, X_BC=X_BC, R_BC=R_BC,
             m_t=m_t, J_m=J_m,
             theta_eps=math.atan2(y_BE, x_BE), X_CE=self._X_CE, q=q,
-            C_v_C_hat=None if v is None else tuple(self._frame_C.CalcSpatialVelocity(
+            C_v_C_hat=None if not with_velocities else tuple(self._frame_C.CalcSpatialVelocity(
                 context, self._frame_W, self._frame_C).translational().tolist()))
 
 
@@ -279,4 +281,4 @@ class ControllerKinematics(LeafSystem):
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         x = self.robot_state.Eval(context)
-        output.set_value(self.robot_kinematics.compute(x[:N], x[N:]) if all_finite(x) else None)
+        output.set_value(self.robot_kinematics.compute(x) if all_finite(x) else None)
