@@ -22,6 +22,7 @@ from dt2c_drake.analysis.run_log import RunLog
 from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
+from dt2c_drake.control.wholebody import detectability_limits
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
@@ -90,7 +91,8 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
-        hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar))
+        hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
+        limits=detectability_limits(scenario.vision())))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
     builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))

@@ -95,6 +95,23 @@ class HmcParams:
 
 
 @dataclasses.dataclass
+class Vdt2cParams:
+    """vDT²C's detectability task (ours, docs/vdt2c.md): the velocity dampers (V3) of the
+    viewing angle and of the image angles, and the soft viewing-angle term (V4). The
+    viewing-angle limit itself is the detector's, measured (vision.yaml,
+    ``projected.max_view_angle_deg``)."""
+
+    eta: float = _NAN  # rad/s: the dampers' gain
+    rho_i: float = _NAN  # rad: the viewing-angle damper's influence distance
+    rho_s: float = _NAN  # rad: its stopping distance
+    image_rho_i: float = _NAN  # rad: the image-angle dampers' influence distance
+    image_rho_s: float = _NAN  # rad: their stopping distance
+    w_view: float = _NAN  # the soft term's weight on the camera's velocity across the sight line
+    k_view_sigma: float = _NAN  # 1/rad: its sigmoid's steepness in alpha
+    k_view: float = _NAN  # 1/s: its desired rate alpha_dot* = -k_view (alpha - alpha_0)
+
+
+@dataclasses.dataclass
 class KlParams:
     """k_l: quadratic, constant and hyperbolic pieces (Table II)."""
 
@@ -205,6 +222,7 @@ class PaperParams:
     robot: RobotParams = dataclasses.field(default_factory=RobotParams)
     whole_body_qp: WholeBodyQpParams = dataclasses.field(default_factory=WholeBodyQpParams)
     hmc: HmcParams = dataclasses.field(default_factory=HmcParams)
+    vdt2c: Vdt2cParams = dataclasses.field(default_factory=Vdt2cParams)
     pbvs: PbvsParams = dataclasses.field(default_factory=PbvsParams)
     kalman: KalmanParams = dataclasses.field(default_factory=KalmanParams)
     vision: VisionParams = dataclasses.field(default_factory=VisionParams)

@@ -376,7 +376,7 @@ def test_controller_commands_within_bounds(controller):
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
     iterations, solve_us, status, scale = system.GetOutputPort("qp_info").Eval(context)
     assert iterations >= 0 and solve_us > 0 and status == 0
-    if controller == "dt2c":
+    if controller != "hmc":  # DT²C's bounds kappa
         assert 1.0 / 3.0 < scale < 1.0  # more than the slack alone could realise
     else:
         assert scale == 1.0  # HMC's slack bounds: +-10

@@ -62,7 +62,7 @@ def timed_callbacks(totals: collections.Counter, calls: collections.Counter) -> 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c profile", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c")
+    parser.add_argument("--strategy", help="avs|apvs + dt2c|hmc|vdt2c")
     args = parser.parse_args(argv)
     scenario = configure(load_scenario(args.scenario, args.set), args.strategy, camera=args.camera,
                          duration_s=6.0 if args.duration is None else args.duration,

@@ -24,7 +24,7 @@ from dt2c_drake.sim.scenario import load_scenario
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c bench speed", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c")
+    parser.add_argument("--strategy", help="avs|apvs + dt2c|hmc|vdt2c")
     parser.add_argument("--runs", type=int, default=5, help="runs, one after the other")
     parser.add_argument("--record", action="store_true",
                         help="record the Meshcat playback, as the example does")

@@ -36,7 +36,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c run", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--strategy", help="avs|apvs + hmc|dt2c, e.g. apvs+dt2c")
+    parser.add_argument("--strategy", help="avs|apvs + dt2c|hmc|vdt2c, e.g. apvs+vdt2c")
     parser.add_argument("--seed", type=int, help="image noise and initial-pose perturbation")
     parser.add_argument("--meshcat", action="store_true", help="serve the scene live")
     parser.add_argument("--record", help="save the Meshcat playback to this HTML file")

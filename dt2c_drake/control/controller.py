@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
+from dt2c_drake.control.detectability import DetectabilityLimits
 from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.policies import ControllerName
 from dt2c_drake.control.qp import N_X, QpSolution
@@ -37,7 +38,8 @@ _STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
 
 
 class WholeBodyController(LeafSystem):
-    """DT²C or HMC at ``rate_hz`` as a periodic discrete update (default: the paper's QP rate).
+    """DT²C, HMC or vDT²C at ``rate_hz`` as a periodic discrete update (default: the paper's
+    QP rate).
 
     Inputs: ``kinematics`` (the robot's at this instant,
     :class:`~dt2c_drake.control.kinematics.ControllerKinematics`), ``B_v_E`` (6), ``goal`` (X_CT's
@@ -68,8 +70,9 @@ class WholeBodyController(LeafSystem):
                  params: PaperParams | None = None, loss_policy: str = "stop",
                  reference_scaling: str = "exact", hmc_form: str = "paper",
                  kinematics: RobotKinematics | None = None,
-                 X_TCstar: np.ndarray | None = None) -> None:
-        """``kinematics`` and ``X_TCstar``: see :class:`WholeBodyQp`."""
+                 X_TCstar: np.ndarray | None = None,
+                 limits: DetectabilityLimits | None = None) -> None:
+        """``kinematics``, ``X_TCstar`` and ``limits`` (vDT²C's): see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
@@ -79,7 +82,8 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: loss_policy must be one of "
                              f"{LOSS_POLICIES}, got {loss_policy!r}")
         self._stop_when_lost = loss_policy == "stop"
-        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar)
+        self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
+                               limits)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False

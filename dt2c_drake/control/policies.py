@@ -1,24 +1,26 @@
 """The cost of the whole-body QP (Sec. IV): DT²C's adaptive weights (eqs. 4, 5, 7 and the
-FoV reference of Sec. IV-C) and HMC's (Haviland et al., RA-L 2022), as a :class:`CostPolicy`
-that maps the tracking errors and the kinematics to the QP's weights.
+FoV reference of Sec. IV-C), HMC's (Haviland et al., RA-L 2022) and vDT²C's (DT²C's with the
+detectability task, ours: docs/vdt2c.md), as a :class:`CostPolicy` that maps the tracking
+errors and the kinematics to the QP's weights.
 """
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
 
+from dt2c_drake.control.detectability import Detectability, DetectabilityLimits
 from dt2c_drake.control.kinematics import KinematicsResult, manipulability
 from dt2c_drake.control.qp import N_SLACK
 from dt2c_drake.floatmath import Rows3, Vec3, axis_angle, mat_vec
 from dt2c_drake.models import BASE_YAW, N_BASE, N
-from dt2c_drake.params import PaperParams
+from dt2c_drake.params import PaperParams, Vdt2cParams
 
-ControllerName = Literal["dt2c", "hmc"]
-CONTROLLERS: tuple[str, ...] = ("dt2c", "hmc")
-# How an unreachable reference is scaled (see WholeBodyQp.reference_factor): "exact", the
+ControllerName = Literal["dt2c", "hmc", "vdt2c"]
+CONTROLLERS: tuple[str, ...] = ("dt2c", "hmc", "vdt2c")
 
 
 # HMC as the HMC paper writes it (with this robot's bounds and the paper's PBVS reference) or
@@ -74,18 +76,22 @@ class TrackingErrors:
     B_e_p_star: Vec3  # p_C* - p_C, in {B}
     C_p_Cstar: Vec3  # p_C* - p_C, in {C} (the translation of X_CC*)
     E_p_Estar: Vec3 | None = None  # the flange's goal in {E}, if the policy asks for it
+    detectability: Detectability | None = None  # if the policy has the task and {T} is seen
 
 
 @dataclasses.dataclass(slots=True)
 class CostWeights:
     """The diagonal weights of W and h of W_FOV (7c): Lambda_q = diag(base (3 entries),
-    arm (6)), Lambda_delta = diag(delta_linear (3), delta_angular (3))."""
+    arm (6)), Lambda_delta = diag(delta_linear (3), delta_angular (3)); vDT²C's soft
+    viewing-angle term (V4): h_view (d J_alpha qdot - view_rate)^2."""
 
     base: float
     arm: float
     delta_linear: float
     delta_angular: float
     h: float
+    h_view: float = 0.0
+    view_rate: float = 0.0  # d alpha_dot* (m/s)
 
 
 def translational_J_m(kin: KinematicsResult) -> np.ndarray:
@@ -116,29 +122,58 @@ class CostPolicy:
     flange_error: bool = False  # the weights read TrackingErrors.E_p_Estar
     # A factor on qdot after the solve (None: none), from the step's errors.
     rescale: Callable[[TrackingErrors], float] | None = None
+    # vDT²C's detectability task: its gains and the detector's limits (None: no task).
+    detectability: Vdt2cParams | None = None
+    limits: DetectabilityLimits | None = None
+
+
+def dt2c_weights(params: PaperParams, errors: TrackingErrors) -> CostWeights:
+    """DT²C's adaptive weights (7a)-(7c)."""
+    p = params.whole_body_qp
+    x, y, z = errors.B_e_p_star
+    e_p_star = math.sqrt(x * x + y * y + z * z)
+    x, y, z = errors.B_e_p
+    e_p = math.sqrt(x * x + y * y + z * z)
+    return CostWeights(
+        base=p.w_b / (e_p_star + p.mu),  # (7a)
+        arm=p.w_a,
+        delta_linear=p.M,
+        # (7b): g = M (1 - sigma(||e_p||)) = M sigma reflected about d0, floored
+        delta_angular=max(p.M * sigmoid(-e_p, p.k_sigma, -p.d0), p.g_floor),
+        h=p.w_fov * sigmoid(e_p, p.k_sigma, p.d0))  # (7c)
 
 
 def dt2c_policy(params: PaperParams) -> CostPolicy:
     """DT²C's adaptive weights (7a)-(7c), epsilon and the FoV term (Sec. IV-B, IV-C)."""
     p = params.whole_body_qp
+    return CostPolicy(
+        name="dt2c", weights=functools.partial(dt2c_weights, params), eps_gain=p.w_eps,
+        eta=p.eta, rho_s=p.rho_s, rho_i=p.rho_i, x_lower=np.asarray(p.kappa_minus, dtype=float),
+        x_upper=np.asarray(p.kappa_plus, dtype=float), fov_gain=p.k_fov)
+
+
+def vdt2c_policy(params: PaperParams, limits: DetectabilityLimits) -> CostPolicy:
+    """vDT²C: DT²C's policy and, where {T} is seen, the detectability task (docs/vdt2c.md):
+    the dampers (V3) of the viewing angle and the image angles against ``limits``, and the
+    soft viewing-angle term (V4), weighted like (7c): h_view = w_view s_v sigma(||e_p||),
+    s_v = sigma(alpha; k_view_sigma, alpha_0) with alpha_0 = the limit - rho_i. The FoV task
+    leads while the board faces the camera (s_v ~ 0), the detectability task as alpha nears
+    the limit, the pose task near {C*} (sigma(||e_p||) ~ 0)."""
+    p, v = params.whole_body_qp, params.vdt2c
+    alpha_0 = limits.max_view_angle - v.rho_i
 
     def weights(errors: TrackingErrors) -> CostWeights:
-        x, y, z = errors.B_e_p_star
-        e_p_star = math.sqrt(x * x + y * y + z * z)
-        x, y, z = errors.B_e_p
-        e_p = math.sqrt(x * x + y * y + z * z)
-        return CostWeights(
-            base=p.w_b / (e_p_star + p.mu),  # (7a)
-            arm=p.w_a,
-            delta_linear=p.M,
-            # (7b): g = M (1 - sigma(||e_p||)) = M sigma reflected about d0, floored
-            delta_angular=max(p.M * sigmoid(-e_p, p.k_sigma, -p.d0), p.g_floor),
-            h=p.w_fov * sigmoid(e_p, p.k_sigma, p.d0))  # (7c)
+        w = dt2c_weights(params, errors)
+        det = errors.detectability
+        if det is not None:
+            x, y, z = errors.B_e_p
+            pose_far = sigmoid(math.sqrt(x * x + y * y + z * z), p.k_sigma, p.d0)
+            w.h_view = v.w_view * sigmoid(det.alpha, v.k_view_sigma, alpha_0) * pose_far
+            w.view_rate = -det.d * v.k_view * max(det.alpha - alpha_0, 0.0)
+        return w
 
-    return CostPolicy(
-        name="dt2c", weights=weights, eps_gain=p.w_eps, eta=p.eta, rho_s=p.rho_s,
-        rho_i=p.rho_i, x_lower=np.asarray(p.kappa_minus, dtype=float),
-        x_upper=np.asarray(p.kappa_plus, dtype=float), fov_gain=p.k_fov)
+    return dataclasses.replace(dt2c_policy(params), name="vdt2c", weights=weights,
+                               detectability=v, limits=limits)
 
 
 def hmc_policy(params: PaperParams, form: str = "paper") -> CostPolicy:
@@ -183,11 +218,16 @@ def hmc_policy(params: PaperParams, form: str = "paper") -> CostPolicy:
         eps_index=0, flange_error=True, rescale=rescale)
 
 
-def make_policy(controller: ControllerName, params: PaperParams,
-                hmc_form: str = "paper") -> CostPolicy:
-    """The policy called ``controller`` ("dt2c" or "hmc"; HMC in ``hmc_form``)."""
+def make_policy(controller: ControllerName, params: PaperParams, hmc_form: str = "paper",
+                limits: DetectabilityLimits | None = None) -> CostPolicy:
+    """The policy called ``controller`` (:data:`CONTROLLERS`; HMC in ``hmc_form``; vDT²C
+    against the detector's ``limits``, required for it)."""
     if controller == "dt2c":
         return dt2c_policy(params)
     if controller == "hmc":
         return hmc_policy(params, hmc_form)
+    if controller == "vdt2c":
+        if limits is None:
+            raise ValueError("the vdt2c policy needs the detector's limits")
+        return vdt2c_policy(params, limits)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")

@@ -55,21 +55,22 @@ def _release_solvers() -> None:
 
 
 class WarmStartedQp:
-    """One ProxQP dense solver of ``n`` variables (``n_eq`` equalities and a box, no other
-    inequalities): ``init`` at the first solve (and after a failed one), then ``update`` + a
-    solve warm-started from its previous result."""
+    """One ProxQP dense solver of ``n`` variables (``n_eq`` equalities, ``n_in`` inequality
+    rows C x <= u and a box): ``init`` at the first solve (and after a failed one), then
+    ``update`` + a solve warm-started from its previous result."""
 
     def __init__(self, n: int, n_eq: int, eps_abs: float, eps_infeasible: float,
-                 max_iter: int) -> None:
-        self.qp = proxsuite.proxqp.dense.QP(n, n_eq, 0, True)
+                 max_iter: int, n_in: int = 0) -> None:
+        self.qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in, True)
         _LIVE_SOLVERS.add(self)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_primal_inf = eps_infeasible
         self.qp.settings.eps_dual_inf = eps_infeasible
         self.qp.settings.max_iter = max_iter
         self.needs_init = True
+        self._l = np.full(n_in, -np.inf) if n_in else None
 
-    def solve_or_restart(self, problem: tuple[np.ndarray, ...], box_changed: bool
+    def solve_or_restart(self, problem: tuple, box_changed: bool
                          ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """:meth:`solve`; if that does not converge (a problem far from the last one can
         exhaust the iteration cap), once more from a cold start. The iterations of both."""
@@ -82,25 +83,27 @@ class WarmStartedQp:
             self.needs_init = True
         return status, iterations
 
-    def solve(self, problem: tuple[np.ndarray, ...], box_changed: bool
+    def solve(self, problem: tuple, box_changed: bool
               ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
-        """Solves ``problem`` = (W, c, G, b, x_lower, x_upper), warm-started from this
-        solver's previous result; the box is handed to the solver only if ``box_changed``
-        (since the last solve)."""
+        """Solves ``problem`` = (W, c, G, b, x_lower, x_upper) or, with inequality rows,
+        (W, c, G, b, x_lower, x_upper, C, u), warm-started from this solver's previous result;
+        the box is handed to the solver only if ``box_changed`` (since the last solve)."""
         qp = self.qp
-        W, c, G, b, x_lower, x_upper = problem
+        W, c, G, b, x_lower, x_upper = problem[:6]
+        C, u = problem[6:] if len(problem) > 6 else (None, None)
         if self.needs_init:
             qp.settings.initial_guess = _COLD_START
-            qp.init(W, c, G, b, None, None, None, x_lower, x_upper)
+            qp.init(W, c, G, b, C, self._l, u, x_lower, x_upper)
             qp.solve()
             # Only now: ProxQP 0.8 crashes warm-starting a first solve (no previous result).
             qp.settings.initial_guess = _WARM_START
             self.needs_init = False
         else:
+            rows = {} if C is None else {"C": C, "u": u}
             if box_changed:
-                qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper)
+                qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper, **rows)
             else:
-                qp.update(H=W, g=c, A=G, b=b)
+                qp.update(H=W, g=c, A=G, b=b, **rows)
             qp.solve()
         info = qp.results.info
         return info.status, info.iter
@@ -110,16 +113,19 @@ class LargestFeasibleScale:
     """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible: with alpha the
     largest for which G x = alpha b has a solution x in the box [x_lower, x_upper], the
     factor is 1 if alpha >= 1, else alpha (1 - ``scale_margin``). alpha: the linear program
-    max alpha s.t. [G  -b] [x; alpha] = 0, the box and 0 <= alpha <= 1 / (1 - margin),
+    max alpha s.t. [G  -b] [x; alpha] = 0, the box, the inequality rows C x <= u if any (vDT²C's
+    dampers), and 0 <= alpha <= 1,
     solved by ProxQP (warm-started, with a tiny regularisation of every variable and strict
     infeasibility tolerances, from the YAML); the same alpha as HiGHS's simplex to 1e-9
     (tests)."""
 
-    def __init__(self, params: PaperParams) -> None:
+    def __init__(self, params: PaperParams, n_in: int = 0) -> None:
+        """``n_in``: the number of inequality rows of the QP (0: none)."""
         p = params.whole_body_qp
         n = N_X + 1
         self._solver = WarmStartedQp(n, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
-                                      p.scale_lp_max_iter)
+                                      p.scale_lp_max_iter, n_in)
+        self._C = np.zeros((n_in, n)) if n_in else None
         settings = self._solver.qp.settings
         settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
         settings.eps_duality_gap_abs = p.scale_lp_eps_abs
@@ -133,8 +139,8 @@ class LargestFeasibleScale:
         self._margin = p.scale_margin
         self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
 
-    def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray
-              ) -> float | None:
+    def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray,
+              C: np.ndarray | None = None, u: np.ndarray | None = None) -> float | None:
         """The factor, or None if the solver failed. (The margin: at alpha itself the
         feasible set of (1b)-(1d) is a single face of the box, on which ProxQP's strict
         infeasibility test fires.)
@@ -142,14 +148,19 @@ class LargestFeasibleScale:
         A warm start can stop at a point whose residuals pass ProxQP's tests while alpha is
         short of the optimum: the result is certified by weak duality (for any multipliers
         y of the equalities, max alpha <= sum_i max(d_i l_i, d_i u_i), d = e_alpha - A^T y,
-        with ProxQP's y), and solved again from a cold start if the bound is further than
-        ``scale_lp_certificate`` above the alpha found."""
+        with ProxQP's y; with inequality rows, + z^T u for their multipliers z >= 0 and
+        d = e_alpha - A^T y - C^T z), and solved again from a cold start if the bound is
+        further than ``scale_lp_certificate`` above the alpha found. ``C`` (rows x 15) and
+        ``u``: the QP's inequality rows, if the solver was made with them."""
         self._A[:, :N_X] = G
         self._A[:, N_X] = -b
         inset = (0.5 * self._margin) * (x_upper - x_lower)
         self._lower[:N_X] = x_lower + inset
         self._upper[:N_X] = x_upper - inset
-        problem = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        problem: tuple = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        if self._C is not None:
+            self._C[:, :N_X] = C
+            problem = (*problem, self._C, u)
         for _ in range(2):
             status, _ = self._solver.solve_or_restart(problem, True)
             if status != SOLVED:
@@ -158,16 +169,22 @@ class LargestFeasibleScale:
             alpha = float(results.x[N_X])
             if not math.isfinite(alpha):
                 return None
-            if self._dual_bound(results.y) - alpha <= self._tolerance:
+            if self._dual_bound(results.y, results.z, u) - alpha <= self._tolerance:
                 break
             self._solver.needs_init = True
         return min(max(alpha, 0.0), 1.0)
 
-    def _dual_bound(self, y: np.ndarray) -> float:
-        """An upper bound of the largest alpha from equality multipliers ``y`` (either sign
-        convention: the smaller bound)."""
+    def _dual_bound(self, y: np.ndarray, z: np.ndarray, u: np.ndarray | None) -> float:
+        """An upper bound of the largest alpha from the multipliers ``y`` of the equalities
+        and (with inequality rows, bounds ``u``) ``z`` of the rows: either sign convention, the
+        smaller bound (z's negative part is dropped: the bound holds for any z >= 0)."""
         bounds = []
         for sign in (1.0, -1.0):
             d = self._e_alpha - sign * (self._A.T @ y)
-            bounds.append(float(np.maximum(d * self._lower, d * self._upper).sum()))
+            bound = 0.0
+            if self._C is not None:
+                z_in = np.maximum(sign * z[:self._C.shape[0]], 0.0)
+                d -= self._C.T @ z_in
+                bound = float(z_in @ u)
+            bounds.append(bound + float(np.maximum(d * self._lower, d * self._upper).sum()))
         return min(bounds)

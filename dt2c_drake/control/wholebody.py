@@ -15,8 +15,12 @@ A reference the bounds cannot realise makes (1b)-(1d) infeasible
 its direction kept, by the largest factor the bounds allow, or until the slack alone could
 realise it (ours; :meth:`WholeBodyQp.reference_factor`), so the QP always has a solution.
 W and c come from a :class:`CostPolicy`: :func:`dt2c_policy` (eqs. 4, 5, 7 and the FoV
-reference of Sec. IV-C) or :func:`hmc_policy` (Haviland et al., RA-L 2022, as its paper or
-its public code forms it). The same structure for both, W = blockdiag(diag(lambda_q) + 2 h
+reference of Sec. IV-C), :func:`hmc_policy` (Haviland et al., RA-L 2022, as its paper or
+its public code forms it) or :func:`vdt2c_policy` (DT²C's, ours: with the detectability
+task of :mod:`dt2c_drake.control.detectability`, whose dampers are three inequality rows of
+the QP and of the reference factor's linear program, and whose soft term adds to W and c;
+a step those rows make infeasible is solved again without them, and counted).
+The same structure for all, W = blockdiag(diag(lambda_q) + 2 h
 J_w^T J_w, diag(lambda_delta)), c = [-J_m on the arm, -eps_gain theta_eps on the yaw joint,
 -2 h J_w^T B_omega_E,FOV; 0], with J_w the angular rows of B_J_E and h = 0 for HMC.
 
@@ -64,6 +68,12 @@ import time
 
 import numpy as np
 
+from dt2c_drake.control.detectability import (
+    N_ROWS,
+    DetectabilityLimits,
+    detectability,
+    detectability_rows,
+)
 from dt2c_drake.control.kinematics import KinematicsResult, RobotKinematics
 from dt2c_drake.control.policies import (
     ControllerName,
@@ -84,7 +94,9 @@ from dt2c_drake.estimation.measurement import Goal, measured_pose_error
 from dt2c_drake.floatmath import all_finite, mat_vec, rigid_inverse
 from dt2c_drake.models import N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
+from dt2c_drake.perception.config import VisionConfig, vision_config
 
+# How an unreachable reference is scaled (see WholeBodyQp.reference_factor): "exact", the
 # largest factor the bounds allow; "slack_box", until the slack alone could realise it.
 REFERENCE_SCALINGS: tuple[str, ...] = ("exact", "slack_box")
 
@@ -101,22 +113,28 @@ class WholeBodyQp:
     The arrays of the last step's QP are kept: ``W``, ``c``, ``G``, ``b`` and the box
     ``x_lower``, ``x_upper``: ``policy.x_lower/upper`` with the active dampers (1c) folded in.
     ``reference_scaling`` (:data:`REFERENCE_SCALINGS`) and ``hmc_form`` (:data:`HMC_FORMS`):
-    see :meth:`reference_factor` and :func:`hmc_policy`.
+    see :meth:`reference_factor` and :func:`hmc_policy`. With a detectability task (vDT²C)
+    also its rows ``C`` (3 x 15) x <= ``u`` and the last step's angles ``detectability``;
+    ``relaxed_steps`` counts the steps solved without the rows (they made the QP infeasible).
     """
 
     def __init__(self, controller: ControllerName = "dt2c",
                  params: PaperParams | None = None, reference_scaling: str = "exact",
                  hmc_form: str = "paper", kinematics: RobotKinematics | None = None,
-                 X_TCstar: np.ndarray | None = None) -> None:
+                 X_TCstar: np.ndarray | None = None,
+                 limits: DetectabilityLimits | None = None) -> None:
         """``kinematics``: the robot's (shared with the system that evaluates it, see
         :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
-        (default: ``params.frames.X_TCstar()``)."""
+        (default: ``params.frames.X_TCstar()``); ``limits``: the detector's, for vDT²C
+        (default: :func:`detectability_limits`)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
                              f"{reference_scaling!r}")
         self.reference_scaling = reference_scaling
-        self.policy = make_policy(controller, P, hmc_form)
+        if controller == "vdt2c" and limits is None:
+            limits = detectability_limits()
+        self.policy = make_policy(controller, P, hmc_form, limits)
         self.kinematics = kinematics or RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]
@@ -128,6 +146,7 @@ class WholeBodyQp:
         diagonal = self.W.reshape(-1)[:: N_X + 1]
         self._W_diag_q, self._W_diag_delta = diagonal[:N], diagonal[N:]
         self._J_w_T_J_w = np.zeros((N, N))
+        self._view_outer = np.zeros((N, N))
         self.c = np.zeros(N_X)  # its slack part stays 0
         self._c_q = self.c[:N]
         self.G = np.zeros((N_SLACK, N_X))
@@ -140,20 +159,34 @@ class WholeBodyQp:
         self._q_lower_list = self._q_lower.tolist()
         self._q_upper_list = self._q_upper.tolist()
         p = P.whole_body_qp
+        n_in = N_ROWS if self.policy.detectability is not None else 0
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
-                                      p.qp_max_iter)
-        self._largest_scale = LargestFeasibleScale(P) if reference_scaling == "exact" else None
+                                      p.qp_max_iter, n_in)
+        self._largest_scale = (LargestFeasibleScale(P, n_in) if reference_scaling == "exact"
+                               else None)
+        # The detectability rows C x <= u (on qdot only); all inactive: 0 x <= 1.
+        self.C = np.zeros((n_in, N_X))
+        self.u = np.ones(n_in)
+        self._A_det = self.C[:, :N]
+        self._rows_active = 0
+        self._u_relaxed = np.ones(n_in)
+        self._C_relaxed = np.zeros((n_in, N_X))
+        self.relaxed_steps = 0
+        self.detectability = None
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
         self._slack_bound_list = self._slack_bound.tolist()
         self._zero_in_box = True  # qdot = 0 within the box (a damper beyond rho_s excludes it)
         self._X_TCstar_rows = self._X_TCstar.tolist()
         self._X_CE = self.kinematics.compute(np.zeros(N)).X_CE
+        self._C_p_CE = tuple(self._X_CE[:3, 3].tolist())
 
-    def errors(self, kin: KinematicsResult, X_CT: np.ndarray, goal: Goal | None = None
-               ) -> TrackingErrors:
+    def errors(self, kin: KinematicsResult, X_CT: np.ndarray, goal: Goal | None = None,
+               seen: bool = True) -> TrackingErrors:
         """e_p, e_p* in {B} and C_p_C* from the target pose X_CT (4x4) and the goal's
-        (C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (``goal``; None: computed here); and, for a
-        policy that asks, E_p_E*, the flange's goal X_WC* X_CE seen from the flange."""
+        (C_t_C*, C*_R_C) of X_CC* = X_CT X_TC* (``goal``; None: computed here); for a
+        policy that asks, E_p_E*, the flange's goal X_WC* X_CE seen from the flange; for one
+        with the detectability task and a target ``seen`` (not the never-seen fallback),
+        its angles."""
         if goal is None:
             goal = measured_pose_error(X_CT.tolist(), self._X_TCstar_rows)
         C_p_Cstar, Cstar_R_C = goal
@@ -166,6 +199,8 @@ class WholeBodyQp:
             X_CCstar[:3, 3] = C_p_Cstar
             x, y, z = (rigid_inverse(self._X_CE) @ X_CCstar @ self._X_CE)[:3, 3].tolist()
             errors.E_p_Estar = (x, y, z)
+        if self.policy.detectability is not None and seen:
+            errors.detectability = detectability(kin.B_J_E, kin.R_BC, self._C_p_CE, X_CT)
         return errors
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
@@ -174,16 +209,23 @@ class WholeBodyQp:
         ``X_CT`` None: no target known (see the module docstring); ``goal``: its X_CC*
         (see :meth:`errors`)."""
         pol = self.policy
-        if X_CT is None:
+        seen = X_CT is not None
+        if not seen:
             X_CT, goal = self._X_CT_fallback, None
-        errors = self.errors(kin, X_CT, goal)
+        errors = self.errors(kin, X_CT, goal, seen)
         weights = pol.weights(errors)
         J = kin.B_J_E
         J_w = J[3:]
         two_h = 2.0 * weights.h
-        if two_h > 0.0:  # 2 J^T W_FOV J (4); ufuncs are slow into the strided W_q: a buffer
+        det = errors.detectability
+        view = det is not None and weights.h_view > 0.0
+        if two_h > 0.0 or view:  # 2 J^T W_FOV J (4); ufuncs are slow into the strided W_q
             J_w_T_J_w = np.matmul(J_w.T, J_w, out=self._J_w_T_J_w)
             np.multiply(J_w_T_J_w, two_h, out=J_w_T_J_w)
+            if view:  # (V4): h_view (a qdot - view_rate)^2 with a = d J_alpha
+                a = det.d * det.J_alpha
+                two_h_view = 2.0 * weights.h_view
+                J_w_T_J_w += np.outer(two_h_view * a, a, out=self._view_outer)
             self._W_q[...] = J_w_T_J_w
         else:
             self._W_q.fill(0.0)
@@ -200,12 +242,31 @@ class WholeBodyQp:
         for i, J_m_i in enumerate(pol.J_m(kin).tolist(), N_BASE):
             c_q[i] -= J_m_i  # J_m-hat = [0; -J_m]
         c_q[pol.eps_index] -= pol.eps_gain * kin.theta_eps  # epsilon
+        if view:  # (V4): -2 h_view view_rate a
+            k = two_h_view * weights.view_rate
+            c_q = [c - k * a_i for c, a_i in zip(c_q, a.tolist(), strict=True)]
         self._c_q[:] = c_q
         self.G[:, :N] = J
         self.b[:] = B_v_E
         self._dampers(q[N_BASE:].tolist())
+        if pol.detectability is not None:
+            self._detectability_rows(det)
+        self.detectability = det
         self._errors = errors
         return weights
+
+    def _detectability_rows(self, det) -> None:
+        """(V3): the dampers as rows C x <= u, within the box of this step (all inactive
+        while {T} has not been seen)."""
+        if det is None:
+            self._A_det.fill(0.0)
+            self.u.fill(1.0)
+            self._rows_active = 0
+            return
+        v = self.policy.detectability
+        self._rows_active = detectability_rows(
+            det, self.policy.limits, v.rho_i, v.rho_s, v.eta, v.image_rho_i, v.image_rho_s,
+            self.x_lower[:N], self.x_upper[:N], self._A_det, self.u)
 
     def _dampers(self, q_a: list[float]) -> None:
         """(3): NEO's velocity dampers, each active only within rho_i of its limit, folded
@@ -240,10 +301,17 @@ class WholeBodyQp:
         """Solves the QP last filled by :meth:`build`, warm-started from the last step; if
         that does not converge (a reference far from the last one can exhaust the iteration
         cap), once more from a cold start. A policy's ``rescale`` then scales qdot."""
-        problem = (self.W, self.c, self.G, self.b, self.x_lower, self.x_upper)
+        problem: tuple = (self.W, self.c, self.G, self.b, self.x_lower, self.x_upper)
+        if self.C.shape[0]:
+            problem = (*problem, self.C, self.u)
         t0 = time.perf_counter()
         status, iterations = self._solver.solve_or_restart(problem, self._box_changed)
         self._box_changed = False
+        if status != SOLVED and self._rows_active:  # the dampers made it infeasible
+            self.relaxed_steps += 1
+            status, more = self._solver.solve_or_restart(
+                (*problem[:6], self._C_relaxed, self._u_relaxed), True)
+            iterations += more
         solve_us = (time.perf_counter() - t0) * 1e6
         x = self._solver.qp.results.x.copy()
         if not (status == SOLVED and all_finite(x)):
@@ -270,14 +338,20 @@ class WholeBodyQp:
         - "slack_box": scaled until the slack alone could realise it, |alpha b_i| <= the
           slack bound of row i: always feasible (qdot = 0, delta = alpha b), and not
           necessary (it scales references the joints could have realised).
+
+        With the detectability rows the LP has them too, and qdot = 0 is feasible only where
+        no damper asks for motion (u >= 0).
         """
         worst = 0.0
         for v, bound in zip(self.b.tolist(), self._slack_bound_list, strict=True):
             worst = max(worst, abs(v) / bound)
-        if worst <= 1.0 and (self._zero_in_box or self._largest_scale is None):
+        zero_feasible = self._zero_in_box and not (self._rows_active and self.u.min() < 0.0)
+        if worst <= 1.0 and (zero_feasible or self._largest_scale is None):
             return 1.0
         if self._largest_scale is not None:
-            alpha = self._largest_scale.solve(self.G, self.b, self.x_lower, self.x_upper)
+            rows = (self.C, self.u) if self.C.shape[0] else ()
+            alpha = self._largest_scale.solve(self.G, self.b, self.x_lower, self.x_upper,
+                                              *rows)
             if alpha is not None and alpha > 0.0:
                 return alpha
         return 1.0 / max(worst, 1.0)
@@ -315,3 +389,13 @@ class WholeBodyQp:
         solution.X_WC = X_WC
         return solution
 
+
+
+def detectability_limits(vision: VisionConfig | None = None) -> DetectabilityLimits:
+    """The detector's limits from a vision tuning (default: the project's,
+    ``data/vision.yaml``): its measured viewing-angle limit
+    (``projected.max_view_angle_deg``) and the camera's fields of view."""
+    vision = vision or vision_config()
+    camera = vision.camera
+    return DetectabilityLimits.from_camera(vision.projected.max_view_angle_deg, camera.width,
+                                           camera.height, camera.fov_x_deg)

@@ -76,6 +76,27 @@ hmc:                          # the baseline as its public implementation has it
   rescale_far_gain: 0.7
   rescale_near_factor: 1.4
 
+vdt2c:                        # ours, not the paper's: vDT2C's detectability task (docs/vdt2c.md)
+  # Chosen from the geometry before the first run, never tuned on results. The dampers (V3)
+  # have the form of the paper's joint dampers (3): the viewing angle may approach the
+  # detector's limit (vision.yaml, projected.max_view_angle_deg) freely until 25 degrees
+  # from it and is driven back within 5 degrees of it; {T}'s image angles likewise 15 and 5
+  # degrees from the image's half fields of view. At eta = 1 rad/s the board may turn at
+  # most 1 rad/s by the robot's motion at the influence distance (the target's own turns
+  # are of that order: 1.5 m/s on a 1.5 m radius).
+  eta: 1.0
+  rho_i: 0.436332             # 25 degrees
+  rho_s: 0.087266             # 5 degrees
+  image_rho_i: 0.261799       # 15 degrees
+  image_rho_s: 0.087266       # 5 degrees
+  # The soft term (V4) on the camera's velocity across the line of sight: at the limit its
+  # weight is the paper's slack weight M, so that the detectability task and the pose
+  # reference split the sideways motion evenly there; it is half-active 25 degrees before
+  # the limit and about 3 % active 10 degrees before that (k_view_sigma 20 per rad).
+  w_view: 1.0e3
+  k_view_sigma: 20.0
+  k_view: 1.0
+
 pbvs:                         # Table II, eqs. (8), (14)
   k_l: {a_l: 3.0, b_l: 2.0, c_l: 0.1, k_l_max: 0.7, a_h: 2.4, b_h: 0.03}
   k_fl: {t_min: 0.08, t_low: 0.1, t_high: 1.0, t_max: 1.1,
