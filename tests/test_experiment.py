@@ -8,7 +8,7 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
 from dt2c_drake.analysis.benchmark import write_report
-from dt2c_drake.analysis.loss import bearing_deg
+from dt2c_drake.analysis.loss import bearing_deg, board_view_angle_deg
 from dt2c_drake.analysis.metrics import pose_errors, run_summary
 from dt2c_drake.analysis.report import markdown_report
 from dt2c_drake.cli import main as dt2c
@@ -301,3 +301,24 @@ def test_bench_speed_prints_every_run_and_the_median(capsys):
     assert len(times) == 2 and all(0.0 < float(cpu) <= float(wall) + 0.05 for wall, cpu in times)
     assert "simulated time per CPU second: median" in out
     assert dt2c(["bench", "speed", "static_target", "--runs", "0"]) == 2
+
+
+@pytest.mark.slow
+def test_vdt2c_turns_an_oblique_board_toward_the_camera_and_keeps_it_detected():
+    # The static target turned so that the board is seen 58 degrees from its normal at the
+    # start, 6 s, projected camera. vDT²C's detectability task moves the camera round toward
+    # the board's normal; DT²C drives straight for {C*} and the board stays oblique.
+    logs = {}
+    for strategy in ("apvs+vdt2c", "apvs+dt2c"):
+        scenario = configure(
+            load_scenario("static_target", ["target.initial_pose=[5.762, 1.6, 1.25]"]),
+            strategy, camera="projected", duration_s=6.0)
+        logs[strategy] = simulate(build_experiment(scenario)).log
+    alpha = {s: board_view_angle_deg(log["p_WC"], log["p_WT"], log["R_WT"])
+             for s, log in logs.items()}
+    assert alpha["apvs+vdt2c"][0] == pytest.approx(57.6, abs=0.5)
+    assert np.all(alpha["apvs+vdt2c"] < 60.0)
+    assert alpha["apvs+vdt2c"][-1] < 30.0
+    assert alpha["apvs+vdt2c"][-1] < alpha["apvs+dt2c"][-1] - 15.0
+    assert np.mean(logs["apvs+vdt2c"]["detection_valid"]) > 0.9
+    assert logs["apvs+vdt2c"]["qp_failures"][-1] == 0

@@ -75,9 +75,9 @@ def test_the_key_names_every_parameter():
 
 def test_the_default_grid_has_every_axis_value():
     cases = grid_cases(GRIDS["default"])
-    assert len(cases) == 3 * 4 * 4 * 2 * 1 * 2
+    assert len(cases) == 3 * 4 * 4 * 2 * 1 * 3
     assert len(set(cases)) == len(cases)
-    assert {c.strategy for c in cases} == {"apvs+dt2c", "apvs+hmc"}
+    assert {c.strategy for c in cases} == {"apvs+dt2c", "apvs+hmc", "apvs+vdt2c"}
 
 
 @pytest.mark.parametrize(("option", "value", "message"), [
@@ -110,7 +110,7 @@ def test_plan_counts_the_runs_and_runs_nothing(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(parallel, "run_in_processes", no_pool)
     assert dt2c(["study", "--plan", "--out", str(tmp_path)]) == 0
     # the plan is printed only (it writes no study.json)
-    assert "192 runs in the grid, 0 done" in capsys.readouterr().out
+    assert "288 runs in the grid, 0 done" in capsys.readouterr().out
     assert not (tmp_path / "study.json").exists() and not any((tmp_path / "runs").iterdir())
 
 

@@ -1,8 +1,9 @@
-"""Behaviour of the whole-body QP controllers (DT²C, HMC) and of their LeafSystem."""
+"""Behaviour of the whole-body QP controllers (DT²C, HMC, vDT²C) and of their LeafSystem."""
 
 import dataclasses
 import functools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
 from dt2c_drake.control.kinematics import ControllerKinematics, RobotKinematics, manipulability
 from dt2c_drake.control.policies import CONTROLLERS, fov_angular_velocity
+from dt2c_drake.control.qp import N_SLACK, N_X, SOLVED, QpSolution, WarmStartedQp
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS, STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.estimation.measurement import measured_pose_error
 from dt2c_drake.floatmath import rigid_inverse
@@ -281,17 +283,22 @@ def test_non_finite_input_gives_a_failed_zero_solution():
     np.testing.assert_array_equal(s.x, 0.0)
 
 
-def largest_feasible_factor(solver: WholeBodyQp, B_v_E: np.ndarray, margin: float = 0.0
-                            ) -> float:
+def largest_feasible_factor(solver: WholeBodyQp, B_v_E: np.ndarray, margin: float = 0.0,
+                            rows: bool = False) -> float:
     """The oracle: max alpha in [0, 1] with G x = alpha B_v_E for some x in the solver's
     box (its last step's G and box), each bound moved inwards by ``margin`` / 2 of its
-    range, by HiGHS's simplex (scipy), not ProxQP."""
+    range, and with ``rows`` its inequality rows C x <= u, by HiGHS's simplex (scipy), not
+    ProxQP."""
     cost = np.zeros(N + 7)
     cost[-1] = -1.0
     inset = 0.5 * margin * (solver.x_upper - solver.x_lower)
     bounds = zip(solver.x_lower + inset, solver.x_upper - inset, strict=True)
+    inequalities = {}
+    if rows:
+        inequalities = {"A_ub": np.hstack([solver.C, np.zeros((len(solver.u), 1))]),
+                        "b_ub": solver.u}
     result = linprog(cost, A_eq=np.hstack([solver.G, -B_v_E[:, None]]), b_eq=np.zeros(6),
-                     bounds=[*bounds, (0.0, 1.0)], method="highs")
+                     bounds=[*bounds, (0.0, 1.0)], method="highs", **inequalities)
     assert result.status == 0
     return float(result.x[-1])
 
@@ -487,3 +494,149 @@ def test_on_the_station_the_flange_moves_as_referenced():
     assert np.linalg.norm(V) == pytest.approx(np.linalg.norm(V_ref), rel=0.1)
     assert controller.GetOutputPort("failures").Eval(
         controller.GetMyContextFromRoot(simulator.get_context()))[0] == 0
+
+
+# --- vDT²C's detectability task (V1)-(V4) --------------------------------------------------
+
+
+def _oblique_board(alpha_deg: float, distance: float = 2.5) -> np.ndarray:
+    """X_CT: the board ahead, turned about its vertical axis so that it is seen at
+    ``alpha_deg`` from its normal."""
+    return target_in_camera(distance, tilt=np.array([0.0, math.radians(alpha_deg), 0.0]))
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    arm_fraction=st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
+    v=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    omega=st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3),
+    target=st.tuples(st.floats(0.5, 6.0), st.floats(-0.75, 0.75), st.floats(-0.5, 0.5)),
+    tilt=st.lists(st.floats(-1.45, 1.45), min_size=3, max_size=3),
+)
+def test_vdt2c_keeps_its_dampers_and_scales_only_as_they_need(arm_fraction, v, omega, target,
+                                                               tilt):
+    """Property: the rows C x <= u hold (or the step was solved without them, counted), and
+    the exact factor is the largest that (1b)-(1d) and the rows allow (HiGHS's LP)."""
+    arm = _lower + 0.05 + np.asarray(arm_fraction) * (_upper - _lower - 0.1)
+    q = np.concatenate([[0.0, 0.0, 0.0], arm])
+    B_v_E = np.concatenate([v, omega])
+    solver = qp("vdt2c")
+    relaxed = solver.relaxed_steps
+    s = solver.step(q, B_v_E, target_in_camera(*target, tilt=np.asarray(tilt)))
+    assert s.ok, f"status {s.status}"
+    np.testing.assert_allclose(solver.G @ s.x, s.reference_scale * B_v_E, atol=TOL)
+    if solver.relaxed_steps == relaxed:
+        assert np.all(solver.C @ s.x <= solver.u + TOL)
+    margin = P.whole_body_qp.scale_margin
+    zero_feasible = np.all(solver.u >= 0.0) and np.all(solver.x_lower[:N] <= 0.0)
+    if np.abs(B_v_E / solver._slack_bound).max() <= 1.0 and zero_feasible:
+        assert s.reference_scale == 1.0
+    elif s.reference_scale < 1.0:
+        assert s.reference_scale == pytest.approx(
+            largest_feasible_factor(solver, B_v_E, margin, rows=True), rel=1e-6, abs=1e-7)
+
+
+def test_a_board_turning_edge_on_is_turned_back_and_dt2c_lets_it_turn():
+    """Seen at 73 degrees (within rho_s of the 75 degree limit), with a reference that
+    slides the camera sideways, away from the board's normal: vDT²C moves the camera so
+    that the board turns back toward it, at least as fast as its damper asks; DT²C follows
+    the reference, turning the board further away."""
+    X_CT = _oblique_board(73.0)
+    det_qp = qp("vdt2c")
+    # The board's normal points back and to -x_C: a camera sliding to +x_C turns it away.
+    B_v_E = np.concatenate([det_qp.kinematics.compute(Q_MAX_M).X_BC[:3, :3] @ [0.4, 0, 0],
+                            np.zeros(3)])
+    rates = {}
+    for controller in ("vdt2c", "dt2c"):
+        s = qp(controller).step(Q_MAX_M, B_v_E, X_CT)
+        assert s.ok
+        rates[controller] = det_qp.detectability.J_alpha @ s.qdot
+    det = det_qp.detectability
+    assert math.degrees(det.alpha) == pytest.approx(73.0, abs=1e-6)
+    v = P.vdt2c
+    bound = v.eta * (det_qp.policy.limits.max_view_angle - det.alpha - v.rho_s) / (
+        v.rho_i - v.rho_s)
+    assert bound < 0.0
+    assert rates["vdt2c"] <= bound + TOL
+    assert rates["dt2c"] > 0.05
+
+
+def test_the_viewing_angle_weight_rises_toward_the_limit():
+    """(V4): h_view = w_view sigma(alpha) sigma(||e_p||): nothing while the board faces the
+    camera, half of w_view (far from {C*}) where the damper starts, nearly w_view at the
+    limit, and the desired rate turns the board back beyond alpha_0."""
+    solver = WholeBodyQp("vdt2c")
+    kin = solver.kinematics.compute(Q_HOME)
+    limit = math.degrees(solver.policy.limits.max_view_angle)
+    alpha_0 = limit - math.degrees(P.vdt2c.rho_i)
+    weights = {a: solver.build(kin, Q_HOME, np.zeros(6), _oblique_board(a, 4.0))
+               for a in (0.0, alpha_0, limit)}
+    w_view = P.vdt2c.w_view
+    assert weights[0.0].h_view < 1e-6 * w_view
+    assert weights[alpha_0].h_view == pytest.approx(0.5 * w_view, rel=1e-3)
+    assert weights[limit].h_view > 0.99 * w_view
+    assert weights[alpha_0].view_rate == pytest.approx(0.0, abs=1e-9)
+    assert weights[limit].view_rate < 0.0
+    # near {C*}, the pose task: the term is off
+    near = solver.build(kin, Q_HOME, np.zeros(6), _oblique_board(limit, 0.7))
+    assert near.h_view < 0.1 * w_view
+
+
+def test_a_step_the_dampers_make_infeasible_is_solved_without_them():
+    solver = WholeBodyQp("vdt2c")
+    kin = solver.kinematics.compute(Q_HOME)
+    solver.build(kin, Q_HOME, np.zeros(6), _oblique_board(10.0))
+    solver.C[0, 0], solver.u[0] = 1.0, -5.0  # v_x <= -5 m/s: beyond the base's bound
+    solver._rows_active = 1
+    s = solver.solve_built()
+    assert s.ok and solver.relaxed_steps == 1
+    assert np.all(s.qdot >= solver.x_lower[:N] - TOL) and np.all(s.qdot <= solver.x_upper[:N] + TOL)
+
+
+def test_vdt2c_equals_dt2c_while_the_board_faces_the_camera():
+    """Far from every limit the task is inactive: the same solution as DT²C's (the soft
+    term's weight ~1e-11 of w_view)."""
+    X_CT = target_in_camera(3.0, azimuth=0.1)
+    B_v_E = np.array([0.3, 0.1, 0.0, 0.0, 0.05, 0.1])
+    solutions = [WholeBodyQp(c).step(Q_MAX_M, B_v_E, X_CT) for c in ("dt2c", "vdt2c")]
+    np.testing.assert_allclose(solutions[0].x, solutions[1].x, atol=TOL)
+
+
+def test_proxqp_can_report_a_feasible_scaled_reference_infeasible():
+    """The QP of one vDT²C step on the static target turned 72 degrees (the reference scaled
+    to 0.879 by the exact LP, one damper row loose): HiGHS finds it feasible; ProxQP reports
+    it primal infeasible, with or without the rows; backed off by scale_margin it solves.
+    Why WholeBodyQp.step backs the reference off once after a failed solve."""
+    data = np.load(Path(__file__).parent / "data" / "proxqp_false_infeasible.npz")
+    W, c, G, b, lower, upper, C, u = (data[k] for k in ("W", "c", "G", "b", "lo", "hi", "C", "u"))
+    feasible = linprog(np.zeros(N_X), A_eq=G, b_eq=b, A_ub=C, b_ub=u,
+                       bounds=list(zip(lower, upper, strict=True)), method="highs")
+    assert feasible.status == 0
+    p = P.whole_body_qp
+    for factor in (1.0, 1.0 - p.scale_margin):
+        solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf, p.qp_max_iter,
+                               len(u))
+        status, _ = solver.solve((W, c, G, factor * b, lower, upper, C, u), True)
+        assert (status == SOLVED) == (factor < 1.0)
+
+
+def test_a_failed_solve_is_tried_once_more_with_the_reference_backed_off(monkeypatch):
+    solver = WholeBodyQp("dt2c")
+    solve_built = WholeBodyQp.solve_built
+    calls = []
+
+    def fail_first(self):
+        calls.append(self.b.copy())
+        if len(calls) == 1:
+            return QpSolution(np.zeros(N_X), False, 2, 7, 1.0)
+        return solve_built(self)
+
+    monkeypatch.setattr(WholeBodyQp, "solve_built", fail_first)
+    B_v_E = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1])
+    s = solver.step(Q_HOME, B_v_E, target_in_camera(2.0))
+    backoff = 1.0 - P.whole_body_qp.scale_margin
+    assert s.ok and solver.backoff_steps == 1 and len(calls) == 2
+    np.testing.assert_allclose(calls[1], backoff * calls[0])
+    assert s.reference_scale == pytest.approx(backoff)
+    np.testing.assert_allclose(solver.G @ s.x, backoff * B_v_E, atol=TOL)
+    assert s.iterations >= 7

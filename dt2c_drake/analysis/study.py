@@ -28,6 +28,7 @@ from dt2c_drake.analysis.loss import (
     undetected_time_s,
 )
 from dt2c_drake.analysis.metrics import pose_errors, rmse_until
+from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.sim.scenario import Scenario, TargetConfig, load_scenario
 from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, SIDES, TargetTrajectory, line_arc_line
@@ -41,13 +42,13 @@ GRIDS: dict[str, dict[str, list]] = {
     "default": {
         "speeds": [1.0, 1.5, 2.0], "angles": [45.0, 90.0, 135.0, 180.0],
         "radii": [0.5, 1.0, 2.0, 4.0], "sides": list(SIDES), "seeds": [1],
-        "controllers": ["dt2c", "hmc"], "servos": ["apvs"],
+        "controllers": list(CONTROLLERS), "servos": ["apvs"],
     },
     "full": {
         "speeds": [1.0, 1.25, 1.5, 1.75, 2.0],
         "angles": [45.0, 67.5, 90.0, 112.5, 135.0, 157.5, 180.0],
         "radii": [0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0], "sides": list(SIDES), "seeds": [1, 2, 3],
-        "controllers": ["dt2c", "hmc"], "servos": ["apvs"],
+        "controllers": list(CONTROLLERS), "servos": ["apvs"],
     },
 }
 

@@ -13,16 +13,16 @@ scenario stay fixed whatever the outcomes):
 - Timing: the hold, then the cubic law over D = 1.5 L / v_peak (L the path's length), whose
   peak speed is v_peak. A run lasts hold + D + 14 s: the time the shipped 30 s run leaves
   after its target stops at 6 + 10 s (``--after-stop`` overrides it, for quick checks).
-- Strategies: DT2C and HMC (``--controllers``), with APVS (``--servos``, e.g. apvs,avs).
-  The seed perturbs the robot's start pose and the camera's noise.
+- Strategies: DT2C, HMC and vDT2C (``--controllers``), with APVS (``--servos``, e.g.
+  apvs,avs). The seed perturbs the robot's start pose and the camera's noise.
 
 Default grid: v_peak 1.0, 1.5, 2.0 m/s x phi 45, 90, 135, 180 deg x r 0.5, 1, 2, 4 m x left,
-right x seed 1 x DT2C, HMC: 192 runs, 5854 s simulated (a run 25 to 48 s); its measured
+right x seed 1 x DT2C, HMC, vDT2C: 288 runs, 8781 s simulated (a run 25 to 48 s); its measured
 time is in docs/comparison.md (``--plan`` estimates it from the runs in ``--out``). A
 second seed would double it.
 ``--full``: v_peak 1.0 to 2.0 every 0.25 m/s x phi 45 to 180 every 22.5 deg x r 0.5, 0.75,
-1, 1.5, 2, 3, 4 m x left, right x seeds 1, 2, 3 x DT2C, HMC: 2940 runs, 88684 s simulated
-(15 times the default grid).
+1, 1.5, 2, 3, 4 m x left, right x seeds 1, 2, 3 x DT2C, HMC, vDT2C: 4410 runs, 133026 s
+simulated (15 times the default grid).
 A check grid: ``--speeds 1.5 --angles 90,180 --radii 1 --seeds 1`` (8 runs, 227 s simulated).
 ``--speeds``, ``--angles``, ``--radii``, ``--sides``, ``--seeds``, ``--controllers`` and
 ``--servos`` override an axis of either (comma-separated). ``--plan`` prints the grid's size

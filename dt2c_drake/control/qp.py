@@ -70,11 +70,11 @@ class WarmStartedQp:
         self.needs_init = True
         self._l = np.full(n_in, -np.inf) if n_in else None
 
-    def solve_or_restart(self, problem: tuple, box_changed: bool
+    def solve_or_restart(self, problem: tuple, box_changed: bool, rows_changed: bool = True
                          ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """:meth:`solve`; if that does not converge (a problem far from the last one can
         exhaust the iteration cap), once more from a cold start. The iterations of both."""
-        status, iterations = self.solve(problem, box_changed)
+        status, iterations = self.solve(problem, box_changed, rows_changed)
         if status != SOLVED:
             self.needs_init = True
             status, more = self.solve(problem, True)
@@ -83,11 +83,12 @@ class WarmStartedQp:
             self.needs_init = True
         return status, iterations
 
-    def solve(self, problem: tuple, box_changed: bool
+    def solve(self, problem: tuple, box_changed: bool, rows_changed: bool = True
               ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """Solves ``problem`` = (W, c, G, b, x_lower, x_upper) or, with inequality rows,
         (W, c, G, b, x_lower, x_upper, C, u), warm-started from this solver's previous result;
-        the box is handed to the solver only if ``box_changed`` (since the last solve)."""
+        the box and the rows are handed to the solver only if ``box_changed``,
+        ``rows_changed`` (since the last solve)."""
         qp = self.qp
         W, c, G, b, x_lower, x_upper = problem[:6]
         C, u = problem[6:] if len(problem) > 6 else (None, None)
@@ -99,7 +100,7 @@ class WarmStartedQp:
             qp.settings.initial_guess = _WARM_START
             self.needs_init = False
         else:
-            rows = {} if C is None else {"C": C, "u": u}
+            rows = {} if C is None or not rows_changed else {"C": C, "u": u}
             if box_changed:
                 qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper, **rows)
             else:

@@ -70,6 +70,7 @@ import numpy as np
 
 from dt2c_drake.control.detectability import (
     N_ROWS,
+    Detectability,
     DetectabilityLimits,
     detectability,
     detectability_rows,
@@ -109,13 +110,19 @@ class WholeBodyQp:
     every step (``update`` + warm-started ``solve``; see :meth:`solve_built`).
 
     :meth:`step` = ``kinematics.compute`` + :meth:`build` + :meth:`reference_factor` (B_v_E
-    scaled, its direction kept, where (1b)-(1d) cannot realise it) + :meth:`solve_built`.
+    scaled, its direction kept, where (1b)-(1d) cannot realise it) + :meth:`solve_built`
+    (once more, the reference backed off, if that fails).
     The arrays of the last step's QP are kept: ``W``, ``c``, ``G``, ``b`` and the box
     ``x_lower``, ``x_upper``: ``policy.x_lower/upper`` with the active dampers (1c) folded in.
     ``reference_scaling`` (:data:`REFERENCE_SCALINGS`) and ``hmc_form`` (:data:`HMC_FORMS`):
     see :meth:`reference_factor` and :func:`hmc_policy`. With a detectability task (vDT²C)
     also its rows ``C`` (3 x 15) x <= ``u`` and the last step's angles ``detectability``;
     ``relaxed_steps`` counts the steps solved without the rows (they made the QP infeasible).
+    ``backoff_steps`` counts the steps whose solve failed and was tried once more with the
+    reference backed off by ``scale_margin``: ProxQP can report a feasible reference
+    infeasible where its feasible set is thin (measured: a reference at 0.879 of the
+    original, feasible for HiGHS, reported primal infeasible by ProxQP from any initial
+    guess and tolerance; solved at 0.99 of it).
     """
 
     def __init__(self, controller: ControllerName = "dt2c",
@@ -169,9 +176,12 @@ class WholeBodyQp:
         self.u = np.ones(n_in)
         self._A_det = self.C[:, :N]
         self._rows_active = 0
+        self._rows_changed = True  # since the last solve
         self._u_relaxed = np.ones(n_in)
         self._C_relaxed = np.zeros((n_in, N_X))
         self.relaxed_steps = 0
+        self.backoff_steps = 0
+        self._backoff = 1.0 - p.scale_margin
         self.detectability = None
         self._slack_bound = np.minimum(-self.policy.x_lower[N:], self.policy.x_upper[N:])
         self._slack_bound_list = self._slack_bound.tolist()
@@ -255,18 +265,21 @@ class WholeBodyQp:
         self._errors = errors
         return weights
 
-    def _detectability_rows(self, det) -> None:
+    def _detectability_rows(self, det: Detectability | None) -> None:
         """(V3): the dampers as rows C x <= u, within the box of this step (all inactive
         while {T} has not been seen)."""
+        was_active = self._rows_active
         if det is None:
-            self._A_det.fill(0.0)
-            self.u.fill(1.0)
+            if was_active:
+                self._A_det.fill(0.0)
+                self.u.fill(1.0)
             self._rows_active = 0
-            return
-        v = self.policy.detectability
-        self._rows_active = detectability_rows(
-            det, self.policy.limits, v.rho_i, v.rho_s, v.eta, v.image_rho_i, v.image_rho_s,
-            self.x_lower[:N], self.x_upper[:N], self._A_det, self.u)
+        else:
+            v = self.policy.detectability
+            self._rows_active = detectability_rows(
+                det, self.policy.limits, v.rho_i, v.rho_s, v.eta, v.image_rho_i,
+                v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self.u)
+        self._rows_changed = self._rows_changed or bool(was_active or self._rows_active)
 
     def _dampers(self, q_a: list[float]) -> None:
         """(3): NEO's velocity dampers, each active only within rho_i of its limit, folded
@@ -305,12 +318,14 @@ class WholeBodyQp:
         if self.C.shape[0]:
             problem = (*problem, self.C, self.u)
         t0 = time.perf_counter()
-        status, iterations = self._solver.solve_or_restart(problem, self._box_changed)
-        self._box_changed = False
+        status, iterations = self._solver.solve_or_restart(problem, self._box_changed,
+                                                           self._rows_changed)
+        self._box_changed = self._rows_changed = False
         if status != SOLVED and self._rows_active:  # the dampers made it infeasible
             self.relaxed_steps += 1
             status, more = self._solver.solve_or_restart(
                 (*problem[:6], self._C_relaxed, self._u_relaxed), True)
+            self._rows_changed = True  # the solver holds the relaxed rows
             iterations += more
         solve_us = (time.perf_counter() - t0) * 1e6
         x = self._solver.qp.results.x.copy()
@@ -383,6 +398,14 @@ class WholeBodyQp:
             self.b *= scale
         t2 = time.perf_counter()
         solution = self.solve_built()
+        if not solution.ok:  # ProxQP's false infeasibility at the box's edge: backed off once
+            self.backoff_steps += 1
+            self.b *= self._backoff
+            scale *= self._backoff
+            retry = self.solve_built()
+            retry.iterations += solution.iterations
+            retry.solve_us += solution.solve_us
+            solution = retry
         solution.reference_scale = scale
         solution.kinematics_us = (t1 - t0) * 1e6
         solution.build_us = (t2 - t1) * 1e6
