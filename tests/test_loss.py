@@ -14,11 +14,13 @@ from dt2c_drake.analysis.loss import (
     FAILURE_CAUSES,
     bearing_deg,
     board_view_angle_deg,
+    camera_speed,
     classify_failure,
     first_loss_sample,
     true_X_CT,
     undetected_time_s,
     view_cause,
+    view_hold_speed,
 )
 from dt2c_drake.analysis.metrics import longest_detection_gap, run_summary
 from dt2c_drake.markers import marker_layout
@@ -300,3 +302,18 @@ def test_a_successful_run_has_no_cause(qp_failure_time_s):
 def test_every_cause_is_named():
     assert FAILURE_CAUSES == ("left_fov", "too_oblique", "too_small_or_far",
                               "undetected_while_visible", "qp_failure", "never_converged")
+
+
+def test_the_hold_speed_is_the_speed_of_a_camera_fixed_in_the_target_frame():
+    # The target drives a circle of radius 2 m at 1 m/s, turning with its path; a camera
+    # held 1.5 m behind its board (in {T}) moves exactly that fast, one at rest does not.
+    t = np.linspace(0.0, 4.0, 401)
+    heading = 0.5 * t
+    p_WT = np.column_stack([2.0 * np.sin(heading), 2.0 * (1.0 - np.cos(heading)),
+                            np.ones_like(t)])
+    R_WT = np.stack([rot_z(h) for h in heading])
+    p_WC_held = p_WT + np.einsum("kij,j->ki", R_WT, [-1.5, 0.0, 0.0])
+    hold = view_hold_speed(t, p_WC_held, p_WT, R_WT)
+    np.testing.assert_allclose(hold[1:-1], camera_speed(t, p_WC_held)[1:-1], rtol=1e-3)
+    np.testing.assert_allclose(hold[1:-1], 0.5 * math.hypot(2.0, 1.5), rtol=1e-3)  # omega r_C
+    assert np.all(camera_speed(t, np.zeros_like(p_WT)) == 0.0)

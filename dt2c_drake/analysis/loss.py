@@ -6,9 +6,10 @@ Plain numpy on a run log (the format of :mod:`dt2c_drake.analysis.metrics`), whi
 ``detection_valid`` (K,) bool (the detector's last frame gave a pose) and, optionally,
 ``qp_failures`` (K,) (cumulative count).
 
-Geometry per sample: :func:`bearing_deg` (the angle of {T} off the optical axis) and
-:func:`board_view_angle_deg` (how obliquely the camera sees the board). The cause of a
-failure: :func:`classify_failure`, one of :data:`FAILURE_CAUSES` or None for a success.
+Geometry per sample: :func:`bearing_deg` (the angle of {T} off the optical axis),
+:func:`board_view_angle_deg` (how obliquely the camera sees the board) and
+:func:`view_hold_speed` against :func:`camera_speed` (whether the robot could keep up). The
+cause of a failure: :func:`classify_failure`, one of :data:`FAILURE_CAUSES` or None for a success.
 """
 
 import dataclasses
@@ -49,6 +50,28 @@ def board_view_angle_deg(p_WC: np.ndarray, p_WT: np.ndarray, R_WT: np.ndarray) -
     """The board's viewing angle [deg], (K,): the angle between the board's normal z_T and
     the line of sight from {T} to {C} (0: seen head-on; over 90: seen from behind)."""
     return _angle_deg(np.asarray(R_WT)[..., :, 2], np.asarray(p_WC) - np.asarray(p_WT))
+
+
+def view_hold_speed(t: np.ndarray, p_WC: np.ndarray, p_WT: np.ndarray, R_WT: np.ndarray
+                    ) -> np.ndarray:
+    """The speed [m/s], (K,), at which the camera would have to move to keep its position in
+    {T} (and so the board's viewing angle and distance): |v_T + omega_T x (p_C - p_T)|, with
+    the target's velocity and yaw rate about the vertical by central differences of its
+    logged path. Against the camera's own speed it says when the robot cannot keep up."""
+    t = np.asarray(t, dtype=float)
+    p_WT = np.asarray(p_WT, dtype=float)
+    R_WT = np.asarray(R_WT, dtype=float)
+    v_T = np.gradient(p_WT, t, axis=0)
+    yaw = np.unwrap(np.arctan2(R_WT[:, 1, 0], R_WT[:, 0, 0]))
+    omega = np.zeros_like(p_WT)
+    omega[:, 2] = np.gradient(yaw, t)
+    return np.linalg.norm(v_T + np.cross(omega, np.asarray(p_WC) - p_WT), axis=1)
+
+
+def camera_speed(t: np.ndarray, p_WC: np.ndarray) -> np.ndarray:
+    """The camera's speed [m/s], (K,), by central differences of its logged path."""
+    return np.linalg.norm(np.gradient(np.asarray(p_WC, dtype=float),
+                                      np.asarray(t, dtype=float), axis=0), axis=1)
 
 
 def undetected_time_s(t: np.ndarray, detection_valid: np.ndarray) -> float:

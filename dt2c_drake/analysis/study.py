@@ -24,8 +24,10 @@ from dt2c_drake.analysis.loss import (
     VIEW_CAUSES,
     bearing_deg,
     board_view_angle_deg,
+    camera_speed,
     classify_failure,
     undetected_time_s,
+    view_hold_speed,
 )
 from dt2c_drake.analysis.metrics import pose_errors, rmse_until
 from dt2c_drake.control.policies import CONTROLLERS
@@ -112,6 +114,15 @@ def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray]
         cause, failure_time = "simulation_error", summary["sim_s"]
     upto = slice(None) if failure.loss_sample is None else slice(failure.loss_sample + 1)
     t, e = log["t"], pose_errors(log)
+    at_loss = {"loss_distance_m": None, "loss_hold_speed_mps": None,
+               "loss_camera_speed_mps": None}
+    if failure.loss_sample is not None:
+        k = failure.loss_sample
+        at_loss = {
+            "loss_distance_m": float(np.linalg.norm(log["p_WC"][k] - log["p_WT"][k])),
+            "loss_hold_speed_mps": float(view_hold_speed(t, log["p_WC"], log["p_WT"],
+                                                         log["R_WT"])[k]),
+            "loss_camera_speed_mps": float(camera_speed(t, log["p_WC"])[k])}
     settling = summary["settling_time_s"]
     return {
         **dataclasses.asdict(case), "strategy": case.strategy, "camera": scenario.camera_mode,
@@ -123,6 +134,7 @@ def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray]
                                                      log["p_WT"])[upto])),
         "peak_view_angle_deg": float(np.max(board_view_angle_deg(log["p_WC"], log["p_WT"],
                                                                  log["R_WT"])[upto])),
+        **at_loss,
         "undetected_s": undetected_time_s(t, log["detection_valid"]),
         "lost_max_s": summary["lost_max_s"],
         "settling_time_position_s": settling["position_m"],

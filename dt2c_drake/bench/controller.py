@@ -1,4 +1,4 @@
-"""``dt2c bench controller``: time per whole-body controller step (DT²C and HMC), from Python.
+"""``dt2c bench controller``: time per whole-body controller step (DT²C, HMC, vDT²C), in Python.
 
 One step is what :class:`~dt2c_drake.control.controller.WholeBodyController` runs every control
 period: kinematics (Jacobian, manipulator Hessian, poses), the weights and the FoV reference,
@@ -80,7 +80,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     X_WC = kin.X_WC
     # Filled now, so that their pages are resident before the memory is first read.
     total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
-    failures = scaled = 0
+    failures = scaled = damped = 0
     rss_start = rss_half = 0.0
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
@@ -106,6 +106,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
             iterations[k] = solution.iterations
             failures += not solution.ok
             scaled += solution.reference_scale < 1.0
+            damped += qp.detectability_rows_active > 0
         qdot = np.clip(solution.qdot, x_lower, x_upper)
         yaw = q[2]
         R_WB = RotationMatrix.MakeZRotation(yaw).matrix()
@@ -126,6 +127,9 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         "iterations_max": float(iterations.max()),
         "failures": float(failures),
         "scaled_reference_steps": float(scaled),
+        "damper_steps": float(damped),  # vDT²C: steps with a detectability damper active
+        "relaxed_steps": float(qp.relaxed_steps),
+        "backoff_steps": float(qp.backoff_steps),
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
@@ -158,7 +162,14 @@ def main(argv: list[str] | None = None) -> int:
               f"includes preemption); max iterations {r['iterations_max']:.0f}, failures "
               f"{r['failures']:.0f}, steps with an unreachable (scaled) reference "
               f"{r['scaled_reference_steps']:.0f}, final ||C_t_C*|| "
-              f"{r['final_distance_C_Cstar_m']:.3f} m")
+              f"{r['final_distance_C_Cstar_m']:.3f} m; solves backed off "
+              f"{r['backoff_steps']:.0f}")
+        if controller == "vdt2c":
+            dt2c = results["dt2c"]
+            print(f"      steps with a detectability damper active {r['damper_steps']:.0f}, "
+                  f"solved without the dampers {r['relaxed_steps']:.0f}; against DT²C: "
+                  f"median x{r['median_us'] / dt2c['median_us']:.2f}, p99 "
+                  f"x{r['p99_us'] / dt2c['p99_us']:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -38,7 +38,10 @@ classified at its first sample without a detection as ``left_fov``, ``too_obliqu
 ``never_converged``; ``simulation_error`` for a run the simulation stopped, unless it lost the
 target first; null for a success) and ``failure_time_s``; ``peak_bearing_deg`` (of {T} off the
 optical axis) and ``peak_view_angle_deg`` (of the board), up to the loss's sample (the whole
-run if it never loses the target); ``undetected_s`` (in all), ``lost_max_s``; per position
+run if it never loses the target); at the loss's sample, the distance {C} to {T}
+(``loss_distance_m``), the speed the camera would need to keep its place in {T}
+(``loss_hold_speed_mps``, ``loss.view_hold_speed``) and its own (``loss_camera_speed_mps``);
+``undetected_s`` (in all), ``lost_max_s``; per position
 and yaw, the RMSE from t = 0 to the run's own settling time (Sec. VI tolerances) and over the
 whole run; final errors; ``qp_failures``; ``wall_s``.
 
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--radii", help="arc radii r (m), e.g. 0.5,1")
     parser.add_argument("--sides", help="turning sides: left, right")
     parser.add_argument("--seeds", help="seeds, e.g. 1,2,3")
-    parser.add_argument("--controllers", help="dt2c, hmc")
+    parser.add_argument("--controllers", help="dt2c, hmc, vdt2c")
     parser.add_argument("--servos", help="apvs, avs")
     parser.add_argument("--camera", choices=CAMERA_MODES, default="projected")
     parser.add_argument("--after-stop", type=float,

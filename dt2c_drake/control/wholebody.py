@@ -281,6 +281,11 @@ class WholeBodyQp:
                 v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self.u)
         self._rows_changed = self._rows_changed or bool(was_active or self._rows_active)
 
+    @property
+    def detectability_rows_active(self) -> int:
+        """How many of the last step's detectability dampers were active (0 without the task)."""
+        return self._rows_active
+
     def _dampers(self, q_a: list[float]) -> None:
         """(3): NEO's velocity dampers, each active only within rho_i of its limit, folded
         into the arm joints' box."""

@@ -1,0 +1,21 @@
+"""``dt2c bench controller`` times every controller, vDT²C's dampers included."""
+
+import json
+
+from dt2c_drake.cli import main as dt2c
+from dt2c_drake.control.policies import CONTROLLERS
+
+
+def test_every_controller_is_timed_and_vdt2c_against_dt2c(tmp_path, capsys):
+    out = tmp_path / "controller.json"
+    assert dt2c(["bench", "controller", "--steps", "300", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    results = json.loads(out.read_text())
+    assert list(results) == list(CONTROLLERS)
+    for controller, r in results.items():
+        assert r["median_us"] > 0.0 and r["p99_us"] >= r["median_us"], controller
+        assert r["failures"] == 0.0
+        assert f"{controller:5s} median_us" in printed
+    assert results["dt2c"]["damper_steps"] == 0.0 == results["hmc"]["damper_steps"]
+    assert results["vdt2c"]["damper_steps"] > 0.0  # its dampers act in the benchmark's loop
+    assert "against DT²C: median x" in printed
