@@ -20,6 +20,7 @@ from dt2c_drake.analysis.tables import (
     regenerate,
 )
 from dt2c_drake.cli import main as dt2c
+from dt2c_drake.commands.benchmark import ALL_STRATEGIES
 from dt2c_drake.config import ConfigError
 
 DOC = """# Title
@@ -58,17 +59,18 @@ def test_readme_blocks_hold_their_tables():
 
 
 def test_headline_results_are_what_their_blocks_say():
-    """The README's three Table IVs: 5 runs of the four strategies, the defaults (no
-    --set), a complete benchmark; the camera and scenario as the command says."""
+    """The README's four Table IVs: 5 runs of every strategy, the defaults (no --set), a
+    complete benchmark; the camera and scenario as the command says."""
     manifest = load_manifest()
     for name, scenario, camera in [("dynamic_projected", "dynamic_target", "--camera projected"),
                                    ("static_projected", "static_target", "--camera projected"),
-                                   ("dynamic_rendered", "dynamic_target", None)]:
+                                   ("dynamic_rendered", "dynamic_target", None),
+                                   ("static_rendered", "static_target", None)]:
         results = json.loads((REPO_ROOT / RESULTS_DIR / name / "results.json").read_text())
         assert results["complete"] is True and results["overrides"] == []
-        assert [k for k in results if k not in ("complete", "overrides")] == [
-            "apvs+dt2c", "avs+dt2c", "apvs+hmc", "avs+hmc"]
-        assert {results[s]["runs"] for s in ("apvs+dt2c", "avs+hmc")} == {5}
+        assert [k for k in results if k not in ("complete", "overrides")] == list(
+            ALL_STRATEGIES)
+        assert {results[s]["runs"] for s in ALL_STRATEGIES} == {5}
         command = manifest.results[name].command
         assert command.startswith(f"dt2c benchmark {scenario} ")
         assert ("--camera" in command) == (camera is not None)

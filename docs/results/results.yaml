@@ -23,52 +23,66 @@ results:
     command: >-
       dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2
       --out out/rendered_defaults
+  static_rendered:
+    command: >-
+      dt2c benchmark static_target --strategies all --runs 5 --jobs 2
+      --out out/rendered_static_defaults
 
   # docs/comparison.md, Section 1: one choice (or a named combination) reverted.
   dynamic_slack_box:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --out out/ab/slack_box
   dynamic_hold_fov:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set loss_policy=hold_fov --out out/ab/hold_fov
   dynamic_slack_box_hold_fov:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --set loss_policy=hold_fov
       --out out/ab/slack_box_hold_fov
   dynamic_board:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set detector.method=board --out out/ab/board
   dynamic_hmc_public_code:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.hmc_form=public_code --out out/ab/hmc_public_code
   dynamic_level_home:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set "robot.arm_q=[-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]"
       --set "target.initial_pose=[6.783, 0.0, 0.0]"
       --set "target.waypoints=[[9.86, 0.0], [12.11, 1.23], [12.93, 3.59], [12.73, 5.33]]"
       --out out/ab/level_home
   dynamic_no_latency:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set detector.latency_s=0.0 --out out/ab/no_latency
   dynamic_no_base_limits:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set robot.base_acceleration_limits=false --out out/ab/no_base_limits
   dynamic_limits_90deg_10px:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set projected.max_view_angle_deg=90 --set projected.min_marker_side_px=10
       --out out/ab/limits_90deg_10px
   dynamic_all_reverted:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --set loss_policy=hold_fov
       --set detector.method=board
       --set "robot.arm_q=[-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]"
@@ -79,27 +93,32 @@ results:
       --out out/ab/all_reverted
   dynamic_slack_box_hmc_public_code:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --set whole_body.hmc_form=public_code
       --out out/ab/slack_box_hmc_public_code
   dynamic_hold_fov_hmc_public_code:
     command: >-
-      dt2c benchmark dynamic_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark dynamic_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set loss_policy=hold_fov --set whole_body.hmc_form=public_code
       --out out/ab/hold_fov_hmc_public_code
 
   # docs/comparison.md, the static target.
   static_slack_box:
     command: >-
-      dt2c benchmark static_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark static_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --out out/ab/static_slack_box
   static_hmc_public_code:
     command: >-
-      dt2c benchmark static_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark static_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.hmc_form=public_code --out out/ab/static_hmc_public_code
   static_all_reverted:
     command: >-
-      dt2c benchmark static_target --strategies all --runs 5 --jobs 2 --camera projected
+      dt2c benchmark static_target --strategies apvs+dt2c,avs+dt2c,apvs+hmc,avs+hmc
+      --runs 5 --jobs 2 --camera projected
       --set whole_body.reference_scaling=slack_box --set loss_policy=hold_fov
       --set detector.method=board
       --set "robot.arm_q=[-0.27, -1.356, 1.402, -0.046, 1.301, 0.0]"
@@ -121,6 +140,10 @@ blocks:
     kind: table_iv
     files: [README.md]
     results: [{result: dynamic_rendered}]
+  static_rendered:
+    kind: table_iv
+    files: [README.md]
+    results: [{result: static_rendered}]
   comparison_dynamic:
     kind: comparison
     files: [docs/comparison.md]
