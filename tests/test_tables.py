@@ -18,6 +18,7 @@ from dt2c_drake.analysis.tables import (
     load_results,
     marked_blocks,
     regenerate,
+    strategy_entries,
 )
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.benchmark import ALL_STRATEGIES
@@ -46,7 +47,8 @@ def test_committed_blocks_match_their_results():
 
 def test_the_manifest_covers_readme_and_the_comparison():
     blocks = {u.path.relative_to(REPO_ROOT).as_posix(): u.blocks for u in regenerate()}
-    assert blocks["README.md"] == ["dynamic_projected", "static_projected", "dynamic_rendered"]
+    assert blocks["README.md"] == ["dynamic_projected", "static_projected", "dynamic_rendered",
+                                   "static_rendered"]
     assert blocks["docs/comparison.md"] == ["comparison_dynamic", "comparison_static"]
 
 
@@ -180,7 +182,9 @@ def test_each_kind_fills_its_block(root):
     assert blocks["settling"].splitlines()[1].startswith("| Strategy | Settling time")
     assert f"| {hmc['settling_time_s']:.3f} |" in blocks["settling"]
     labels = [row.split("|")[1].strip() for row in blocks["ab"].splitlines()[3:]]
-    assert labels == ["defaults"] * 4 + ["dyn_slack"] * 4
+    dyn_slack = json.loads((root / RESULTS_DIR / "dyn_slack" / "results.json").read_text())
+    assert labels == ["defaults"] * len(strategy_entries(dyn)) + ["dyn_slack"] * len(
+        strategy_entries(dyn_slack))
 
 
 def test_tables_check_names_the_stale_blocks_and_writes_nothing(root, capsys):
