@@ -38,6 +38,7 @@ def rows(markdown: str) -> list[list[str]]:
 
 def test_display_name():
     assert display_name("apvs+dt2c") == "APVS + DT2C"
+    assert display_name("avs+vdt2c") == "AVS + vDT2C"
     assert display_name("avs+hmc") == "AVS + HMC"
 
 

@@ -40,9 +40,14 @@ _TABLE_KINDS = {
 SETTLED_AT_START = "settled at 0 s"
 
 
+# How the tables and figures write each part of a strategy's name (else: upper case).
+_DISPLAY = {"vdt2c": "vDT2C"}
+
+
 def display_name(strategy: str) -> str:
-    """'apvs+dt2c' -> 'APVS + DT2C'."""
-    return " + ".join(part.strip().upper() for part in strategy.split("+"))
+    """'apvs+dt2c' -> 'APVS + DT2C', 'apvs+vdt2c' -> 'APVS + vDT2C'."""
+    parts = (part.strip() for part in strategy.split("+"))
+    return " + ".join(_DISPLAY.get(part, part.upper()) for part in parts)
 
 
 def _fmt(x: float | None) -> str:
