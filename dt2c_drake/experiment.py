@@ -20,9 +20,9 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSyst
 from dt2c_drake.analysis.metrics import run_summary
 from dt2c_drake.analysis.run_log import RunLog
 from dt2c_drake.control.controller import WholeBodyController
+from dt2c_drake.control.detectability import DetectabilityLimits
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
-from dt2c_drake.control.wholebody import detectability_limits
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
@@ -92,7 +92,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
-        limits=detectability_limits(scenario.vision())))
+        limits=DetectabilityLimits.from_vision(scenario.vision())))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
     builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))
@@ -169,8 +169,7 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
             log.error("could not save the playback to %s: %s", record, exc)
     context = simulator.get_context()
     return RunResult(experiment.run_log.arrays(context), wall, context.get_time(), error, cpu,
-    playback,
-                     context)
+                     playback, context)
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,

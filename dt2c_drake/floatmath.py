@@ -3,7 +3,7 @@
 Between plant steps that evict the caches every numpy or pydrake call costs a few
 microseconds, so the control-rate stages (the PBVS, the Kalman prediction, the whole-body QP's
 inputs) do their small fixed-size algebra on Python floats, through these functions only.
-Each is checked against Drake or scipy in ``tests/test_floatmath.py``. Outside the control
+Each is checked against Drake, scipy or numpy in ``tests/test_floatmath.py``. Outside the control
 loop use ``RotationMatrix``, ``RollPitchYaw``, ``Quaternion``, ``AngleAxis`` or scipy's
 ``Rotation`` instead.
 """
@@ -82,6 +82,17 @@ def mat_vec(R: Sequence[Sequence[float]], v: Sequence[float]) -> Vec3:
     return (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z)
 
 
+def norm(v: Sequence[float]) -> float:
+    """||v|| of a 3-vector, in floats."""
+    x, y, z = v
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def cross(a: Sequence[float], b: Sequence[float]) -> Vec3:
+    """a x b for 3-vectors, in floats."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
 
 
 def rigid_inverse(X: np.ndarray) -> np.ndarray:
@@ -92,7 +103,3 @@ def rigid_inverse(X: np.ndarray) -> np.ndarray:
     X_inv[:3, 3] = -R_T @ X[:3, 3]
     return X_inv
 
-
-# Every live solver, so that the ProxQP objects can be released at interpreter exit: pydrake
-# never frees a Python LeafSystem (nor what it holds), and nanobind then reports each ProxQP
-# object still alive as a leak on stderr.

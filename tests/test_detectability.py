@@ -1,5 +1,6 @@
 """vDT²C's detectability task: the angles, their Jacobians, the dampers (V1)-(V3)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,15 +16,15 @@ from dt2c_drake.control.detectability import (
     velocity_damper,
 )
 from dt2c_drake.control.kinematics import RobotKinematics
-from dt2c_drake.control.wholebody import detectability_limits
 from dt2c_drake.models import ARM_HOME, N_BASE, N
 from dt2c_drake.params import paper_params
+from dt2c_drake.perception.config import vision_config
 
 P = paper_params()
 V = P.vdt2c
 KIN = RobotKinematics()
 C_P_CE = tuple(KIN.compute(np.zeros(N)).X_CE[:3, 3].tolist())
-LIMITS = detectability_limits()
+LIMITS = DetectabilityLimits.from_vision(vision_config())
 _lower, _upper = KIN.q_lower[N_BASE:], KIN.q_upper[N_BASE:]
 _BOX = np.asarray(P.whole_body_qp.kappa_plus[:N])
 
@@ -118,7 +119,10 @@ def test_undefined_where_the_target_is_in_the_image_plane():
 
 
 def test_the_limits_are_the_detectors_and_the_cameras():
-    limits = DetectabilityLimits.from_camera(75.0, 848, 480, 90.0)
+    vision = vision_config()
+    vision.projected.max_view_angle_deg = 75.0
+    vision.camera = dataclasses.replace(vision.camera, width=848, height=480, fov_x_deg=90.0)
+    limits = DetectabilityLimits.from_vision(vision)
     assert math.degrees(limits.max_view_angle) == pytest.approx(75.0)
     assert math.degrees(limits.half_fov_x) == pytest.approx(45.0)
     assert math.degrees(limits.half_fov_y) == pytest.approx(math.degrees(math.atan(480 / 848)))

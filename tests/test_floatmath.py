@@ -12,7 +12,15 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw
 from scipy.spatial.transform import Rotation
 
-from dt2c_drake.floatmath import all_finite, axis_angle, mat_vec, quaternion, rigid_inverse
+from dt2c_drake.floatmath import (
+    all_finite,
+    axis_angle,
+    cross,
+    mat_vec,
+    norm,
+    quaternion,
+    rigid_inverse,
+)
 
 rotation_vectors = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
     lambda v: np.linalg.norm(v) > 1e-6)
@@ -52,10 +60,13 @@ def test_axis_angle_of_the_identity_is_zero_about_x():
     assert axis_angle(np.eye(3).tolist()) == (0.0, (1.0, 0.0, 0.0))
 
 
-def test_mat_vec_and_all_finite():
+def test_mat_vec_cross_norm_and_all_finite():
     R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
     v = np.array([1.0, -2.0, 0.5])
     np.testing.assert_allclose(mat_vec(R.tolist(), v.tolist()), R @ v, atol=1e-15)
+    w = np.array([0.3, 0.7, -1.1])
+    np.testing.assert_array_equal(cross(v.tolist(), w.tolist()), np.cross(v, w))
+    assert norm(v.tolist()) == pytest.approx(np.linalg.norm(v), rel=1e-15)
     assert all_finite(np.arange(9.0))
     with np.errstate(over="ignore"):  # the sum overflows: the exact test decides
         assert all_finite(np.array([1e308, 1e308]))

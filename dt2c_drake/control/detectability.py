@@ -31,7 +31,9 @@ import math
 
 import numpy as np
 
-from dt2c_drake.floatmath import Rows3, Vec3, mat_vec
+from dt2c_drake.floatmath import Rows3, Vec3, cross, mat_vec, norm
+from dt2c_drake.perception.camera_model import fov_y_rad
+from dt2c_drake.perception.config import VisionConfig
 
 N_ROWS = 3  # the dampers: viewing angle, horizontal and vertical image angle
 # An inactive row: 0 qdot <= 1, always satisfied (ProxQP's dense solver keeps a fixed size).
@@ -50,12 +52,13 @@ class DetectabilityLimits:
     half_fov_y: float
 
     @classmethod
-    def from_camera(cls, max_view_angle_deg: float, width: int, height: int,
-                    fov_x_deg: float) -> "DetectabilityLimits":
-        """From the detector's limit and a pinhole camera of square pixels."""
-        tan_x = math.tan(math.radians(fov_x_deg) / 2.0)
-        return cls(math.radians(max_view_angle_deg), math.atan(tan_x),
-                   math.atan(tan_x * height / width))
+    def from_vision(cls, vision: VisionConfig) -> "DetectabilityLimits":
+        """From a vision configuration (a scenario's ``vision()``, or the project's
+        ``vision_config()``): its detector's viewing-angle limit and its camera's fields of
+        view."""
+        camera = vision.camera
+        return cls(math.radians(vision.projected.max_view_angle_deg),
+                   math.radians(camera.fov_x_deg) / 2.0, fov_y_rad(camera) / 2.0)
 
 
 @dataclasses.dataclass(slots=True)
@@ -82,10 +85,6 @@ class Detectability:
         return self.J[2]
 
 
-def _cross(a: Vec3, b: Vec3) -> Vec3:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
 def detectability(B_J_E: np.ndarray, R_BC: Rows3, C_p_CE: Vec3, X_CT: np.ndarray
                   ) -> Detectability | None:
     """The angles and their Jacobians for the target pose ``X_CT`` (4 x 4); None where they
@@ -99,7 +98,7 @@ def detectability(B_J_E: np.ndarray, R_BC: Rows3, C_p_CE: Vec3, X_CT: np.ndarray
     through J_vC = C_J_vE + [C_p_CE]x C_J_w (s^T [a]x = (s x a)^T) and C_J = C_R_B B_J_E:
     J_s = [R_BC k_v, R_BC k_w] B_J_E, one product for the three. Floats but for that."""
     (_, _, r02, x), (_, _, r12, y), (_, _, r22, z), _ = X_CT.tolist()
-    d = math.sqrt(x * x + y * y + z * z)
+    d = norm((x, y, z))
     if x * x + z * z < _MIN_SQUARED_M or y * y + z * z < _MIN_SQUARED_M:
         return None
     n = (r02, r12, r22)  # z_T in {C}
@@ -111,14 +110,14 @@ def detectability(B_J_E: np.ndarray, R_BC: Rows3, C_p_CE: Vec3, X_CT: np.ndarray
     if sin_alpha > 1e-9:  # (V1): alpha_dot = -u . v_C / d; at alpha = 0 no direction is down
         k = -1.0 / (d * sin_alpha)
         u = tuple(k * (n_i - cos_alpha * l_i) for n_i, l_i in zip(n, los, strict=True))
-        rows.append((u, _cross(u, C_p_CE)))
+        rows.append((u, cross(u, C_p_CE)))
     else:
         rows.append(((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     # (V2): C_p_T_dot = -v_C + [p]x omega = -(C_J_vE + [p_CE]x C_J_w) + [p]x C_J_w
     p_rel = (x - C_p_CE[0], y - C_p_CE[1], z - C_p_CE[2])
     for g in ((z / (x * x + z * z), 0.0, -x / (x * x + z * z)),
               (0.0, z / (y * y + z * z), -y / (y * y + z * z))):
-        rows.append(((-g[0], -g[1], -g[2]), _cross(g, p_rel)))
+        rows.append(((-g[0], -g[1], -g[2]), cross(g, p_rel)))
     K = np.array([mat_vec(R_BC, k_v) + mat_vec(R_BC, k_w) for k_v, k_w in rows])
     return Detectability(alpha, math.atan2(x, z), math.atan2(y, z), K @ B_J_E, d)
 

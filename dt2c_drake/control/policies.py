@@ -15,7 +15,7 @@ import numpy as np
 from dt2c_drake.control.detectability import Detectability, DetectabilityLimits
 from dt2c_drake.control.kinematics import KinematicsResult, manipulability
 from dt2c_drake.control.qp import N_SLACK
-from dt2c_drake.floatmath import Rows3, Vec3, axis_angle, mat_vec
+from dt2c_drake.floatmath import Rows3, Vec3, axis_angle, mat_vec, norm
 from dt2c_drake.models import BASE_YAW, N_BASE, N
 from dt2c_drake.params import PaperParams, Vdt2cParams
 
@@ -130,10 +130,7 @@ class CostPolicy:
 def dt2c_weights(params: PaperParams, errors: TrackingErrors) -> CostWeights:
     """DT²C's adaptive weights (7a)-(7c)."""
     p = params.whole_body_qp
-    x, y, z = errors.B_e_p_star
-    e_p_star = math.sqrt(x * x + y * y + z * z)
-    x, y, z = errors.B_e_p
-    e_p = math.sqrt(x * x + y * y + z * z)
+    e_p_star, e_p = norm(errors.B_e_p_star), norm(errors.B_e_p)
     return CostWeights(
         base=p.w_b / (e_p_star + p.mu),  # (7a)
         arm=p.w_a,
@@ -166,8 +163,7 @@ def vdt2c_policy(params: PaperParams, limits: DetectabilityLimits) -> CostPolicy
         w = dt2c_weights(params, errors)
         det = errors.detectability
         if det is not None:
-            x, y, z = errors.B_e_p
-            pose_far = sigmoid(math.sqrt(x * x + y * y + z * z), p.k_sigma, p.d0)
+            pose_far = sigmoid(norm(errors.B_e_p), p.k_sigma, p.d0)  # sigma(||e_p||), as h
             w.h_view = v.w_view * sigmoid(det.alpha, v.k_view_sigma, alpha_0) * pose_far
             w.view_rate = -det.d * v.k_view * max(det.alpha - alpha_0, 0.0)
         return w

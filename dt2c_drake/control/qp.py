@@ -45,6 +45,9 @@ class QpSolution:
         return self.x[N:]
 
 
+# Every live solver, so that the ProxQP objects can be released at interpreter exit: pydrake
+# never frees a Python LeafSystem (nor what it holds), and nanobind then reports each ProxQP
+# object still alive as a leak on stderr.
 _LIVE_SOLVERS: "weakref.WeakSet[WarmStartedQp]" = weakref.WeakSet()
 
 
@@ -111,11 +114,11 @@ class WarmStartedQp:
 
 
 class LargestFeasibleScale:
-    """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible: with alpha the
-    largest for which G x = alpha b has a solution x in the box [x_lower, x_upper], the
-    factor is 1 if alpha >= 1, else alpha (1 - ``scale_margin``). alpha: the linear program
-    max alpha s.t. [G  -b] [x; alpha] = 0, the box, the inequality rows C x <= u if any (vDT²C's
-    dampers), and 0 <= alpha <= 1,
+    """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible, with a margin:
+    the largest alpha in [0, 1] for which G x = alpha b has a solution x in the box
+    [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range (and, if any,
+    the inequality rows C x <= u: vDT²C's dampers). The linear program
+    max alpha s.t. [G  -b] [x; alpha] = 0, the inset box, the rows and 0 <= alpha <= 1,
     solved by ProxQP (warm-started, with a tiny regularisation of every variable and strict
     infeasibility tolerances, from the YAML); the same alpha as HiGHS's simplex to 1e-9
     (tests)."""

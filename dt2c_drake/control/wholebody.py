@@ -95,7 +95,7 @@ from dt2c_drake.estimation.measurement import Goal, measured_pose_error
 from dt2c_drake.floatmath import all_finite, mat_vec, rigid_inverse
 from dt2c_drake.models import N_BASE, N
 from dt2c_drake.params import PaperParams, paper_params
-from dt2c_drake.perception.config import VisionConfig, vision_config
+from dt2c_drake.perception.config import vision_config
 
 # How an unreachable reference is scaled (see WholeBodyQp.reference_factor): "exact", the
 # largest factor the bounds allow; "slack_box", until the slack alone could realise it.
@@ -120,9 +120,8 @@ class WholeBodyQp:
     ``relaxed_steps`` counts the steps solved without the rows (they made the QP infeasible).
     ``backoff_steps`` counts the steps whose solve failed and was tried once more with the
     reference backed off by ``scale_margin``: ProxQP can report a feasible reference
-    infeasible where its feasible set is thin (measured: a reference at 0.879 of the
-    original, feasible for HiGHS, reported primal infeasible by ProxQP from any initial
-    guess and tolerance; solved at 0.99 of it).
+    infeasible where its feasible set is thin (a recorded case:
+    ``tests/data/proxqp_false_infeasible.npz``, docs/vdt2c.md "Fallbacks").
     """
 
     def __init__(self, controller: ControllerName = "dt2c",
@@ -133,14 +132,14 @@ class WholeBodyQp:
         """``kinematics``: the robot's (shared with the system that evaluates it, see
         :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
         (default: ``params.frames.X_TCstar()``); ``limits``: the detector's, for vDT²C
-        (default: :func:`detectability_limits`)."""
+        (default: the project's vision configuration's)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
                              f"{reference_scaling!r}")
         self.reference_scaling = reference_scaling
         if controller == "vdt2c" and limits is None:
-            limits = detectability_limits()
+            limits = DetectabilityLimits.from_vision(vision_config())
         self.policy = make_policy(controller, P, hmc_form, limits)
         self.kinematics = kinematics or RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
@@ -416,14 +415,3 @@ class WholeBodyQp:
         solution.build_us = (t2 - t1) * 1e6
         solution.X_WC = X_WC
         return solution
-
-
-
-def detectability_limits(vision: VisionConfig | None = None) -> DetectabilityLimits:
-    """The detector's limits from a vision tuning (default: the project's,
-    ``data/vision.yaml``): its measured viewing-angle limit
-    (``projected.max_view_angle_deg``) and the camera's fields of view."""
-    vision = vision or vision_config()
-    camera = vision.camera
-    return DetectabilityLimits.from_camera(vision.projected.max_view_angle_deg, camera.width,
-                                           camera.height, camera.fov_x_deg)

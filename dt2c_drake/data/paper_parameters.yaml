@@ -77,7 +77,7 @@ hmc:                          # the baseline as its public implementation has it
   rescale_near_factor: 1.4
 
 vdt2c:                        # ours, not the paper's: vDT2C's detectability task (docs/vdt2c.md)
-  # Chosen from the geometry before the first run, never tuned on results. The dampers (V3)
+  # Set from the geometry, not fitted to any run's outcome. The dampers (V3)
   # have the form of the paper's joint dampers (3): the viewing angle may approach the
   # detector's limit (vision.yaml, projected.max_view_angle_deg) freely until 25 degrees
   # from it and is driven back within 5 degrees of it; {T}'s image angles likewise 15 and 5
