@@ -18,6 +18,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("sweep",): ("commands.sweep",
                   "success rate against the target's peak speed (beyond the paper)"),
     ("study",): ("commands.study", "where each controller loses the target, and why"),
+    ("recovery",): ("commands.recovery", "target-loss recovery against stop through an "
+                    "occlusion during the turn"),
+    ("stress",): ("commands.stress", "fault-injection campaign of randomized runs, invariants "
+                  "checked"),
     ("profile",): ("bench.profile", "where a simulated second goes, per stage"),
     ("compare",): ("commands.compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
     ("diagrams",): ("commands.diagrams",

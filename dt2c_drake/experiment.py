@@ -18,13 +18,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 
 from dt2c_drake.analysis.metrics import run_summary
-from dt2c_drake.analysis.run_log import RunLog
+from dt2c_drake.analysis.run_log import ControlLog, RunLog
 from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.detectability import DetectabilityLimits
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
+from dt2c_drake.params import paper_params
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
 from dt2c_drake.sim.plant import Station, add_station
 from dt2c_drake.sim.scenario import Scenario, parse_strategy
@@ -46,6 +47,7 @@ class Experiment:
     controller: WholeBodyController
     run_log: RunLog
     playback: Playback | None
+    control_log: ControlLog | None = None
 
 
 def _connect_measurement(builder: DiagramBuilder, detector: LeafSystem, goal: GoalMeasurement,
@@ -58,16 +60,19 @@ def _connect_measurement(builder: DiagramBuilder, detector: LeafSystem, goal: Go
 
 
 def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
-                     visualize: bool = False) -> Experiment:
+                     visualize: bool = False, control_log: bool = False) -> Experiment:
     """Builds the whole diagram of ``scenario`` (its strategy, camera mode and seed).
 
-    ``visualize`` (or a given ``meshcat``) adds a recording Meshcat visualizer."""
+    ``visualize`` (or a given ``meshcat``) adds a recording Meshcat visualizer;
+    ``control_log`` a :class:`~dt2c_drake.analysis.run_log.ControlLog` of every control
+    period."""
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     truth = station.ground_truth
     detector = add_target_sensing(builder, scenario.camera_mode, scenario.vision(),
                                   X_WC=truth.X_WC, X_WT=truth.X_WT, plant=station.plant,
-                                  scene_graph=station.scene_graph)
+                                  scene_graph=station.scene_graph,
+                                  faults=scenario.frame_faults())
     rate = scenario.control_rate_hz
     strategy = scenario.strategy
 
@@ -81,8 +86,9 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(station.robot_state, kinematics.robot_state)
     robot = kinematics.robot_kinematics
     predictor = None
+    recovery = paper_params().pbvs.recovery if scenario.loss_policy == "recover" else None
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
-        strategy.servo, rate, robot.C_t_E))
+        strategy.servo, rate, robot.C_t_E, recovery=recovery))
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
             scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
@@ -104,18 +110,20 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     run_log = RunLog(builder, scenario, station, {
         **{name: detector.GetOutputPort(name)
            for name in ("valid", "measurement_time", "num_markers")},
-        "B_v_E": pbvs.GetOutputPort("B_v_E"),
+        "B_v_E": pbvs.GetOutputPort("B_v_E"), "servo_phase": pbvs.GetOutputPort("phase"),
         "velocity_command": controller.GetOutputPort("velocity_command"),
         "qp_failures": controller.GetOutputPort("failures"),
         "qp_info": controller.GetOutputPort("qp_info")})
 
+    commands = (ControlLog(builder, station, controller, scenario.control_period_s)
+                if control_log else None)
     playback = None
     if visualize or meshcat is not None:
         playback = Playback(builder, station.scene_graph, meshcat)
     diagram = builder.Build()
     diagram.set_name(f"dt2c_{scenario.name}_{strategy.name}_{scenario.camera_mode}")
     return Experiment(scenario, diagram, station, detector, predictor, pbvs, controller,
-                      run_log, playback)
+                      run_log, playback, commands)
 
 
 @dataclasses.dataclass
@@ -131,6 +139,7 @@ class RunResult:
     cpu_s: float = math.nan
     playback: Path | None = None  # the playback HTML written (None: not asked for, or failed)
     context: Context | None = None  # the diagram's context at the end (its final state)
+    control: dict[str, np.ndarray] | None = None  # the ControlLog's arrays, if it was built
 
     @property
     def cores_used(self) -> float:
@@ -168,8 +177,9 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
         except OSError as exc:  # the run itself is kept
             log.error("could not save the playback to %s: %s", record, exc)
     context = simulator.get_context()
+    control = None if experiment.control_log is None else experiment.control_log.arrays(context)
     return RunResult(experiment.run_log.arrays(context), wall, context.get_time(), error, cpu,
-                     playback, context)
+                     playback, context, control)
 
 
 def configure(scenario: Scenario, strategy: str | None = None, seed: int | None = None,
@@ -196,13 +206,14 @@ def configure(scenario: Scenario, strategy: str | None = None, seed: int | None 
 
 
 def run(scenario: Scenario, meshcat: Meshcat | None = None,
-        record: str | Path | None = None) -> tuple[RunResult, dict]:
+        record: str | Path | None = None, control_log: bool = False) -> tuple[RunResult, dict]:
     """Builds, simulates and scores one run; returns the result and its summary (the
     :func:`dt2c_drake.analysis.metrics.run_summary` figures plus wall-clock, CPU and simulated
-    time)."""
-    experiment = build_experiment(scenario, meshcat=meshcat, visualize=record is not None)
+    time). ``control_log``: :func:`build_experiment`'s (the result's ``control``)."""
+    experiment = build_experiment(scenario, meshcat=meshcat, visualize=record is not None,
+                                  control_log=control_log)
     result = simulate(experiment, record=record)
-    summary = run_summary(result.log)
+    summary = run_summary(result.log, reacquire=scenario.loss_policy == "recover")
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, renderer=scenario.renderer,
                    wall_s=result.wall_s, cpu_s=result.cpu_s, sim_s=result.sim_s,

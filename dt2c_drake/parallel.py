@@ -1,10 +1,15 @@
-"""Running many independent simulations in worker processes (``dt2c benchmark``, ``dt2c sweep``
-and ``dt2c study`` run their runs with it)."""
+"""Running many independent simulations in worker processes (``dt2c benchmark``, ``dt2c sweep``,
+``dt2c study`` and ``dt2c stress`` run their runs with it), and keeping each run's record as
+it arrives (a rerun skips the runs done)."""
 
 import concurrent.futures
+import contextlib
+import json
 import multiprocessing
+import os
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 from tqdm import tqdm
@@ -42,3 +47,20 @@ def run_in_processes(function: Callable[..., R], task_args: Iterable[tuple[Any, 
                 future.cancel()
             return False
     return True
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Writes ``data`` to ``path`` whole or not at all (an interrupted write leaves ``path``
+    as it is)."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(data, indent=1))
+    os.replace(partial, path)
+
+
+def load_records(folder: Path, keys: Sequence[str]) -> dict[str, dict]:
+    """The records ``folder/<key>.json`` that exist and are whole, by key."""
+    done = {}
+    for key in keys:
+        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):  # not run, or cut
+            done[key] = json.loads((folder / f"{key}.json").read_text())
+    return done

@@ -149,6 +149,14 @@ class KoParams:
 
 
 @dataclasses.dataclass
+class RecoveryParams:
+    """Ours: the phases of ``loss_policy: recover`` (:mod:`dt2c_drake.control.recovery`)."""
+
+    coast_s: float = _NAN
+    search_s: float = _NAN
+
+
+@dataclasses.dataclass
 class PbvsParams:
     k_l: KlParams = dataclasses.field(default_factory=KlParams)
     k_fl: KflParams = dataclasses.field(default_factory=KflParams)
@@ -156,6 +164,7 @@ class PbvsParams:
     # Ours, not the paper's: without a valid measurement for longer than this the servo
     # outputs zero (the paper's "target lost" behaviour).
     lost_timeout_s: float = _NAN
+    recovery: RecoveryParams = dataclasses.field(default_factory=RecoveryParams)
 
 
 @dataclasses.dataclass

@@ -185,16 +185,23 @@ def _final_name(metric: str) -> str:
 
 
 def success_failures(lost_max_s: float, final_position_m: float, final_yaw_deg: float,
-                     params: ExperimentParams | None = None) -> list[str]:
+                     params: ExperimentParams | None = None,
+                     final_age_s: float | None = None) -> list[str]:
     """Why a run fails the success criterion (empty: it succeeds).
 
     Success (ours, the issue's; params ``success_*``): the target is never undetected for longer
     than ``success_lost_max_s``, and at the final sample e_p* < ``success_position_m`` and
-    |yaw error| < ``success_yaw_deg``.
+    |yaw error| < ``success_yaw_deg``. Given ``final_age_s`` (the detection age at the final
+    sample: ``loss_policy: recover``), "re-acquired and converged": a loss may last, but the
+    target is detected within ``success_lost_max_s`` of the end, and the final errors as above.
     """
     p = params or paper_params().experiments
     reasons = []
-    if not lost_max_s <= p.success_lost_max_s:
+    if final_age_s is not None:
+        if not final_age_s <= p.success_lost_max_s:
+            reasons.append(f"target not re-acquired: undetected for the last {final_age_s:.3f}"
+                           f" s > {p.success_lost_max_s} s")
+    elif not lost_max_s <= p.success_lost_max_s:
         reasons.append(f"target undetected for {lost_max_s:.3f} s > {p.success_lost_max_s} s")
     if not final_position_m < p.success_position_m:
         reasons.append(f"final e_p* {final_position_m:.4f} m >= {p.success_position_m} m")
@@ -204,10 +211,14 @@ def success_failures(lost_max_s: float, final_position_m: float, final_yaw_deg: 
 
 
 def run_summary(log: Log, params: ExperimentParams | None = None,
-                errors: Mapping[str, np.ndarray] | None = None) -> dict[str, Any]:
-    """JSON-ready figures of one run (pass ``errors`` if :func:`pose_errors` is already known).
+                errors: Mapping[str, np.ndarray] | None = None,
+                reacquire: bool = False) -> dict[str, Any]:
+    """JSON-ready figures of one run (pass ``errors`` if :func:`pose_errors` is already known;
+    ``reacquire``: the success criterion "re-acquired and converged" of
+    :func:`success_failures`, for ``loss_policy: recover``).
 
-    Keys: ``success`` (bool), ``failure_reasons`` (list of str), ``sim_s`` (t[-1]),
+    Keys: ``success`` (bool), ``failure_reasons`` (list of str), ``reacquired_and_converged``
+    (bool: the criterion with ``reacquire``, whatever ``reacquire`` is), ``sim_s`` (t[-1]),
     ``lost_max_s`` (:func:`longest_detection_gap`), ``final_<q>_error_<unit>`` (the final
     sample's signed error, e.g. ``final_position_error_m``, ``final_yaw_error_deg``),
     ``rmse_<metric>`` (whole run, e.g. ``rmse_position_m``), ``settling_time_s`` (per metric,
@@ -217,11 +228,15 @@ def run_summary(log: Log, params: ExperimentParams | None = None,
     p = params or paper_params().experiments
     t = _time(log)
     e = pose_errors(log) if errors is None else errors
-    lost_max_s = longest_detection_gap(t, _samples(log, "detection_age_s", (), t.size))
-    reasons = success_failures(lost_max_s, float(e["position_m"][-1]), float(e["yaw_deg"][-1]), p)
+    age = _samples(log, "detection_age_s", (), t.size)
+    lost_max_s = longest_detection_gap(t, age)
+    final = (float(e["position_m"][-1]), float(e["yaw_deg"][-1]))
+    reacquired = not success_failures(lost_max_s, *final, p, float(age[-1]))
+    reasons = success_failures(lost_max_s, *final, p, float(age[-1]) if reacquire else None)
     summary: dict[str, Any] = {
         "success": not reasons,
         "failure_reasons": reasons,
+        "reacquired_and_converged": reacquired,
         "sim_s": float(t[-1]),
         "lost_max_s": lost_max_s,
     }

@@ -10,8 +10,11 @@ pose {C*}, whether the target is in the image, the detection age.
 """
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, DiagramBuilder, OutputPort
+from pydrake.multibody.plant import ContactResults, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem, OutputPort
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, TARGET_FRAME
@@ -22,6 +25,31 @@ from dt2c_drake.sim.scenario import Scenario
 
 # Rate at which the run is sampled (the metrics' time base).
 LOG_RATE_HZ = 50.0
+
+
+class ContactMonitor(LeafSystem):
+    """Contact between the robot and the target, from the plant's ``contact_results`` (input):
+    output ``robot_target_contacts`` (1), the number of point contacts between a body of one
+    and a body of the other. Computed when pulled: connect it only to a logger."""
+
+    def __init__(self, plant: MultibodyPlant, robot: ModelInstanceIndex,
+                 target: ModelInstanceIndex) -> None:
+        super().__init__()
+        self._robot = {int(i) for i in plant.GetBodyIndices(robot)}
+        self._target = {int(i) for i in plant.GetBodyIndices(target)}
+        self.contact_results = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults()))
+        self.robot_target_contacts = self.DeclareVectorOutputPort(
+            "robot_target_contacts", 1, self._calc)
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        results = self.contact_results.Eval(context)
+        count = 0
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            pair = {int(info.bodyA_index()), int(info.bodyB_index())}
+            count += bool(pair & self._robot) and bool(pair & self._target)
+        output.SetAtIndex(0, float(count))
 
 
 class RunLog:
@@ -37,6 +65,12 @@ class RunLog:
         sources = {"robot_state": station.robot_state,
                    "target_state": station.plant.get_state_output_port(station.target),
                    **signals}
+        if scenario.robot_target_contact:
+            monitor = builder.AddNamedSystem("contact_monitor", ContactMonitor(
+                station.plant, station.robot, station.target))
+            builder.Connect(station.plant.get_contact_results_output_port(),
+                            monitor.contact_results)
+            sources["robot_target_contacts"] = monitor.robot_target_contacts
         self._rows: dict[str, slice] = {}
         start = 0
         for name, port in sources.items():
@@ -68,14 +102,18 @@ class RunLog:
 
     def arrays(self, context: Context) -> dict[str, np.ndarray]:
         """The run so far (``context``: the simulation's root context) as arrays, K samples
-        along the first axis: ``t``; the camera pose ``p_WC``, ``R_WC``, the desired one
+        along the first axis: ``t``; the robot's positions ``q`` and velocities ``v`` (K, 9,
+        the plant's); the camera pose ``p_WC``, ``R_WC``, the desired one
         ``p_WCstar``, ``R_WCstar``, the target's ``p_WT``, ``R_WT``, ``p_WB``, the vehicle's
         ``p_WV`` (z = 0); ``target_in_image`` and ``markers_visible`` (true poses,
         :func:`target_visibility`); ``detection_valid``, ``markers_used``,
         ``detection_age_s`` (time since the latest valid measurement was captured, inf
         before the first); ``B_v_E``, ``velocity_command``, ``qp_failures``,
         ``reference_scale`` (the factor the controller scaled B_v_E by, 1: none;
-        ``WholeBodyQp.reference_factor``) and ``qp_status`` (its ``qp_info``)."""
+        ``WholeBodyQp.reference_factor``), ``qp_status`` (its ``qp_info``) and
+        ``servo_phase`` (the PBVS's ``phase``: :class:`~dt2c_drake.control.recovery.
+        LossPhase`); with ``robot_target_contact``, ``robot_target_contacts``
+        (:class:`ContactMonitor`)."""
         log = self.sink.FindLog(context)
         data = {name: log.data()[rows] for name, rows in self._rows.items()}
         t = log.sample_times().copy()
@@ -90,8 +128,11 @@ class RunLog:
         detection_valid = data["valid"][0] > 0.5
         seen = np.maximum.accumulate(detection_valid) if K else np.zeros(0, bool)
         qp_info = data["qp_info"].T
+        contacts = data.get("robot_target_contacts")
         return {
-            "t": t, "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
+            "t": t, "q": data["robot_state"][:n_robot].T.copy(),
+            "v": data["robot_state"][n_robot:].T.copy(),
+            "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
             "p_WCstar": X_WCstar[:, :3, 3], "R_WCstar": X_WCstar[:, :3, :3],
             "p_WT": X_WT[:, :3, 3], "R_WT": X_WT[:, :3, :3], "p_WB": X_WB[:, :3, 3],
             "p_WV": np.column_stack([data["target_state"][:2].T, np.zeros(K)]),
@@ -104,4 +145,36 @@ class RunLog:
             "qp_failures": data["qp_failures"][0].copy(),
             "reference_scale": qp_info[:, 3].copy(),
             "qp_status": qp_info[:, 2].copy(),
+            "servo_phase": data["servo_phase"][0].copy(),
+            **({} if contacts is None else {"robot_target_contacts": contacts[0].copy()}),
         }
+
+
+class ControlLog:
+    """The controller's output and the robot's state at every control period (``control_log``
+    of the experiment; :mod:`dt2c_drake.analysis.stress` checks its invariants on it): one
+    ``VectorLogSink`` (``control_log``) of [velocity_command (9), qp_info (4), failures (1),
+    robot_state (18)]. A sample at a period's instant holds the previous period's command
+    (Drake publishes before that instant's updates), so every command is sampled once."""
+
+    def __init__(self, builder: DiagramBuilder, station: Station, controller: LeafSystem,
+                 period_s: float) -> None:
+        ports = [controller.GetOutputPort("velocity_command"), controller.GetOutputPort("qp_info"),
+                 controller.GetOutputPort("failures"), station.robot_state]
+        mux = builder.AddNamedSystem("control_log_signals",
+                                     Multiplexer([port.size() for port in ports]))
+        for i, port in enumerate(ports):
+            builder.Connect(port, mux.get_input_port(i))
+        self.sink: VectorLogSink = LogVectorOutput(mux.get_output_port(), builder, period_s)
+        self.sink.set_name("control_log")
+        self._n = station.plant.num_positions(station.robot)
+
+    def arrays(self, context: Context) -> dict[str, np.ndarray]:
+        """``t``, ``velocity_command`` (K, 9), ``qp_status``, ``reference_scale``,
+        ``qp_failures`` (K,), ``q`` and ``v`` (K, 9)."""
+        log = self.sink.FindLog(context)
+        data, n, m = log.data().T, self._n, 9
+        return {"t": log.sample_times().copy(), "velocity_command": data[:, :m].copy(),
+                "qp_status": data[:, m + 2].copy(), "reference_scale": data[:, m + 3].copy(),
+                "qp_failures": data[:, m + 4].copy(), "q": data[:, m + 5:m + 5 + n].copy(),
+                "v": data[:, m + 5 + n:m + 5 + 2 * n].copy()}

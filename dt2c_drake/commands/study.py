@@ -54,11 +54,9 @@ successes and the causes.
 """
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -138,22 +136,6 @@ def parse_grid(args: argparse.Namespace) -> dict[str, list]:
     return grid
 
 
-def _write_json(path: Path, data: Any) -> None:
-    """Writes ``data`` to ``path`` whole or not at all (an interrupted write leaves ``path``
-    as it is)."""
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=1))
-    os.replace(partial, path)
-
-
-def _load_done(folder: Path, keys: Sequence[str]) -> dict[str, dict]:
-    done = {}
-    for key in keys:
-        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):  # not run, or cut
-            done[key] = json.loads((folder / f"{key}.json").read_text())
-    return done
-
-
 def _pace(folder: Path) -> float | None:
     """Wall time per simulated second of the runs recorded in ``folder`` (None: none)."""
     records = [json.loads(p.read_text()) for p in folder.glob("*.json")]
@@ -207,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     keys = [c.key(args.camera, after_s, args.set) for c in cases]
-    records = _load_done(out / "runs", keys)
+    records = parallel.load_records(out / "runs", keys)
     todo = [(c, k) for c, k in zip(cases, keys, strict=True) if k not in records]
     # a run's simulated time, from its path's cubic-law duration at 1 m/s per geometry
     duration_1mps: dict[tuple, float] = {}
@@ -237,11 +219,11 @@ def main(argv: list[str] | None = None) -> int:
 
     def write_study() -> list[dict]:
         finished = [records[k] for k in keys if k in records]
-        _write_json(out / "study.json", {"grid": grid_json, "runs": finished})
+        parallel.write_json(out / "study.json", {"grid": grid_json, "runs": finished})
         return finished
 
     def save(record: dict) -> str:
-        _write_json(out / "runs" / f"{record['key']}.json", record)
+        parallel.write_json(out / "runs" / f"{record['key']}.json", record)
         records[record["key"]] = record
         write_study()
         return (f"{record['strategy']} phi {record['turn_deg']:g} r {record['radius_m']:g} "

@@ -21,10 +21,12 @@ _log = logging.getLogger(__name__)
 
 
 # What the controller does once the servo has lost the target (WholeBodyController): "stop",
-# the paper's (Sec. VI-B: the servo outputs zero and the robot stops), or "hold_fov", ours
+# the paper's (Sec. VI-B: the servo outputs zero and the robot stops), "hold_fov", ours
 # (the QP runs on with the servo's zero reference, DT²C's FoV term turning the camera toward
-# the last pose seen, held in {W}).
-LOSS_POLICIES: tuple[str, ...] = ("stop", "hold_fov")
+# the last pose seen, held in {W}), or "recover", ours: the servo coasts and searches
+# (dt2c_drake.control.recovery) and the controller stops, as with "stop", once the servo
+# gives up.
+LOSS_POLICIES: tuple[str, ...] = ("stop", "hold_fov", "recover")
 
 
 STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, "stop")
@@ -81,7 +83,7 @@ class WholeBodyController(LeafSystem):
         if loss_policy not in LOSS_POLICIES:
             raise ValueError(f"WholeBodyController: loss_policy must be one of "
                              f"{LOSS_POLICIES}, got {loss_policy!r}")
-        self._stop_when_lost = loss_policy == "stop"
+        self._stop_when_lost = loss_policy in ("stop", "recover")
         self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
                                limits)
         self._command_lower = self._qp.policy.x_lower[:N]

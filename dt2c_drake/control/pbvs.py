@@ -19,10 +19,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
+from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
-from dt2c_drake.params import PbvsParams, paper_params
+from dt2c_drake.params import PbvsParams, RecoveryParams, paper_params
 
 _log = logging.getLogger(__name__)
 
@@ -110,8 +111,11 @@ def camera_to_flange_in_base(C_v_C: Sequence[float], C_omega_C: Sequence[float],
 
 
 # Layout of the "memory" discrete state group of AdaptivePbvs.
-# _MEASUREMENT: [t_last, C_t_C* (3), theta, u (3)] with (theta, u) the axis-angle of C*_R_C.
+# _MEASUREMENT: [t_last, C_t_C* (3), theta, u (3)] with (theta, u) the axis-angle of C*_R_C;
+# with recovery, _P_WT and _V_WT: the target's position in {W} at the last measurement and
+# its estimated velocity.
 _T_LAST, _MEASUREMENT, _NUM_REJECTED = 0, slice(0, 8), 8
+_P_WT, _V_WT, _MEMORY_SIZE = slice(9, 12), slice(12, 15), 15
 _ZEROS_6, _ZEROS_3 = [0.0] * 6, [0.0] * 3
 
 
@@ -129,7 +133,9 @@ class AdaptivePbvs(LeafSystem):
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
     k_o] used for it, ``tracking`` (1): 1.0 while ``B_v_E`` is a servo command from a live
     measurement, 0.0 while the outputs are zero because the target is lost (or not yet
-    seen, or the predictor not ready, or an input was non-finite).
+    seen, or the predictor not ready, or an input was non-finite); ``phase`` (1): the
+    :class:`~dt2c_drake.control.recovery.LossPhase` (0 lost, 1 tracking, 2 coasting, 3
+    searching).
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
@@ -141,6 +147,12 @@ class AdaptivePbvs(LeafSystem):
     measurement: one control period after the first); the rotation is the measured one in
     both modes (the paper does not estimate it). A non-finite input is ignored (zero output
     for that period if it is needed), counted, and logged once.
+
+    With ``recovery`` (``loss_policy: recover``), a loss goes through the phases of
+    :mod:`dt2c_drake.control.recovery` instead of stopping at once: coasting on the Kalman
+    prediction (APVS), then a search that turns the camera toward the target's predicted
+    position; ``tracking`` stays 1 until the search ends. It then needs the ``X_CT`` input
+    too (the target's position in {W} is remembered at every measurement).
     """
 
     def __init__(
@@ -150,8 +162,10 @@ class AdaptivePbvs(LeafSystem):
         C_t_E: Sequence[float],
         lost_timeout_s: float | None = None,
         params: PbvsParams | None = None,
+        recovery: RecoveryParams | None = None,
     ) -> None:
-        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``)."""
+        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``recovery``:
+        the phases of a loss (None: the paper's, a loss stops the servo)."""
         super().__init__()
         if mode not in SERVOS:
             raise ValueError(f"AdaptivePbvs: mode must be one of {SERVOS}, got {mode!r}")
@@ -166,24 +180,29 @@ class AdaptivePbvs(LeafSystem):
             raise ValueError(f"AdaptivePbvs: lost_timeout_s must be > 0, got {lost_timeout_s}")
         x, y, z = (float(c) for c in C_t_E)
         self._C_t_E = (x, y, z)
+        self._recovery = recovery
+        coast_s = recovery.coast_s if recovery is not None and mode == "apvs" else 0.0
+        self._prediction_horizon_s = self._lost_timeout_s + coast_s
 
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
-        self._measurement = TargetMeasurementInputs(self)
+        self._measurement = TargetMeasurementInputs(self, with_X_CT=recovery is not None)
         if mode == "apvs":
             self._xi = self.DeclareVectorInputPort(
                 "xi", ConstantAccelerationPredictor.MODEL_SIZE)
 
-        memory = np.zeros(9)
+        memory = np.zeros(_MEMORY_SIZE)
         memory[_T_LAST] = np.nan  # no valid measurement yet
         self._memory = self.DeclareDiscreteState(memory)
         self._B_v_E_state = self.DeclareDiscreteState(6)
         self._gains_state = self.DeclareDiscreteState(3)
         self._tracking_state = self.DeclareDiscreteState(1)
+        self._phase_state = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
         self.DeclareStateOutputPort("gains", self._gains_state)
         self.DeclareStateOutputPort("tracking", self._tracking_state)
+        self.DeclareStateOutputPort("phase", self._phase_state)
         self._warned = False
 
     def num_rejected(self, context: Context) -> int:
@@ -209,16 +228,60 @@ class AdaptivePbvs(LeafSystem):
             if all_finite(values):
                 theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
                 memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
+                if self._recovery is not None:
+                    self._remember_target(context, memory, t)
             else:
                 self._reject(memory, "measurement", t)
-        B_V_E, used_gains, tracking = _ZEROS_6, _ZEROS_3, 0.0
-        if t - memory[_T_LAST] <= self._lost_timeout_s:  # False when NaN: never seen
+        B_V_E, used_gains = _ZEROS_6, _ZEROS_3
+        phase = loss_phase(t - memory[_T_LAST], self._lost_timeout_s, self._recovery,
+                           self._mode == "apvs")
+        command = None
+        if phase in (LossPhase.TRACKING, LossPhase.COASTING):
             command = self._command(context, memory, t)
-            if command is not None:
-                (B_V_E, used_gains), tracking = command, 1.0
+        elif phase == LossPhase.SEARCHING:
+            command = self._search(context, memory, t)
+        if command is None:
+            phase = LossPhase.LOST
+        else:
+            B_V_E, used_gains = command
         discrete_state.set_value(self._B_v_E_state, B_V_E)
         discrete_state.set_value(self._gains_state, used_gains)
-        discrete_state.get_mutable_vector(self._tracking_state).SetAtIndex(0, tracking)
+        discrete_state.get_mutable_vector(self._tracking_state).SetAtIndex(
+            0, 0.0 if phase == LossPhase.LOST else 1.0)
+        discrete_state.get_mutable_vector(self._phase_state).SetAtIndex(0, float(phase))
+
+    def _remember_target(self, context: Context, memory: np.ndarray, t: float) -> None:
+        """The target's position in {W} from the measurement on the inputs and the current
+        camera pose, and its velocity from the Kalman prediction (APVS; AVS: none)."""
+        kinematics = self._kinematics.Eval(context)
+        if kinematics is None:
+            return
+        R_WC = kinematics.X_WC[:3, :3]
+        p_CT = self._measurement.X_CT.Eval(context).translation()
+        p_WT = R_WC @ p_CT + kinematics.X_WC[:3, 3]
+        v_WT = np.zeros(3)
+        if self._mode == "apvs" and kinematics.C_v_C_hat is not None:
+            prediction = predict(self._xi.Eval(context).tolist(), t)
+            if prediction is not None:
+                v_WT = R_WC @ (np.asarray(prediction[1]) + np.asarray(kinematics.C_v_C_hat))
+        if np.all(np.isfinite(p_WT)) and np.all(np.isfinite(v_WT)):
+            memory[_P_WT], memory[_V_WT] = p_WT, v_WT
+
+    def _search(self, context: Context, memory: np.ndarray, t: float
+                ) -> tuple[list[float], list[float]] | None:
+        """The search's reference: the camera turning in place toward the target's
+        predicted position (:func:`~dt2c_drake.control.recovery.search_twist`)."""
+        kinematics = self._kinematics.Eval(context)
+        if kinematics is None:
+            self._reject(memory, "robot_state", t)
+            return None
+        p_WT = predicted_position(memory[_P_WT].tolist(), memory[_V_WT].tolist(),
+                                  t - memory[_T_LAST], self._prediction_horizon_s)
+        X_WC = kinematics.X_WC
+        C_p_T = X_WC[:3, :3].T @ (np.asarray(p_WT) - X_WC[:3, 3])
+        C_omega_C = search_twist(C_p_T.tolist(), self._params.k_o)
+        return (camera_to_flange_in_base(_ZEROS_3, C_omega_C, kinematics.R_BC, self._C_t_E),
+                _ZEROS_3)
 
     def _command(
         self, context: Context, memory: np.ndarray, t: float

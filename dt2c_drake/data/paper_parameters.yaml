@@ -103,6 +103,11 @@ pbvs:                         # Table II, eqs. (8), (14)
          v_min: 0.01, v_low: 0.02, v_high: 1.0, v_max: 1.1, k_fl_max: 0.5}
   k_o: {a_o: 2.0, b_o: 0.5, c_o: 0.1, k_o_max: 1.0}
   lost_timeout_s: 0.25        # ours: no valid measurement for longer -> zero command
+  # Ours: loss_policy "recover" (dt2c_drake.control.recovery). After lost_timeout_s the servo
+  # coasts on the Kalman prediction for coast_s (0.75 s in all, inside the predictor's 1 s
+  # horizon cap, kalman.reset_timeout_s), then turns the camera toward the predicted target
+  # for at most search_s (a half turn at k_o's 1 rad/s cap takes about 3 s), then stops.
+  recovery: {coast_s: 0.5, search_s: 5.0}
 
 kalman:                       # Sec. V, eqs. (9)-(13)
   r: 0.0075                   # R = r I3

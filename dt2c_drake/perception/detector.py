@@ -8,11 +8,12 @@ import dataclasses
 import logging
 import math
 from collections.abc import Callable
+from typing import Protocol
 
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import (
     Context,
     LeafSystem,
@@ -28,7 +29,7 @@ from dt2c_drake.perception.camera_model import (
     camera_info,
 )
 from dt2c_drake.perception.config import DetectorConfig, vision_config
-from dt2c_drake.perception.pose import EstimatorState, MarkerPoseEstimator
+from dt2c_drake.perception.pose import EstimatorState, MarkerPoseEstimator, TargetEstimate
 
 _log = logging.getLogger(__name__)
 
@@ -37,6 +38,18 @@ DETECTOR_SYSTEM_NAME = "marker_detector"
 
 
 _RELEASE_TOLERANCE_S = 1e-9  # a frame due within this of an event is released by it
+
+
+class FrameFaultModel(Protocol):
+    """Faults acting on the frames (:class:`dt2c_drake.sim.faults.FrameFaults`)."""
+
+    extra_latency_s: float
+
+    def corrupt(self, t: float, corners: dict[int, np.ndarray] | None
+                ) -> dict[int, np.ndarray] | None: ...
+
+    def corrupt_pose(self, t_capture: float, R_CT: np.ndarray, p_CT: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray] | None: ...
 
 
 # --------------------------------------------------------------------------- systems
@@ -68,16 +81,22 @@ class TargetSensing(LeafSystem):
     -inf before the first), ``num_markers`` (markers used in the last frame). With no marker
     in a frame, ``valid`` and ``num_markers`` go to 0 and the last pose and its time are held.
     A dropped frame (projected mode) changes nothing.
+
+    ``faults`` (simulated, :class:`~dt2c_drake.sim.faults.FrameFaults`): each captured
+    frame's corners pass its ``corrupt`` (lost, hidden, noisy or non-finite corners), each
+    released pose its ``corrupt_pose`` (outliers), and its ``extra_latency_s`` adds to the
+    latency.
     """
 
     def __init__(self, camera: CameraConfig, detector: DetectorConfig,
-                 layout: MarkerLayout | None) -> None:
+                 layout: MarkerLayout | None, faults: FrameFaultModel | None = None) -> None:
         super().__init__()
         camera.validate()
         detector.validate()
         self._info = camera_info(camera)
         self._period_s = camera.period_s
-        self._latency_s = detector.latency_s
+        self._faults = faults
+        self._latency_s = detector.latency_s + (faults.extra_latency_s if faults else 0.0)
         self._estimator = MarkerPoseEstimator(self._info, layout, detector)
         self._estimator_state = self.DeclareAbstractState(
             AbstractValue.Make(self._estimator.new_state()))
@@ -133,6 +152,8 @@ class TargetSensing(LeafSystem):
         pending = context.get_abstract_state(self._pending_state).get_value().copy()
         if capture:
             corners = self._capture(context, state, estimator_state)
+            if self._faults is not None:
+                corners = self._faults.corrupt(t, corners)
             if corners is not None:
                 pending.frames.append((t, corners))
         ready = [f for f in pending.frames
@@ -145,13 +166,22 @@ class TargetSensing(LeafSystem):
                 state.get_mutable_discrete_state(self._num_state).SetAtIndex(0, 0.0)
             else:
                 state.get_mutable_abstract_state(self._X_CT_state).set_value(
-                    estimate.X_CT())
+                    self._output_pose(estimate, t_capture))
                 state.get_mutable_discrete_state(self._valid_state).SetAtIndex(0, 1.0)
                 state.get_mutable_discrete_state(self._time_state).SetAtIndex(0, t_capture)
                 state.get_mutable_discrete_state(self._num_state).SetAtIndex(
                     0, float(estimate.num_markers))
         state.get_mutable_abstract_state(self._estimator_state).set_value(estimator_state)
         state.get_mutable_abstract_state(self._pending_state).set_value(pending)
+
+
+    def _output_pose(self, estimate: TargetEstimate, t_capture: float) -> RigidTransform:
+        """The estimate's X_CT, or the fault's outlier that replaces it."""
+        if self._faults is not None:
+            wrong = self._faults.corrupt_pose(t_capture, estimate.R_CT, estimate.p_CT)
+            if wrong is not None:
+                return RigidTransform(RotationMatrix(wrong[0]), wrong[1])
+        return estimate.X_CT()
 
 
 # The rendered camera's noise, applied to each frame before detection: (image, frame index,
@@ -179,8 +209,9 @@ class MarkerDetector(TargetSensing):
     noise-free, so this is what makes seeded runs differ)."""
 
     def __init__(self, camera: CameraConfig, detector: DetectorConfig | None = None,
-                 layout: MarkerLayout | None = None, noise: ImageNoise | None = None) -> None:
-        super().__init__(camera, detector or vision_config().detector, layout)
+                 layout: MarkerLayout | None = None, noise: ImageNoise | None = None,
+                 faults: FrameFaultModel | None = None) -> None:
+        super().__init__(camera, detector or vision_config().detector, layout, faults)
         self._noise = noise
         self._whole = Roi.whole(self._info)
         image = AbstractValue.Make(ImageRgba8U(camera.width, camera.height))

@@ -69,7 +69,12 @@ from dt2c_drake.markers import MarkerLayout
 from dt2c_drake.models import CAMERA_FRAME
 from dt2c_drake.perception.camera_model import CameraConfig, Roi, camera_info, region_camera_info
 from dt2c_drake.perception.config import VisionConfig
-from dt2c_drake.perception.detector import DETECTOR_SYSTEM_NAME, MarkerDetector, TargetSensing
+from dt2c_drake.perception.detector import (
+    DETECTOR_SYSTEM_NAME,
+    FrameFaultModel,
+    MarkerDetector,
+    TargetSensing,
+)
 from dt2c_drake.sim.noise import sensor_noise
 from dt2c_drake.sim.projected import ProjectedMarkerDetector
 
@@ -180,10 +185,12 @@ def add_target_sensing(builder: DiagramBuilder, mode: str, config: VisionConfig,
                        X_WC: OutputPort, X_WT: OutputPort,
                        plant: MultibodyPlant | None = None,
                        scene_graph: SceneGraph | None = None,
-                       layout: MarkerLayout | None = None) -> TargetSensing:
+                       layout: MarkerLayout | None = None,
+                       faults: FrameFaultModel | None = None) -> TargetSensing:
     """Adds the target sensing of camera ``mode`` ("rendered": camera + MarkerDetector, needs
     ``plant`` and ``scene_graph``; "projected": ProjectedMarkerDetector on the ground-truth
-    ports ``X_WC``, ``X_WT``), named ``marker_detector``. Both have the same outputs."""
+    ports ``X_WC``, ``X_WT``), named ``marker_detector``. Both have the same outputs; both
+    apply ``faults`` to their frames (:class:`TargetSensing`)."""
     if mode == "rendered":
         if plant is None or scene_graph is None:
             raise ValueError("add_target_sensing: the rendered camera needs plant and "
@@ -191,13 +198,13 @@ def add_target_sensing(builder: DiagramBuilder, mode: str, config: VisionConfig,
         camera = add_eye_in_hand_camera(builder, plant, scene_graph, config.camera)
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, MarkerDetector(
             config.camera, config.detector, layout,
-            noise=sensor_noise(config.camera, config.projected.seed)))
+            noise=sensor_noise(config.camera, config.projected.seed), faults=faults))
         builder.Connect(camera.color_image, detector.color_image)
         builder.Connect(camera.roi_image, detector.roi_image)
         builder.Connect(detector.roi, camera.roi)
     elif mode == "projected":
         detector = builder.AddNamedSystem(DETECTOR_SYSTEM_NAME, ProjectedMarkerDetector(
-            config.camera, config.projected, config.detector, layout))
+            config.camera, config.projected, config.detector, layout, faults))
         builder.Connect(X_WC, detector.X_WC)
         builder.Connect(X_WT, detector.X_WT)
     else:

@@ -16,7 +16,7 @@ from pydrake.systems.sensors import CameraInfo
 from dt2c_drake.markers import MarkerLayout, marker_layout
 from dt2c_drake.perception.camera_model import CameraConfig
 from dt2c_drake.perception.config import DetectorConfig, ProjectedCameraConfig, vision_config
-from dt2c_drake.perception.detector import TargetSensing
+from dt2c_drake.perception.detector import FrameFaultModel, TargetSensing
 from dt2c_drake.perception.pose import EstimatorState
 from dt2c_drake.perception.projection import target_visibility, visible_marker_corners
 
@@ -29,12 +29,13 @@ class ProjectedMarkerDetector(TargetSensing):
     detector's working limits, measured: ``data/vision.yaml``); corners get Gaussian noise
     (``pixel_noise_px``); a frame is dropped with ``drop_probability``. The noise of frame k
     (k = round(t / period)) is drawn from a generator seeded with (seed, k): reproducible,
-    independent of context copies."""
+    independent of context copies. ``faults``: :class:`TargetSensing`."""
 
     def __init__(self, camera: CameraConfig, projected: ProjectedCameraConfig | None = None,
                  detector: DetectorConfig | None = None,
-                 layout: MarkerLayout | None = None) -> None:
-        super().__init__(camera, detector or vision_config().detector, layout)
+                 layout: MarkerLayout | None = None,
+                 faults: FrameFaultModel | None = None) -> None:
+        super().__init__(camera, detector or vision_config().detector, layout, faults)
         self._projected = projected or vision_config().projected
         self._projected.validate()
         self.X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))

@@ -39,6 +39,10 @@ and the key. Schema (every key optional; defaults in brackets):
   :class:`~dt2c_drake.perception.config.ProjectedCameraConfig` (pixel noise, dropped frames,
   ...). Each key left out keeps its value from ``dt2c_drake/data/vision.yaml``. The
   projected camera's noise is seeded by ``seed``.
+- ``faults``: :class:`~dt2c_drake.sim.faults.FaultsConfig` (dropped frames and bursts,
+  occlusions of the board or of markers, extra latency, corner noise, outlier poses,
+  non-finite corners, controller stalls; schema in :mod:`dt2c_drake.sim.faults`), seeded by
+  ``seed``; none by default.
 """
 
 import dataclasses
@@ -52,6 +56,7 @@ from dt2c_drake.control.controller import LOSS_POLICIES
 from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS, HMC_FORMS
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS
+from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import N_ARM
 from dt2c_drake.params import paper_params
 from dt2c_drake.perception.camera_model import CameraConfig
@@ -62,6 +67,7 @@ from dt2c_drake.perception.config import (
     vision_config,
 )
 from dt2c_drake.sim.camera import CAMERA_MODES
+from dt2c_drake.sim.faults import FaultsConfig, FrameFaults
 from dt2c_drake.sim.trajectory import TargetTrajectory
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
@@ -141,6 +147,7 @@ class Scenario:
         default_factory=lambda: vision_config().detector)
     projected: ProjectedCameraConfig = dataclasses.field(
         default_factory=lambda: vision_config().projected)
+    faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
 
     @property
     def control_period_s(self) -> float:
@@ -170,6 +177,12 @@ class Scenario:
         projected = dataclasses.replace(self.projected, seed=self.seed)
         return VisionConfig(camera=self.camera, detector=self.detector, projected=projected)
 
+    def frame_faults(self) -> FrameFaults | None:
+        """The run's sensing faults, seeded by ``seed`` (None: no sensing fault)."""
+        if not self.faults.sensing:
+            return None
+        return FrameFaults(self.faults, self.seed, self.camera.period_s)
+
     def validate(self, source: str) -> None:
         """Checks what the schema cannot (lengths, signs); raises ConfigError naming the key."""
         def need(ok: bool, key: str, what: str) -> None:
@@ -192,6 +205,10 @@ class Scenario:
         need(0 < self.plant_step_s <= 0.01, "plant_time_step_s",
              f"must be in (0, 0.01], got {self.plant_time_step_s}")
         self.vision().validate(source)
+        try:
+            self.faults.validate(source, marker_layout().ids)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
         try:
             self.target.trajectory()
         except ValueError as exc:
