@@ -10,6 +10,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ from dt2c_drake.control.pbvs import AdaptivePbvs
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
-from dt2c_drake.sim.plant import Station, add_station
+from dt2c_drake.sim.plant import Station, add_station, connect_command
 from dt2c_drake.sim.scenario import Scenario, parse_strategy
 from dt2c_drake.sim.visualization import Playback
 
@@ -58,10 +59,12 @@ def _connect_measurement(builder: DiagramBuilder, detector: LeafSystem, goal: Go
 
 
 def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
-                     visualize: bool = False) -> Experiment:
+                     visualize: bool = False,
+                     stalls: Sequence[tuple[float, float]] = ()) -> Experiment:
     """Builds the whole diagram of ``scenario`` (its strategy, camera mode and seed).
 
-    ``visualize`` (or a given ``meshcat``) adds a recording Meshcat visualizer."""
+    ``visualize`` (or a given ``meshcat``) adds a recording Meshcat visualizer. ``stalls``:
+    the controller's injected stalls (:class:`WholeBodyController`), for fault tests."""
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     truth = station.ground_truth
@@ -92,14 +95,15 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
-        limits=DetectabilityLimits.from_vision(scenario.vision())))
+        limits=DetectabilityLimits.from_vision(scenario.vision()), stalls=stalls))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
     builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))
     builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
     builder.Connect(pbvs.GetOutputPort("B_v_E"), controller.GetInputPort("B_v_E"))
     builder.Connect(pbvs.GetOutputPort("tracking"), controller.GetInputPort("tracking"))
-    builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
+    connect_command(builder, station, controller.GetOutputPort("velocity_command"),
+                    controller.GetOutputPort("command_time"))
 
     run_log = RunLog(builder, scenario, station, {
         **{name: detector.GetOutputPort(name)

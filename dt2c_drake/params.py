@@ -209,11 +209,24 @@ class BaseAccelerationLimits:
 
 
 @dataclasses.dataclass
+class CommandWatchdogParams:
+    """Ours: the robot-side watchdog on the velocity command (like MoveIt Servo's): a command
+    older than ``timeout_s`` (s) is stale, and the robot then decelerates to rest, the base
+    within its deceleration limits, the arm's joints at ``arm_deceleration`` (rad/s^2)."""
+
+    timeout_s: float = _NAN
+    arm_deceleration: float = _NAN
+
+
+@dataclasses.dataclass
 class RobotParams:
-    """Published data of the paper's robot (Sec. VI) that its text does not give."""
+    """Published data of the paper's robot (Sec. VI) that its text does not give, and our
+    watchdog on its command."""
 
     base_acceleration_limits: BaseAccelerationLimits = dataclasses.field(
         default_factory=BaseAccelerationLimits)
+    command_watchdog: CommandWatchdogParams = dataclasses.field(
+        default_factory=CommandWatchdogParams)
 
 
 @dataclasses.dataclass

@@ -15,6 +15,7 @@ from dt2c_drake.sim.plant import (
     add_station,
     base_acceleration_limiter,
     base_command_to_joint_rates,
+    connect_command,
     velocity_interface,
 )
 from dt2c_drake.sim.scenario import Scenario, load_scenario
@@ -29,7 +30,7 @@ def _simulate(command, heading=0.0, duration=1.5, scenario=None):
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
-    builder.Connect(source.get_output_port(), station.velocity_command)
+    connect_command(builder, station, source.get_output_port())
     logger = LogVectorOutput(station.robot_state, builder, 0.01)
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -170,7 +171,7 @@ def test_target_follows_its_trajectory_within_a_millimetre():
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     source = builder.AddSystem(ConstantVectorSource(np.zeros(9)))
-    builder.Connect(source.get_output_port(), station.velocity_command)
+    connect_command(builder, station, source.get_output_port())
     logger = LogVectorOutput(station.plant.get_state_output_port(station.target), builder, 0.02)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(trajectory.end_time() + 0.5)
@@ -192,7 +193,7 @@ def test_ground_truth_target_velocity_matches_its_pose_rate():
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     source = builder.AddSystem(ConstantVectorSource(np.zeros(9)))
-    builder.Connect(source.get_output_port(), station.velocity_command)
+    connect_command(builder, station, source.get_output_port())
     simulator = Simulator(builder.Build())
     truth = station.ground_truth
     samples = []

@@ -454,7 +454,7 @@ def test_on_the_station_the_flange_moves_as_referenced():
         LogVectorOutput,
     )
 
-    from dt2c_drake.sim.plant import add_station
+    from dt2c_drake.sim.plant import add_station, connect_command
     from dt2c_drake.sim.scenario import load_scenario
 
     builder = DiagramBuilder()
@@ -477,7 +477,8 @@ def test_on_the_station_the_flange_moves_as_referenced():
     kinematics = builder.AddSystem(ControllerKinematics())
     builder.Connect(station.robot_state, kinematics.robot_state)
     builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
-    builder.Connect(controller.GetOutputPort("velocity_command"), station.velocity_command)
+    connect_command(builder, station, controller.GetOutputPort("velocity_command"),
+                    controller.GetOutputPort("command_time"))
     logger = LogVectorOutput(station.robot_state, builder, 0.05)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(1.5)

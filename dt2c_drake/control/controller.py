@@ -3,6 +3,7 @@ the control rate, and what it does once the target is lost (``loss_policy``).
 """
 
 import logging
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -54,7 +55,9 @@ class WholeBodyController(LeafSystem):
     solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input;
     -2: not solved, the target lost under "stop"), reference scale (1: B_v_E as given; < 1:
     scaled to be reachable, see ``WholeBodyQp.reference_factor``)], [0, 0, 0, 1] before the
-    first update.
+    first update; ``command_time`` (1): the time at which ``velocity_command`` was computed
+    (set at every update; the robot's watchdog, :func:`dt2c_drake.sim.plant.command_watchdog`,
+    stops the robot when it grows old).
 
     ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
     ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the
@@ -64,6 +67,10 @@ class WholeBodyController(LeafSystem):
     docstring. ``reference_scaling`` and ``hmc_form``: :class:`WholeBodyQp`.
     The ProxQP solvers' warm starts are the one memory outside the context (they change the
     iterations, not the solution beyond the solver's tolerance).
+
+    ``stalls``: intervals (t_start_s, duration_s) in which the controller's process is
+    stalled, for fault tests: an update at a time in [t_start, t_start + duration) changes
+    nothing (every output held), so no new command is sent.
     """
 
     def __init__(self, controller: ControllerName = "dt2c", rate_hz: float | None = None,
@@ -71,7 +78,8 @@ class WholeBodyController(LeafSystem):
                  reference_scaling: str = "exact", hmc_form: str = "paper",
                  kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
-                 limits: DetectabilityLimits | None = None) -> None:
+                 limits: DetectabilityLimits | None = None,
+                 stalls: Sequence[tuple[float, float]] = ()) -> None:
         """``kinematics``, ``X_TCstar`` and ``limits`` (vDT²C's): see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
@@ -82,6 +90,9 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: loss_policy must be one of "
                              f"{LOSS_POLICIES}, got {loss_policy!r}")
         self._stop_when_lost = loss_policy == "stop"
+        if any(not duration >= 0.0 for _, duration in stalls):
+            raise ValueError(f"WholeBodyController: stall durations must be >= 0, got {stalls}")
+        self._stalls = tuple((float(start), float(start + duration)) for start, duration in stalls)
         self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
                                limits)
         self._command_lower = self._qp.policy.x_lower[:N]
@@ -95,6 +106,7 @@ class WholeBodyController(LeafSystem):
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState([0.0, 0.0, 0.0, 1.0])  # nothing scaled yet
         self._target = self.DeclareDiscreteState(13)
+        self._time = self.DeclareDiscreteState(1)
         self._target_memory = np.zeros(13)  # a known target's value of that group
         self._target_memory[_TARGET_KNOWN] = 1.0
         self._X_WT_rows = self._target_memory[_TARGET_POSE].reshape(3, 4)
@@ -102,12 +114,17 @@ class WholeBodyController(LeafSystem):
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
         self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
         self._qp_info = self.DeclareStateOutputPort("qp_info", self._info)
+        self._command_time = self.DeclareStateOutputPort("command_time", self._time)
 
     @property
     def controller(self) -> str:
         return self._qp.policy.name
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
+        t = context.get_time()
+        if self._stalls and any(start <= t < end for start, end in self._stalls):
+            return _SUCCEEDED  # stalled: the state (every output) held
+        discrete_state.get_mutable_vector(self._time).SetAtIndex(0, t)
         if self._stop_when_lost and not self._tracking.Eval(context)[0] > 0.5:
             discrete_state.set_value(self._command, _ZEROS_N)
             discrete_state.set_value(self._info, _STOPPED_INFO)
@@ -143,5 +160,5 @@ class WholeBodyController(LeafSystem):
                         else f"ProxQP status {solution.status}")
                 _log.warning("WholeBodyController (%s) at t = %.3f s: %s; commanding zero "
                              "(further failures are counted in the 'failures' output, not "
-                             "logged)", self.controller, context.get_time(), what)
+                             "logged)", self.controller, t, what)
         return _SUCCEEDED

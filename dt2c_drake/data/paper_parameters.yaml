@@ -19,6 +19,18 @@ robot:                        # the paper's robot (Sec. VI): published data its 
     linear_acceleration: 1.5
     linear_deceleration: 3.0
     yaw_acceleration: 7.5
+  # Ours: the robot-side watchdog on the velocity command (dt2c_drake.sim.plant). A command
+  # older than timeout_s is stale: MoveIt Servo's default incoming_command_timeout, 0.1 s
+  # (moveit/moveit2, moveit_ros/moveit_servo/config/servo_parameters.yaml: "Stop servoing if
+  # X seconds elapse without a new command"). The base then brakes at its deceleration limits
+  # above (yaw: yaw_acceleration), the arm's joints at arm_deceleration: ur_rtde's default
+  # for stopping speedj, speedStop(a = 10.0), "for speedJ [rad/s^2] and rate of deceleration
+  # of leading axis" (SDU Robotics' ur_rtde, include/ur_rtde/rtde_control_interface.h).
+  # Reading: each joint brakes at that rate on its own (a bound on the leading axis's rate
+  # bounds every joint's).
+  command_watchdog:
+    timeout_s: 0.1
+    arm_deceleration: 10.0
 
 whole_body_qp:                # Table III, eqs. (1)-(7)
   M: 1.0e3

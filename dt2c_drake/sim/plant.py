@@ -8,7 +8,9 @@ loops acting on the real chassis inertia, so a command is followed with a first-
 not teleported; the arm joints track the integrated command with a stiff PD, like the UR
 controller's ``speedj``; arm gravity is compensated (gravity off for the robot). The target's
 virtual x, y, yaw joints track its :class:`~dt2c_drake.sim.trajectory.TargetTrajectory` with a
-stiff PD on [pose, rates].
+stiff PD on [pose, rates]. Like MoveIt Servo, the robot's side of the interface has a
+watchdog: a command older than a timeout is stale, and the robot then brakes to rest
+(:func:`command_watchdog`); drive the station with :func:`connect_command`.
 
 Every drive is a PD, tau = kp (q_d - q) + kd (v_d - v), split in two (:func:`add_drives`):
 the -kd v part is the joint's viscous damping, which the discrete plant integrates implicitly
@@ -33,7 +35,13 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.symbolic import Expression, MakeVectorVariable, if_then_else, logical_and
+from pydrake.symbolic import (
+    Expression,
+    MakeVectorVariable,
+    Variable,
+    if_then_else,
+    logical_and,
+)
 from pydrake.symbolic import max as symbolic_max
 from pydrake.symbolic import min as symbolic_min
 from pydrake.systems.framework import (
@@ -49,6 +57,7 @@ from pydrake.systems.primitives import (
     AffineSystem,
     MatrixGain,
     Multiplexer,
+    PassThrough,
     SymbolicVectorSystem,
     TrajectorySource,
 )
@@ -67,7 +76,7 @@ from dt2c_drake.models import (
     add_robot,
     add_target,
 )
-from dt2c_drake.params import BaseAccelerationLimits, paper_params
+from dt2c_drake.params import BaseAccelerationLimits, RobotParams, paper_params
 from dt2c_drake.sim.scenario import Scenario
 from dt2c_drake.sim.trajectory import TargetTrajectory
 
@@ -149,13 +158,44 @@ def base_acceleration_limiter(period: float, limits: BaseAccelerationLimits
         time_period=period)
 
 
+def command_watchdog(period: float, robot: RobotParams) -> SymbolicVectorSystem:
+    """The robot's watchdog on its command (like MoveIt Servo's incoming-command timeout; a
+    discrete C++ system of ``period``): input [``velocity_command`` (9), ``command_time``
+    (1)], output the command to follow (9), state the last output (9), zero at the start.
+
+    While t - command_time <= ``robot.command_watchdog.timeout_s`` the command is fresh and
+    passes unchanged, in the same step (so that a fault-free run is the run without it).
+    Once stale, each rate moves from its last output toward zero by ``period`` times its
+    deceleration limit per period and stays there: the base's x, y at
+    ``base_acceleration_limits.linear_deceleration``, its yaw at ``yaw_acceleration``, the
+    arm's joints at ``command_watchdog.arm_deceleration``. A non-finite command is passed on,
+    fresh or braked (the interface then stops the robot). One expression per rate serves as
+    output and next state (no finiteness test: a symbolic system costs per operation)."""
+    base, watchdog = robot.base_acceleration_limits, robot.command_watchdog
+    t = Variable("t")
+    u = MakeVectorVariable(N + 1, "u")  # [velocity_command, command_time]
+    s = MakeVectorVariable(N, "s")
+    fresh = t - u[N] <= watchdog.timeout_s
+    decelerations = ([base.linear_deceleration] * 2 + [base.yaw_acceleration]
+                     + [watchdog.arm_deceleration] * N_ARM)
+    output = [if_then_else(fresh, u_i, s_i - symbolic_min(symbolic_max(s_i, -period * a),
+                                                          period * a))
+              for u_i, s_i, a in zip(u[:N], s, decelerations, strict=True)]
+    return SymbolicVectorSystem(time=t, state=s, input=u, dynamics=output, output=output,
+        time_period=period)
+
+
 def velocity_interface(period: float, q0: np.ndarray,
-                       base_limits: BaseAccelerationLimits | None = None) -> Diagram:
+                       base_limits: BaseAccelerationLimits | None = None,
+                       watchdog: RobotParams | None = None) -> Diagram:
     """The robot's velocity interface: turns ``velocity_command`` (9) into the robot drives'
     desired state ``desired_state`` = [q_des (9), v_des (9)] (:func:`add_drives`; joint
     order) every ``period`` (the control period: the command changes no faster), reading the
-    measured yaw from ``robot_state`` (18). With ``base_limits`` the command first passes the
-    base controller's acceleration limits (:func:`base_acceleration_limiter`).
+    measured yaw from ``robot_state`` (18). With ``watchdog`` (the robot's parameters) the
+    command first passes :func:`command_watchdog`, which reads ``command_time`` (1, the time
+    the command was computed; without the watchdog the input is accepted and ignored); then,
+    with ``base_limits``, the base controller's acceleration limits
+    (:func:`base_acceleration_limiter`).
 
     v_des is the command mapped to joint rates at the measured yaw
     (:func:`base_command_to_joint_rates`); q_des integrates it from ``q0`` (used by the
@@ -189,13 +229,23 @@ def velocity_interface(period: float, q0: np.ndarray,
     sub.Connect(yaw_of_state.get_output_port(), inputs.get_input_port(1))
     sub.Connect(inputs.get_output_port(), rates.get_input_port())
     sub.Connect(rates.get_output_port(), integrator.get_input_port())
-    if base_limits is None:
-        sub.ExportInput(inputs.get_input_port(0), "velocity_command")
-    else:
+    command_in = inputs.get_input_port(0)  # where the command goes next, built backwards
+    if base_limits is not None:
         limiter = sub.AddNamedSystem("base_acceleration_limits",
                                      base_acceleration_limiter(period, base_limits))
-        sub.Connect(limiter.get_output_port(), inputs.get_input_port(0))
-        sub.ExportInput(limiter.get_input_port(), "velocity_command")
+        sub.Connect(limiter.get_output_port(), command_in)
+        command_in = limiter.get_input_port()
+    if watchdog is None:
+        sub.ExportInput(command_in, "velocity_command")
+        sub.ExportInput(sub.AddNamedSystem("command_time_ignored", PassThrough(1))
+                        .get_input_port(), "command_time")
+    else:
+        dog = sub.AddNamedSystem("command_watchdog", command_watchdog(period, watchdog))
+        command_and_time = sub.AddNamedSystem("command_and_time", Multiplexer([N, 1]))
+        sub.Connect(command_and_time.get_output_port(), dog.get_input_port())
+        sub.Connect(dog.get_output_port(), command_in)
+        sub.ExportInput(command_and_time.get_input_port(0), "velocity_command")
+        sub.ExportInput(command_and_time.get_input_port(1), "command_time")
     sub.ExportInput(yaw_of_state.get_input_port(), "robot_state")
     sub.ExportOutput(integrator.get_output_port(), "desired_state")
     return sub.Build()
@@ -267,6 +317,7 @@ class Station:
     target_driver: TrajectorySource
     ground_truth: GroundTruth
     velocity_command: InputPort
+    command_time: InputPort  # the time velocity_command was computed (the watchdog's)
     robot_state: OutputPort
     q0: np.ndarray
 
@@ -279,7 +330,9 @@ def robot_initial_positions(scenario: Scenario) -> np.ndarray:
 def add_station(builder: DiagramBuilder, scenario: Scenario,
                 gains: DriveGains = DriveGains()) -> Station:
     """Adds the plant (discrete SAP), scene graph, robot and target to ``builder``, with the
-    robot's velocity interface and the target's driver; sets their initial positions."""
+    robot's velocity interface and the target's driver; sets their initial positions. The
+    station's ``velocity_command`` and ``command_time`` are left for the caller to connect
+    (:func:`connect_command`)."""
     # Point contact: the models carry no hydroelastic properties, and the fallback's
     # per-step checks cost about a third of a plant step. Output ports computed from the
     # state when read, not sampled at every step: the sampling computes every output (contact
@@ -313,8 +366,9 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
 
     base_limits = (paper_params().robot.base_acceleration_limits
                    if scenario.robot.base_acceleration_limits else None)
-    interface = builder.AddNamedSystem(
-        "velocity_interface", velocity_interface(scenario.control_period_s, q0, base_limits))
+    watchdog = paper_params().robot if scenario.robot.command_watchdog else None
+    interface = builder.AddNamedSystem("velocity_interface", velocity_interface(
+        scenario.control_period_s, q0, base_limits, watchdog))
     driver = builder.AddNamedSystem("target_driver", target_driver(
         trajectory, scenario.duration_s))
     truth = builder.AddNamedSystem("ground_truth", GroundTruth(plant, robot, target, "base_link"))
@@ -331,7 +385,24 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     return Station(plant=plant, scene_graph=scene_graph, robot=robot, target=target,
                    velocity_interface=interface, target_driver=driver, ground_truth=truth,
                    velocity_command=interface.GetInputPort("velocity_command"),
+                   command_time=interface.GetInputPort("command_time"),
                    robot_state=plant.get_state_output_port(robot), q0=q0)
+
+
+def connect_command(builder: DiagramBuilder, station: Station, velocity_command: OutputPort,
+                    command_time: OutputPort | None = None) -> None:
+    """Drives ``station`` with ``velocity_command`` computed at ``command_time`` (a
+    controller's). Without ``command_time`` the command is taken as new at every instant (a
+    clock feeds the time): for an open-loop source, such as a constant command, that the
+    watchdog must never stop. One call makes both connections, so that neither is forgotten
+    (with the watchdog on, a station whose ``command_time`` is left unconnected fails at its
+    first step rather than run unwatched)."""
+    if command_time is None:
+        t = Variable("t")
+        command_time = builder.AddNamedSystem(
+            "command_clock", SymbolicVectorSystem(time=t, output=[t])).get_output_port()
+    builder.Connect(velocity_command, station.velocity_command)
+    builder.Connect(command_time, station.command_time)
 
 
 def _set_joint_damping(plant: MultibodyPlant, instance: ModelInstanceIndex,

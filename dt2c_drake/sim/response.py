@@ -9,7 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from dt2c_drake.models import N
-from dt2c_drake.sim.plant import add_station
+from dt2c_drake.sim.plant import add_station, connect_command
 from dt2c_drake.sim.scenario import Scenario, load_scenario
 
 
@@ -33,7 +33,7 @@ def step_response(axis: int, value: float, duration_s: float = 1.5,
     command = np.zeros(N)
     command[axis] = value
     source = builder.AddSystem(ConstantVectorSource(command))
-    builder.Connect(source.get_output_port(), station.velocity_command)
+    connect_command(builder, station, source.get_output_port())
     logger = LogVectorOutput(station.robot_state, builder, scenario.plant_step_s)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(duration_s)
@@ -58,7 +58,7 @@ def target_tracking_error(time_step_s: float | None = None) -> float:
     builder = DiagramBuilder()
     station = add_station(builder, scenario)
     source = builder.AddSystem(ConstantVectorSource(np.zeros(N)))
-    builder.Connect(source.get_output_port(), station.velocity_command)
+    connect_command(builder, station, source.get_output_port())
     logger = LogVectorOutput(station.plant.get_state_output_port(station.target), builder, 0.01)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(trajectory.end_time() + 0.5)

@@ -27,7 +27,10 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed;
   ``base_acceleration_limits`` [true]: the base controller limits the command's
-  accelerations (the RB-KAIROS+'s published limits, ``paper_parameters.yaml``, ``robot``).
+  accelerations (the RB-KAIROS+'s published limits, ``paper_parameters.yaml``, ``robot``);
+  ``command_watchdog`` [true]: a command older than the watchdog's timeout is stale and the
+  robot brakes to rest (``paper_parameters.yaml``, ``robot.command_watchdog``); false: a
+  stale command is followed on.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
 - ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
@@ -108,6 +111,7 @@ class RobotConfig:
     arm_q: list[float] = dataclasses.field(default_factory=lambda: [0.0] * N_ARM)
     initial_perturbation: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 3)
     base_acceleration_limits: bool = True
+    command_watchdog: bool = True
 
 
 @dataclasses.dataclass
