@@ -55,7 +55,7 @@ def test_the_draws_are_reproducible_within_their_ranges_and_cover_the_choices():
     # each kind of fault is on in about half of the runs
     on = np.mean([[bool(c.faults.occlusions), bool(c.faults.controller_stalls),
                    c.faults.outlier_probability > 0] for c in cases], axis=0)
-    assert np.all((0.3 < on) & (on < 0.7))
+    assert np.all((on > 0.3) & (on < 0.7))
 
 
 def _clean_log(k: int = 50) -> tuple[dict, dict]:
