@@ -34,7 +34,7 @@ from dt2c_drake.analysis.stress import (
 from dt2c_drake.sim.camera import CAMERA_MODES
 from dt2c_drake.sim.scenario import load_scenario
 
-AFTER_STOP_S = 8.0  # simulated after the target stops: time to re-acquire and converge
+AFTER_STOP_S = 14.0  # simulated after the target stops: the loss study's (its shipped scenario's)
 
 
 def _per_run(record: dict) -> dict:
