@@ -1,7 +1,9 @@
 """Target-loss recovery (``loss_policy: recover``): the phases, the search's twist, and the
 closed loop through an occlusion and through a search that fails."""
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dt2c_drake.analysis.metrics import pose_errors, success_failures
+from dt2c_drake.commands.recovery import table_lines
 from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.params import RecoveryParams, paper_params
@@ -96,3 +99,13 @@ def test_a_failed_search_stops_the_robot():
     assert lost_at == t[-1]
     assert np.all(log["velocity_command"][t > give_up + 0.05] == 0.0)
     assert not summary["success"]
+
+
+def test_the_reliability_page_shows_the_committed_recovery_results():
+    """docs/reliability.md's table is the committed recovery.json's (dt2c recovery's table)."""
+    root = Path(__file__).resolve().parents[1]
+    results = json.loads((root / "docs/results/recovery/recovery.json").read_text())
+    table = "\n".join(table_lines(results["runs"], results["strategies"],
+                                  results["durations_s"]))
+    assert table in (root / "docs/reliability.md").read_text()
+    assert len(results["runs"]) == 150

@@ -18,8 +18,11 @@ and the key. Schema (every key optional; defaults in brackets):
   runs at the camera's frame events).
 - ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
 - ``loss_policy`` [stop]: once the servo has lost the target, ``stop`` (the paper's: the
-  command is zero and the robot stops) or ``hold_fov`` (ours: the QP runs on with a zero
-  reference, DT²C's FoV term turning the camera toward the last pose seen).
+  command is zero and the robot stops), ``hold_fov`` (ours: the QP runs on with a zero
+  reference, DT²C's FoV term turning the camera toward the last pose seen) or ``recover``
+  (ours: the servo coasts on its prediction, then searches, then stops;
+  :mod:`dt2c_drake.control.recovery`; the success criterion becomes "re-acquired and
+  converged").
 - ``whole_body``: ``reference_scaling`` [exact] (``exact``: an unreachable reference is
   scaled, its direction kept, only as far as the bounds need; ``slack_box``: until the slack
   alone could realise it) and ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
