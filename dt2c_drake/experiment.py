@@ -18,7 +18,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 
 from dt2c_drake.analysis.metrics import run_summary
-from dt2c_drake.analysis.run_log import ControlLog, RunLog
+from dt2c_drake.analysis.run_log import LOG_RATE_HZ, ControlLog, RunLog
+from dt2c_drake.control.collision import distance_log
 from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.detectability import DetectabilityLimits
 from dt2c_drake.control.kinematics import ControllerKinematics
@@ -87,8 +88,9 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     robot = kinematics.robot_kinematics
     predictor = None
     recovery = paper_params().pbvs.recovery if scenario.loss_policy == "recover" else None
+    avoid = scenario.whole_body.collision_avoidance
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
-        strategy.servo, rate, robot.C_t_E, recovery=recovery))
+        strategy.servo, rate, robot.C_t_E, recovery=recovery, target_motion=avoid))
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
             scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
@@ -99,6 +101,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         reference_scaling=scenario.whole_body.reference_scaling,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
         limits=DetectabilityLimits.from_vision(scenario.vision()),
+        collision=paper_params().collision if avoid else None,
         stalls=scenario.faults.stall_intervals()))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
@@ -106,6 +109,8 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.Connect(kinematics.kinematics, controller.GetInputPort("kinematics"))
     builder.Connect(pbvs.GetOutputPort("B_v_E"), controller.GetInputPort("B_v_E"))
     builder.Connect(pbvs.GetOutputPort("tracking"), controller.GetInputPort("tracking"))
+    if avoid:
+        builder.Connect(pbvs.GetOutputPort("v_WT"), controller.GetInputPort("v_WT"))
     connect_command(builder, station, controller.GetOutputPort("velocity_command"),
                     controller.GetOutputPort("command_time"))
 
@@ -207,15 +212,31 @@ def configure(scenario: Scenario, strategy: str | None = None, seed: int | None 
     return scenario
 
 
+def clearance_summary(log: dict[str, np.ndarray]) -> dict[str, float]:
+    """``min_robot_target_distance_m`` and ``min_self_distance_m`` (the true poses' signed
+    distances, :func:`~dt2c_drake.control.collision.distance_log`) and, with simulated
+    contact, ``contact_time_s`` (the logged samples with a robot-target contact)."""
+    distances = distance_log(log["q"], log["target_q"])
+    summary = {"min_robot_target_distance_m": float(distances["robot_target_distance_m"].min()),
+               "min_self_distance_m": float(distances["self_distance_m"].min())}
+    if "robot_target_contacts" in log:
+        summary["contact_time_s"] = float(np.count_nonzero(log["robot_target_contacts"] > 0)
+                                          / LOG_RATE_HZ)
+    return summary
+
+
 def run(scenario: Scenario, meshcat: Meshcat | None = None,
         record: str | Path | None = None, control_log: bool = False) -> tuple[RunResult, dict]:
     """Builds, simulates and scores one run; returns the result and its summary (the
     :func:`dt2c_drake.analysis.metrics.run_summary` figures plus wall-clock, CPU and simulated
-    time). ``control_log``: :func:`build_experiment`'s (the result's ``control``)."""
+    time; with contact simulated or collision avoidance, :func:`clearance_summary`'s).
+    ``control_log``: :func:`build_experiment`'s (the result's ``control``)."""
     experiment = build_experiment(scenario, meshcat=meshcat, visualize=record is not None,
                                   control_log=control_log)
     result = simulate(experiment, record=record)
     summary = run_summary(result.log, reacquire=scenario.loss_policy == "recover")
+    if scenario.robot_target_contact or scenario.whole_body.collision_avoidance:
+        summary.update(clearance_summary(result.log))
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, renderer=scenario.renderer,
                    wall_s=result.wall_s, cpu_s=result.cpu_s, sim_s=result.sim_s,

@@ -239,12 +239,25 @@ class RobotParams:
 
 
 @dataclasses.dataclass
+class CollisionParams:
+    """Ours (the paper's future work): NEO's velocity dampers against collisions
+    (:mod:`dt2c_drake.control.collision`): gain ``xi`` (m/s), influence distance ``d_i`` and
+    stopping distance ``d_s`` (m); at most ``max_rows`` pairs (the closest) per step."""
+
+    xi: float = _NAN
+    d_i: float = _NAN
+    d_s: float = _NAN
+    max_rows: int = 0
+
+
+@dataclasses.dataclass
 class PaperParams:
     frames: FramesParams = dataclasses.field(default_factory=FramesParams)
     robot: RobotParams = dataclasses.field(default_factory=RobotParams)
     whole_body_qp: WholeBodyQpParams = dataclasses.field(default_factory=WholeBodyQpParams)
     hmc: HmcParams = dataclasses.field(default_factory=HmcParams)
     vdt2c: Vdt2cParams = dataclasses.field(default_factory=Vdt2cParams)
+    collision: CollisionParams = dataclasses.field(default_factory=CollisionParams)
     pbvs: PbvsParams = dataclasses.field(default_factory=PbvsParams)
     kalman: KalmanParams = dataclasses.field(default_factory=KalmanParams)
     vision: VisionParams = dataclasses.field(default_factory=VisionParams)

@@ -103,7 +103,8 @@ class RunLog:
     def arrays(self, context: Context) -> dict[str, np.ndarray]:
         """The run so far (``context``: the simulation's root context) as arrays, K samples
         along the first axis: ``t``; the robot's positions ``q`` and velocities ``v`` (K, 9,
-        the plant's); the camera pose ``p_WC``, ``R_WC``, the desired one
+        the plant's) and the target vehicle's ``target_q`` (K, 3: x, y, yaw); the camera pose
+        ``p_WC``, ``R_WC``, the desired one
         ``p_WCstar``, ``R_WCstar``, the target's ``p_WT``, ``R_WT``, ``p_WB``, the vehicle's
         ``p_WV`` (z = 0); ``target_in_image`` and ``markers_visible`` (true poses,
         :func:`target_visibility`); ``detection_valid``, ``markers_used``,
@@ -132,6 +133,7 @@ class RunLog:
         return {
             "t": t, "q": data["robot_state"][:n_robot].T.copy(),
             "v": data["robot_state"][n_robot:].T.copy(),
+            "target_q": data["target_state"][:n_target].T.copy(),
             "p_WC": X_WC[:, :3, 3], "R_WC": X_WC[:, :3, :3],
             "p_WCstar": X_WCstar[:, :3, 3], "R_WCstar": X_WCstar[:, :3, :3],
             "p_WT": X_WT[:, :3, 3], "R_WT": X_WT[:, :3, :3], "p_WB": X_WB[:, :3, 3],

@@ -16,7 +16,7 @@ from dt2c_drake.control.qp import N_X, QpSolution
 from dt2c_drake.control.wholebody import STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.models import N
-from dt2c_drake.params import PaperParams, paper_params
+from dt2c_drake.params import CollisionParams, PaperParams, paper_params
 
 _log = logging.getLogger(__name__)
 
@@ -81,8 +81,10 @@ class WholeBodyController(LeafSystem):
                  kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
                  limits: DetectabilityLimits | None = None,
+                 collision: CollisionParams | None = None,
                  stalls: Sequence[tuple[float, float]] = ()) -> None:
-        """``kinematics``, ``X_TCstar`` and ``limits`` (vDT²C's): see :class:`WholeBodyQp`."""
+        """``kinematics``, ``X_TCstar``, ``limits`` (vDT²C's) and ``collision`` (the collision
+        dampers): see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
@@ -96,7 +98,7 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: stall durations must be >= 0, got {stalls}")
         self._stalls = tuple((float(start), float(start + duration)) for start, duration in stalls)
         self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
-                               limits)
+                               limits, collision)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False
@@ -104,6 +106,8 @@ class WholeBodyController(LeafSystem):
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
         self._measurement = TargetMeasurementInputs(self, with_time=False, with_X_CT=True)
         self._tracking = self.DeclareVectorInputPort("tracking", 1)
+        self._v_WT = (self.DeclareVectorInputPort("v_WT", 3) if collision is not None
+                      else None)
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState([0.0, 0.0, 0.0, 1.0])  # nothing scaled yet
@@ -144,7 +148,9 @@ class WholeBodyController(LeafSystem):
         if kin is None:  # a non-finite robot state
             solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         else:
-            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin, goal)
+            v_WT = None if self._v_WT is None else self._v_WT.Eval(context)
+            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin, goal,
+                                     v_WT)
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
             np.maximum(solution.qdot, self._command_lower), self._command_upper))
         discrete_state.set_value(self._info, [

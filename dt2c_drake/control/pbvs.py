@@ -135,7 +135,8 @@ class AdaptivePbvs(LeafSystem):
     measurement, 0.0 while the outputs are zero because the target is lost (or not yet
     seen, or the predictor not ready, or an input was non-finite); ``phase`` (1): the
     :class:`~dt2c_drake.control.recovery.LossPhase` (0 lost, 1 tracking, 2 coasting, 3
-    searching).
+    searching); ``v_WT`` (3): the target's velocity in {W} estimated at the last
+    measurement (with ``target_motion`` or ``recovery``, APVS; else zero).
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
@@ -163,9 +164,12 @@ class AdaptivePbvs(LeafSystem):
         lost_timeout_s: float | None = None,
         params: PbvsParams | None = None,
         recovery: RecoveryParams | None = None,
+        target_motion: bool = False,
     ) -> None:
         """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``recovery``:
-        the phases of a loss (None: the paper's, a loss stops the servo)."""
+        the phases of a loss (None: the paper's, a loss stops the servo); ``target_motion``:
+        remember the target's position and velocity in {W} at every measurement (recovery
+        does) and output the velocity (``v_WT``, for the collision dampers)."""
         super().__init__()
         if mode not in SERVOS:
             raise ValueError(f"AdaptivePbvs: mode must be one of {SERVOS}, got {mode!r}")
@@ -185,7 +189,8 @@ class AdaptivePbvs(LeafSystem):
         self._prediction_horizon_s = self._lost_timeout_s + coast_s
 
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
-        self._measurement = TargetMeasurementInputs(self, with_X_CT=recovery is not None)
+        self._remember = recovery is not None or target_motion
+        self._measurement = TargetMeasurementInputs(self, with_X_CT=self._remember)
         if mode == "apvs":
             self._xi = self.DeclareVectorInputPort(
                 "xi", ConstantAccelerationPredictor.MODEL_SIZE)
@@ -197,12 +202,14 @@ class AdaptivePbvs(LeafSystem):
         self._gains_state = self.DeclareDiscreteState(3)
         self._tracking_state = self.DeclareDiscreteState(1)
         self._phase_state = self.DeclareDiscreteState(1)
+        self._v_WT_state = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / control_rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # CalcForcedDiscreteVariableUpdate
         self.DeclareStateOutputPort("B_v_E", self._B_v_E_state)
         self.DeclareStateOutputPort("gains", self._gains_state)
         self.DeclareStateOutputPort("tracking", self._tracking_state)
         self.DeclareStateOutputPort("phase", self._phase_state)
+        self.DeclareStateOutputPort("v_WT", self._v_WT_state)
         self._warned = False
 
     def num_rejected(self, context: Context) -> int:
@@ -228,8 +235,8 @@ class AdaptivePbvs(LeafSystem):
             if all_finite(values):
                 theta, u = axis_angle(Cstar_R_C)  # of the rotation: per measurement
                 memory[_MEASUREMENT] = [t_meas, *C_t_Cstar, theta, *u]
-                if self._recovery is not None:
-                    self._remember_target(context, memory, t)
+                if self._remember:
+                    self._remember_target(context, discrete_state, memory, t)
             else:
                 self._reject(memory, "measurement", t)
         B_V_E, used_gains = _ZEROS_6, _ZEROS_3
@@ -250,7 +257,8 @@ class AdaptivePbvs(LeafSystem):
             0, 0.0 if phase == LossPhase.LOST else 1.0)
         discrete_state.get_mutable_vector(self._phase_state).SetAtIndex(0, float(phase))
 
-    def _remember_target(self, context: Context, memory: np.ndarray, t: float) -> None:
+    def _remember_target(self, context: Context, discrete_state: DiscreteValues,
+                         memory: np.ndarray, t: float) -> None:
         """The target's position in {W} from the measurement on the inputs and the current
         camera pose, and its velocity from the Kalman prediction (APVS; AVS: none)."""
         kinematics = self._kinematics.Eval(context)
@@ -266,6 +274,7 @@ class AdaptivePbvs(LeafSystem):
                 v_WT = R_WC @ (np.asarray(prediction[1]) + np.asarray(kinematics.C_v_C_hat))
         if np.all(np.isfinite(p_WT)) and np.all(np.isfinite(v_WT)):
             memory[_P_WT], memory[_V_WT] = p_WT, v_WT
+            discrete_state.set_value(self._v_WT_state, v_WT)
 
     def _search(self, context: Context, memory: np.ndarray, t: float
                 ) -> tuple[list[float], list[float]] | None:

@@ -68,6 +68,7 @@ import time
 
 import numpy as np
 
+from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows
 from dt2c_drake.control.detectability import (
     N_ROWS,
     Detectability,
@@ -94,7 +95,7 @@ from dt2c_drake.control.qp import (
 from dt2c_drake.estimation.measurement import Goal, measured_pose_error
 from dt2c_drake.floatmath import all_finite, mat_vec, rigid_inverse
 from dt2c_drake.models import N_BASE, N
-from dt2c_drake.params import PaperParams, paper_params
+from dt2c_drake.params import CollisionParams, PaperParams, paper_params
 from dt2c_drake.perception.config import vision_config
 
 # How an unreachable reference is scaled (see WholeBodyQp.reference_factor): "exact", the
@@ -128,11 +129,13 @@ class WholeBodyQp:
                  params: PaperParams | None = None, reference_scaling: str = "exact",
                  hmc_form: str = "paper", kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
-                 limits: DetectabilityLimits | None = None) -> None:
+                 limits: DetectabilityLimits | None = None,
+                 collision: CollisionParams | None = None) -> None:
         """``kinematics``: the robot's (shared with the system that evaluates it, see
         :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
         (default: ``params.frames.X_TCstar()``); ``limits``: the detector's, for vDT²C
-        (default: the project's vision configuration's)."""
+        (default: the project's vision configuration's); ``collision``: NEO's collision
+        dampers (:mod:`dt2c_drake.control.collision`; None: none, the paper's)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
@@ -165,16 +168,25 @@ class WholeBodyQp:
         self._q_lower_list = self._q_lower.tolist()
         self._q_upper_list = self._q_upper.tolist()
         p = P.whole_body_qp
-        n_in = N_ROWS if self.policy.detectability is not None else 0
+        n_det = N_ROWS if self.policy.detectability is not None else 0
+        self._collision_params = collision
+        self._collision = CollisionModel() if collision is not None else None
+        n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
                                       p.qp_max_iter, n_in)
         self._largest_scale = (LargestFeasibleScale(P, n_in) if reference_scaling == "exact"
                                else None)
-        # The detectability rows C x <= u (on qdot only); all inactive: 0 x <= 1.
+        # The rows C x <= u (on qdot only): the detectability dampers, then the collision
+        # dampers; all inactive: 0 x <= 1.
         self.C = np.zeros((n_in, N_X))
         self.u = np.ones(n_in)
-        self._A_det = self.C[:, :N]
+        self._A_det, self._u_det = self.C[:n_det, :N], self.u[:n_det]
+        self._A_collision, self._u_collision = self.C[n_det:, :N], self.u[n_det:]
+        self._n_det = n_det
         self._rows_active = 0
+        self._collision_active = 0
+        self.collision_pairs: list[DistancePair] = []
+        self.collision_steps = 0  # steps with a collision damper active
         self._rows_changed = True  # since the last solve
         self._u_relaxed = np.ones(n_in)
         self._C_relaxed = np.zeros((n_in, N_X))
@@ -213,10 +225,12 @@ class WholeBodyQp:
         return errors
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
-              X_CT: np.ndarray | None, goal: Goal | None = None) -> CostWeights:
+              X_CT: np.ndarray | None, goal: Goal | None = None,
+              v_WT: np.ndarray | None = None) -> CostWeights:
         """Fills W (4), c (5), G (2), b = B_v_E and the damper bounds (3) for this step.
         ``X_CT`` None: no target known (see the module docstring); ``goal``: its X_CC*
-        (see :meth:`errors`)."""
+        (see :meth:`errors`); ``v_WT``: the target's velocity, for the collision dampers
+        (None: static)."""
         pol = self.policy
         seen = X_CT is not None
         if not seen:
@@ -260,6 +274,8 @@ class WholeBodyQp:
         self._dampers(q[N_BASE:].tolist())
         if pol.detectability is not None:
             self._detectability_rows(det)
+        if self._collision is not None:
+            self._collision_rows(q, kin.X_WC @ X_CT if seen else None, v_WT)
         self.detectability = det
         self._errors = errors
         return weights
@@ -271,14 +287,28 @@ class WholeBodyQp:
         if det is None:
             if was_active:
                 self._A_det.fill(0.0)
-                self.u.fill(1.0)
+                self._u_det.fill(1.0)
             self._rows_active = 0
         else:
             v = self.policy.detectability
             self._rows_active = detectability_rows(
                 det, self.policy.limits, v.rho_i, v.rho_s, v.eta, v.image_rho_i,
-                v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self.u)
+                v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self._u_det)
         self._rows_changed = self._rows_changed or bool(was_active or self._rows_active)
+
+    def _collision_rows(self, q: np.ndarray, X_WT: np.ndarray | None,
+                        v_WT: np.ndarray | None) -> None:
+        """(C2): the collision dampers of the pairs within d_i, as rows C x <= u, within the
+        box of this step; the target placed from its estimate X_WT (None: none known),
+        moving at ``v_WT`` (None: static)."""
+        params, was_active = self._collision_params, self._collision_active
+        self._collision.set_state(q, X_WT)
+        self.collision_pairs = self._collision.pairs(params.d_i)
+        self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
+                                             self.x_upper[:N], self._A_collision,
+                                             self._u_collision, v_WT)
+        self.collision_steps += bool(self._collision_active)
+        self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
     @property
     def detectability_rows_active(self) -> int:
@@ -327,6 +357,9 @@ class WholeBodyQp:
         self._box_changed = self._rows_changed = False
         if status != SOLVED and self._rows_active:  # the dampers made it infeasible
             self.relaxed_steps += 1
+            # without the detectability dampers; the collision dampers stay
+            self._C_relaxed[self._n_det:] = self.C[self._n_det:]
+            self._u_relaxed[self._n_det:] = self.u[self._n_det:]
             status, more = self._solver.solve_or_restart(
                 (*problem[:6], self._C_relaxed, self._u_relaxed), True)
             self._rows_changed = True  # the solver holds the relaxed rows
@@ -364,7 +397,8 @@ class WholeBodyQp:
         worst = 0.0
         for v, bound in zip(self.b.tolist(), self._slack_bound_list, strict=True):
             worst = max(worst, abs(v) / bound)
-        zero_feasible = self._zero_in_box and not (self._rows_active and self.u.min() < 0.0)
+        zero_feasible = self._zero_in_box and not (
+            (self._rows_active or self._collision_active) and self.u.min() < 0.0)
         if worst <= 1.0 and (zero_feasible or self._largest_scale is None):
             return 1.0
         if self._largest_scale is not None:
@@ -377,7 +411,7 @@ class WholeBodyQp:
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
              X_WT: np.ndarray | None = None, kin: KinematicsResult | None = None,
-             goal: Goal | None = None) -> QpSolution:
+             goal: Goal | None = None, v_WT: np.ndarray | None = None) -> QpSolution:
         """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6);
         ``kin``: the kinematics at ``q`` if already evaluated (else computed here); ``goal``:
         X_CT's (C_t_C*, C*_R_C) if already evaluated (:meth:`errors`).
@@ -396,7 +430,7 @@ class WholeBodyQp:
         X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:
             X_CT, goal = rigid_inverse(X_WC) @ X_WT, None
-        self.build(kin, q, B_v_E, X_CT, goal)
+        self.build(kin, q, B_v_E, X_CT, goal, v_WT)
         scale = self.reference_factor()
         if scale < 1.0:
             self.b *= scale

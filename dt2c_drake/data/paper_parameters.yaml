@@ -109,6 +109,16 @@ vdt2c:                        # ours, not the paper's: vDT2C's detectability tas
   k_view_sigma: 20.0
   k_view: 1.0
 
+collision:                    # ours, the paper's future work: NEO's dampers (control/collision.py)
+  # -d_dot <= xi (d - d_s) / (d_i - d_s) while d < d_i (Haviland and Corke, RA-L 2021), with
+  # the values of NEO's own example (robotics-toolbox-python, examples/neo.py:
+  # link_collision_damper(..., 0.3, 0.05, 1.0)): influence 0.3 m, stop 0.05 m, gain 1 m/s.
+  # At most max_rows pairs, the closest, get a row (the QP's size is fixed).
+  xi: 1.0
+  d_i: 0.3
+  d_s: 0.05
+  max_rows: 6
+
 pbvs:                         # Table II, eqs. (8), (14)
   k_l: {a_l: 3.0, b_l: 2.0, c_l: 0.1, k_l_max: 0.7, a_h: 2.4, b_h: 0.03}
   k_fl: {t_min: 0.08, t_low: 0.1, t_high: 1.0, t_max: 1.1,

@@ -25,8 +25,10 @@ and the key. Schema (every key optional; defaults in brackets):
   converged").
 - ``whole_body``: ``reference_scaling`` [exact] (``exact``: an unreachable reference is
   scaled, its direction kept, only as far as the bounds need; ``slack_box``: until the slack
-  alone could realise it) and ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
-  public example code forms it). See :mod:`dt2c_drake.control.wholebody`.
+  alone could realise it), ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
+  public example code forms it) and ``collision_avoidance`` [false] (ours: NEO's collision
+  dampers in the QP of every controller, :mod:`dt2c_drake.control.collision`). See
+  :mod:`dt2c_drake.control.wholebody`.
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed;
   ``base_acceleration_limits`` [true]: the base controller limits the command's
@@ -35,7 +37,9 @@ and the key. Schema (every key optional; defaults in brackets):
   robot brakes to rest (``paper_parameters.yaml``, ``robot.command_watchdog``); false: a
   stale command is followed on.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
-  (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law.
+  (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law; ``reverse``
+  [false]: driven backwards; ``then`` [[]]: legs that follow, each with ``waypoints``,
+  ``hold_s`` (from the end of the leg before), ``duration_s`` and ``reverse``.
 - ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
   or ``projected`` (the marker corners projected from ground truth through the same
   intrinsics; fast, for many-run experiments).
@@ -112,6 +116,7 @@ class WholeBodyConfig:
     reference_scaling: str = dataclasses.field(default="exact",
                                                metadata={"choices": REFERENCE_SCALINGS})
     hmc_form: str = dataclasses.field(default="paper", metadata={"choices": HMC_FORMS})
+    collision_avoidance: bool = False
 
 
 @dataclasses.dataclass
@@ -124,14 +129,29 @@ class RobotConfig:
 
 
 @dataclasses.dataclass
+class TargetLeg:
+    """A leg that follows the one before: its hold from that leg's end, its path from where
+    that leg ends, driven backwards if ``reverse``."""
+
+    waypoints: list[list[float]] = dataclasses.field(default_factory=list)
+    hold_s: float = 0.0
+    duration_s: float = 1.0
+    reverse: bool = False
+
+
+@dataclasses.dataclass
 class TargetConfig:
     initial_pose: list[float] = dataclasses.field(default_factory=lambda: [3.0, 0.0, 0.0])
     waypoints: list[list[float]] = dataclasses.field(default_factory=list)
     hold_s: float = 0.0
     duration_s: float = 1.0
+    reverse: bool = False
+    then: list[TargetLeg] = dataclasses.field(default_factory=list)
 
     def trajectory(self) -> TargetTrajectory:
-        return TargetTrajectory(self.initial_pose, self.waypoints, self.hold_s, self.duration_s)
+        return TargetTrajectory(self.initial_pose, self.waypoints, self.hold_s, self.duration_s,
+                                self.reverse, [(leg.waypoints, leg.hold_s, leg.duration_s,
+                                                leg.reverse) for leg in self.then])
 
 
 @dataclasses.dataclass
@@ -205,6 +225,13 @@ class Scenario:
             need(len(w) == 2, f"target.waypoints[{i}]", "expected [x, y]")
         need(self.target.hold_s >= 0, "target.hold_s", "must be >= 0")
         need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
+        for i, leg in enumerate(self.target.then):
+            key = f"target.then[{i}]"
+            need(len(leg.waypoints) > 0, f"{key}.waypoints", "a leg needs waypoints")
+            for j, w in enumerate(leg.waypoints):
+                need(len(w) == 2, f"{key}.waypoints[{j}]", "expected [x, y]")
+            need(leg.hold_s >= 0, f"{key}.hold_s", "must be >= 0")
+            need(leg.duration_s > 0, f"{key}.duration_s", "must be > 0")
         need(self.duration_s > 0, "duration_s", f"must be > 0, got {self.duration_s}")
         need(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
         need(self.control_rate_hz > 0, "control_rate_hz",

@@ -4,7 +4,9 @@ cubic timing law over ``duration_s``; a 10 m path in 10 s peaks at 1.5 m/s).
 
 The path is a C2 cubic spline through the start point and the waypoints, its initial
 tangent along the vehicle's initial heading, re-parameterised by arc length; the heading
-follows the path tangent. Everything is plain numpy and can be sampled at any t.
+follows the path tangent (driving backwards, ``reverse``: against it). A trajectory may
+continue with another leg from where it ends (``then``: e.g. drive away, stop, reverse).
+Everything is plain numpy and can be sampled at any t.
 """
 
 import dataclasses
@@ -36,25 +38,40 @@ def cubic_timing(tau: float) -> tuple[float, float, float]:
 
 class TargetTrajectory:
     """The vehicle's planar motion: ``pose0`` = [x, y, yaw] held until ``hold_s``, then along
-    the path through ``waypoints`` ([[x, y], ...]) in ``duration_s``. No waypoints: static."""
+    the path through ``waypoints`` ([[x, y], ...]) in ``duration_s``, forwards or, with
+    ``reverse``, backwards (its heading against the path's). No waypoints: static.
+
+    ``then``: legs that follow, each (waypoints, hold_s, duration_s, reverse) with its hold
+    counted from the end of the leg before and its path from where that leg ends."""
 
     def __init__(self, pose0: np.ndarray, waypoints: np.ndarray | list, hold_s: float = 0.0,
-                 duration_s: float = 1.0) -> None:
+                 duration_s: float = 1.0, reverse: bool = False,
+                 then: list[tuple[list, float, float, bool]] | None = None) -> None:
         self.pose0 = np.asarray(pose0, dtype=float).reshape(3)
         points = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         self.hold_s = float(hold_s)
         self.duration_s = float(duration_s)
+        self.reverse = reverse
         if len(points) and self.duration_s <= 0:
             raise ValueError(f"duration_s must be positive, got {duration_s}")
         self.length = 0.0
-        if len(points) == 0:
-            return
+        self._next = None
+        if len(points):
+            self._build_path(points)
+        if then:
+            (next_points, next_hold, next_duration, next_reverse), *rest = then
+            self._next = TargetTrajectory(self.state(self._own_end_time()).pose, next_points,
+                                          self._own_end_time() + next_hold, next_duration,
+                                          next_reverse, rest)
+
+    def _build_path(self, points: np.ndarray) -> None:
         nodes = np.vstack([self.pose0[:2], points])
         chords = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
         if np.any(chords < 1e-6):
             raise ValueError("waypoints must be distinct from each other and from the start")
         u_nodes = np.concatenate([[0.0], np.cumsum(chords)])
-        heading0 = np.array([np.cos(self.pose0[2]), np.sin(self.pose0[2])])
+        path_yaw0 = self.pose0[2] + (np.pi if self.reverse else 0.0)
+        heading0 = np.array([np.cos(path_yaw0), np.sin(path_yaw0)])
         self._spline = CubicSpline(u_nodes, nodes, bc_type=((1, heading0), (2, np.zeros(2))))
         u = np.linspace(0.0, u_nodes[-1], max(int(u_nodes[-1] * _SAMPLES_PER_M), 100))
         d1, d2 = self._spline(u, 1), self._spline(u, 2)
@@ -62,7 +79,7 @@ class TargetTrajectory:
         ds = 0.5 * (speed[1:] + speed[:-1]) * np.diff(u)
         self._s_table = np.concatenate([[0.0], np.cumsum(ds)])
         self._u_table = u
-        self._heading_table = self.pose0[2] + np.concatenate(
+        self._heading_table = self.pose0[2] + np.concatenate(  # the vehicle's, not the path's
             [[0.0], np.cumsum(np.diff(np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))))])
         self._curvature_table = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
         self._curvature_rate_table = np.gradient(self._curvature_table, self._s_table)
@@ -70,19 +87,31 @@ class TargetTrajectory:
 
     @property
     def is_static(self) -> bool:
-        return self.length == 0.0
+        return self.total_length == 0.0
+
+    @property
+    def total_length(self) -> float:
+        """The path length of every leg."""
+        return self.length + (self._next.total_length if self._next else 0.0)
 
     @property
     def peak_speed(self) -> float:
-        """Peak path speed of the cubic law: 1.5 L / duration."""
-        return 0.0 if self.is_static else CUBIC_PEAK_TO_MEAN * self.length / self.duration_s
+        """Peak path speed of the cubic law, 1.5 L / duration, the largest over the legs."""
+        own = CUBIC_PEAK_TO_MEAN * self.length / self.duration_s if self.length else 0.0
+        return max(own, self._next.peak_speed if self._next else 0.0)
+
+    def _own_end_time(self) -> float:
+        return self.hold_s + (self.duration_s if self.length else 0.0)
 
     def end_time(self) -> float:
-        return self.hold_s + (0.0 if self.is_static else self.duration_s)
+        """When the last leg ends."""
+        return self._next.end_time() if self._next else self._own_end_time()
 
     def state(self, t: float) -> PlanarState:
         """Pose, velocity and acceleration of the vehicle frame at time ``t``."""
-        if self.is_static or t <= self.hold_s:
+        if self._next is not None and t > self._own_end_time():
+            return self._next.state(t)
+        if self.length == 0.0 or t <= self.hold_s:
             return PlanarState(self.pose0.copy(), np.zeros(3), np.zeros(3))
         L, D = self.length, self.duration_s
         f, df, ddf = cubic_timing((t - self.hold_s) / D)
@@ -92,7 +121,8 @@ class TargetTrajectory:
         heading = np.interp(s, self._s_table, self._heading_table)
         kappa = np.interp(s, self._s_table, self._curvature_table)
         dkappa_ds = np.interp(s, self._s_table, self._curvature_rate_table)
-        tangent = np.array([np.cos(heading), np.sin(heading)])
+        path_heading = heading + (np.pi if self.reverse else 0.0)
+        tangent = np.array([np.cos(path_heading), np.sin(path_heading)])
         normal = np.array([-tangent[1], tangent[0]])
         velocity = np.array([*(s_dot * tangent), kappa * s_dot])
         acceleration = np.array([*(s_ddot * tangent + kappa * s_dot**2 * normal),

@@ -1,0 +1,256 @@
+"""Collision and self-collision avoidance (ours; the paper's future work): NEO's velocity
+dampers (Haviland and Corke, RA-L 2021) as inequality rows of the whole-body QP.
+
+For a pair of a robot link A and an obstacle B closer than the influence distance d_i, with
+d their signed distance and n the unit normal from B to A at their closest points (Ca on A,
+Cb on B), the damper asks
+
+    d_dot = n^T (v_Ca - v_Cb) >= -xi (d - d_s) / (d_i - d_s)                          (C1)
+
+so that d approaches the stopping distance d_s no faster than xi (d - d_s) / (d_i - d_s),
+and is pushed back out below it. With v_Ca = J_Ca qdot (J_Ca the translational Jacobian of
+the point Ca in {W}, its base columns turned into the base-frame convention of qdot) and, for
+an obstacle on the robot itself (its base), v_Cb = J_Cb qdot, (C1) is the row
+
+    -n^T (J_Ca - J_Cb) qdot <= xi (d - d_s) / (d_i - d_s) - n^T v_Cb,ext              (C2)
+
+where v_Cb,ext is the velocity of an obstacle off the robot (the target's; zero: taken as
+static, as NEO's own obstacles).
+
+The distances and the closest points come from Drake's SceneGraph (signed-distance queries,
+``ComputeSignedDistancePairwiseClosestPoints`` within d_i, collision filters allowing only
+the pairs below) on the controller's own model (:class:`CollisionModel`): the robot's
+collision geometry, the target vehicle's boxes placed from the *estimated* target pose, and
+the ground, a box under the robot that moves with the base's x and y (never yawing). Pairs:
+
+- camera, wrist and forearm links, and the base's chassis, against the target vehicle;
+- the arm's links from the forearm on against the base's chassis and the ground.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.geometry import (
+    Box,
+    CollisionFilterDeclaration,
+    GeometryId,
+    GeometrySet,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import DiagramBuilder
+
+from dt2c_drake.control.detectability import velocity_damper
+from dt2c_drake.models import (
+    BASE_FRAME,
+    BASE_YAW,
+    TARGET_BODY,
+    TARGET_FRAME,
+    N,
+    add_robot,
+    add_target,
+)
+from dt2c_drake.params import CollisionParams
+
+# The robot's links in each group of pairs (SDF link names), and the ground's carrier.
+TARGET_NEAR_LINKS = ("base_link", "ur_forearm_link", "ur_wrist_1_link", "ur_wrist_2_link",
+                     "ur_wrist_3_link")
+# The upper arm is left out: its mount keeps it 0.16 m from the chassis at the start pose,
+# inside d_i, so its damper would be active at every step to guard a contact the shoulder's
+# own geometry prevents.
+ARM_LINKS = ("ur_forearm_link", "ur_wrist_1_link", "ur_wrist_2_link", "ur_wrist_3_link")
+GROUND_CARRIER = "base_y_link"  # moves with the base's x and y, never yaws
+_GROUND_SIZE_M = (20.0, 20.0, 0.2)  # top face at z = 0
+_FAR_M = 1.0e3  # where an unknown target is put: beyond every query
+_INACTIVE_BOUND = 1.0  # an inactive row: 0 qdot <= 1
+_OBSTACLE_RANK = {"base": 1, "ground": 2, "target": 3}
+
+
+@dataclasses.dataclass(slots=True)
+class DistancePair:
+    """One pair within reach: its robot link ``link``, its obstacle ``obstacle`` (``target``,
+    ``base`` or ``ground``) and that one's geometry ``part``, the signed distance ``d`` and
+    the row ``a`` (9) with
+    d_dot = a qdot - n^T v_Cb,ext (:mod:`module docstring <dt2c_drake.control.collision>`)."""
+
+    link: str
+    obstacle: str
+    part: str  # the obstacle's geometry (e.g. the vehicle's board or chassis)
+    d: float
+    a: np.ndarray
+    n: np.ndarray  # the unit normal from the obstacle to the link, in {W}
+
+
+class CollisionModel:
+    """The controller's collision model (module docstring): :meth:`set_state` places the
+    robot at q (9: the plant's base x, y, yaw in {W}, then the arm) and the target vehicle
+    from an estimated X_WT (None: no target known); :meth:`pairs` gives the pairs within a
+    distance, each with its damper's row. ``target_links``: the robot's links paired with
+    the target (default: the controller's; the run's metrics take every link)."""
+
+    def __init__(self, target_links: tuple[str, ...] = TARGET_NEAR_LINKS) -> None:
+        builder = DiagramBuilder()
+        self.plant, self._scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        plant = self.plant
+        self._robot = add_robot(plant, collision=True)
+        self._target = add_target(plant, collision=True)
+        carrier = plant.GetBodyByName(GROUND_CARRIER, self._robot)
+        x, y, z = _GROUND_SIZE_M
+        self._ground = plant.RegisterCollisionGeometry(
+            carrier, RigidTransform([0.0, 0.0, -0.5 * z]), Box(x, y, z), "ground",
+            CoulombFriction())
+        plant.Finalize()
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
+        if plant.num_velocities(self._robot) != N or plant.GetVelocities(
+                self._plant_context, self._robot).size != N:
+            raise RuntimeError("CollisionModel: the robot's velocities are not its 9 joints")
+        inspector = self._scene_graph.model_inspector()
+
+        def geometries(names: tuple[str, ...], instance=self._robot) -> list[GeometryId]:
+            return [g for name in names for g in plant.GetCollisionGeometriesForBody(
+                plant.GetBodyByName(name, instance))]
+
+        near, arm = geometries(target_links), geometries(ARM_LINKS)
+        base = geometries((BASE_FRAME,))
+        target = geometries((TARGET_BODY,), self._target)
+        manager = self._scene_graph.collision_filter_manager(
+            self._scene_graph.GetMyMutableContextFromRoot(self._context))
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(
+            GeometrySet(inspector.GetAllGeometryIds())))
+        manager.Apply(CollisionFilterDeclaration()
+                      .AllowBetween(GeometrySet(near), GeometrySet(target))
+                      .AllowBetween(GeometrySet(arm), GeometrySet([*base, self._ground])))
+        self._obstacle = {**dict.fromkeys(target, "target"), **dict.fromkeys(base, "base"),
+                          self._ground: "ground"}
+        # per geometry: its body's frame, its pose there, and the link's name
+        self._geometry = {}
+        for g in [*near, *arm, *base, *target, self._ground]:
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+            self._geometry[g] = (body.body_frame(), inspector.GetPoseInFrame(g), body.name(),
+                                 inspector.GetName(g))
+        self._robot_v = slice(plant.GetJointByName("base_x", self._robot).velocity_start(),
+                              plant.GetJointByName("base_x", self._robot).velocity_start() + N)
+        X_BodyT = plant.GetFrameByName(TARGET_FRAME, self._target).GetFixedPoseInBodyFrame()
+        self._X_TV = X_BodyT.inverse().GetAsMatrix4()  # the vehicle's body frame in {T}
+        self._world = plant.world_frame()
+        self._query_port = plant.get_geometry_query_input_port()
+
+    @property
+    def scene_graph(self) -> SceneGraph:
+        return self._scene_graph
+
+    def set_state(self, q: np.ndarray, X_WT: np.ndarray | None,
+                  vehicle_pose: np.ndarray | None = None) -> None:
+        """The robot at ``q`` (9; plant convention) and the target vehicle where the pose
+        estimate ``X_WT`` (4 x 4) puts it (its planar pose: x, y and the yaw of its body), or
+        at ``vehicle_pose`` (its joints' [x, y, yaw]); neither: none."""
+        self.plant.SetPositions(self._plant_context, self._robot, q)
+        if vehicle_pose is not None:
+            target = vehicle_pose
+        elif X_WT is None:
+            target = [_FAR_M, _FAR_M, 0.0]
+        else:
+            X_WV = X_WT @ self._X_TV
+            target = [X_WV[0, 3], X_WV[1, 3], math.atan2(X_WV[1, 0], X_WV[0, 0])]
+        self.plant.SetPositions(self._plant_context, self._target, target)
+
+    def closest(self) -> dict[str, float]:
+        """The least signed distance to each obstacle (``target``, ``base``, ``ground``) over
+        the allowed pairs at the state set (inf: none)."""
+        query = self._query_port.Eval(self._plant_context)
+        least = dict.fromkeys(("target", "base", "ground"), math.inf)
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(math.inf):
+            a, b = pair.id_A, pair.id_B
+            obstacle = self._obstacle[a if self._is_obstacle_of(a, b) else b]
+            least[obstacle] = min(least[obstacle], float(pair.distance))
+        return least
+
+    def pairs(self, max_distance: float) -> list[DistancePair]:
+        """The allowed pairs closer than ``max_distance`` at the state set, each with n, d and
+        its row a (d_dot = a qdot for a static obstacle; qdot in the base-frame convention
+        of :mod:`dt2c_drake.control.kinematics`), closest first."""
+        plant, context = self.plant, self._plant_context
+        query = self._query_port.Eval(context)
+        yaw = plant.GetPositions(context, self._robot)[BASE_YAW]
+        c, s = math.cos(yaw), math.sin(yaw)
+        out = []
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+            id_link, id_obstacle, p_link, p_obstacle, n = (
+                pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb, pair.nhat_BA_W)
+            if self._is_obstacle_of(id_link, id_obstacle):
+                id_link, id_obstacle, p_link, p_obstacle, n = (
+                    id_obstacle, id_link, p_obstacle, p_link, -n)
+            J = self._point_jacobian(id_link, p_link)
+            if self._obstacle[id_obstacle] != "target":  # on the robot: it moves with qdot
+                J = J - self._point_jacobian(id_obstacle, p_obstacle)
+            a = n @ J
+            # plant base rates [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]
+            a[0], a[1] = c * a[0] + s * a[1], -s * a[0] + c * a[1]
+            out.append(DistancePair(self._geometry[id_link][2], self._obstacle[id_obstacle],
+                                    self._geometry[id_obstacle][3], float(pair.distance), a,
+                                    np.asarray(n)))
+        out.sort(key=lambda p: p.d)
+        return out
+
+    def _is_obstacle_of(self, a: GeometryId, b: GeometryId) -> bool:
+        """Whether ``a`` is the obstacle of the pair (a, b): the target before the ground
+        before the chassis (the chassis is also a link, against the target)."""
+        return _OBSTACLE_RANK.get(self._obstacle.get(a), 0) > _OBSTACLE_RANK.get(
+            self._obstacle.get(b), 0)
+
+    def _point_jacobian(self, geometry: GeometryId, p_GP: np.ndarray) -> np.ndarray:
+        """The translational Jacobian (3 x 9, plant velocities of the robot) of the point
+        ``p_GP`` of ``geometry``, in {W}."""
+        frame, X_FG, _, _ = self._geometry[geometry]
+        J = self.plant.CalcJacobianTranslationalVelocity(
+            self._plant_context, JacobianWrtVariable.kV, frame, X_FG @ p_GP, self._world,
+            self._world)
+        return J[:, self._robot_v]
+
+
+def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
+                x_upper: np.ndarray, A: np.ndarray, u: np.ndarray,
+                v_obstacle: np.ndarray | None = None) -> int:
+    """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i into ``A`` (max_rows x 9)
+    and ``u``; the other rows inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's
+    velocity in {W} (None: static). As vDT²C's dampers (``detectability_rows``), a bound
+    the box [x_lower, x_upper] cannot meet (inside d_s the bound asks for motion away) is
+    eased to half the fastest reachable rate along the row, so that each row alone is
+    satisfiable. Returns the rows set."""
+    A.fill(0.0)
+    u.fill(_INACTIVE_BOUND)
+    k = 0
+    for pair in pairs:
+        if k == params.max_rows:
+            break
+        bound = velocity_damper(pair.d, params.d_i, params.d_s, params.xi)
+        if bound is None:
+            continue
+        if v_obstacle is not None and pair.obstacle == "target":
+            bound -= float(pair.n @ v_obstacle)
+        np.negative(pair.a, out=A[k])
+        fastest = float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum())
+        u[k] = max(bound, 0.5 * fastest)
+        k += 1
+    return k
+
+
+def distance_log(q: np.ndarray, vehicle_pose: np.ndarray) -> dict[str, np.ndarray]:
+    """Along a run (K samples of the robot's positions ``q`` (K x 9) and the vehicle's true
+    [x, y, yaw] ``vehicle_pose`` (K x 3)): ``robot_target_distance_m`` (every robot link
+    against the vehicle) and ``self_distance_m`` (the arm from the forearm on against the
+    chassis), each (K,)."""
+    with_collision = [link for link in (BASE_FRAME, "ur_shoulder_link", "ur_upper_arm_link",
+                                        *ARM_LINKS)]
+    model = CollisionModel(tuple(with_collision))
+    target, own = np.empty(len(q)), np.empty(len(q))
+    for k, (q_k, pose_k) in enumerate(zip(q, vehicle_pose, strict=True)):
+        model.set_state(q_k, None, pose_k)
+        least = model.closest()
+        target[k], own[k] = least["target"], least["base"]
+    return {"robot_target_distance_m": target, "self_distance_m": own}

@@ -1,0 +1,148 @@
+"""Collision avoidance (control/collision.py): the distance rows against finite differences,
+the dampers' form, the QP never breaking them, and the run's clearances."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows, distance_log
+from dt2c_drake.control.wholebody import WholeBodyQp
+from dt2c_drake.models import ARM_HOME, TARGET_FRAME, N
+from dt2c_drake.params import CollisionParams, paper_params
+from dt2c_drake.sim.plant import base_command_to_joint_rates
+
+P = paper_params()
+C = P.collision
+MODEL = CollisionModel()
+
+
+def _X_WT(vehicle_pose) -> np.ndarray:
+    """{T} in {W} for the vehicle at [x, y, yaw] (the model's own frames)."""
+    plant, context = MODEL.plant, MODEL.plant.CreateDefaultContext()
+    plant.SetPositions(context, plant.GetModelInstanceByName("target::husky_target"),
+                       vehicle_pose)
+    return plant.GetFrameByName(TARGET_FRAME).CalcPoseInWorld(context).GetAsMatrix4()
+
+
+def _q(base, arm) -> np.ndarray:
+    return np.r_[base, arm]
+
+
+def _near_board(base, arm, gap_m) -> np.ndarray:
+    """The vehicle facing the robot along the base's heading, its board ``gap_m`` beyond the
+    wrist's reach (roughly: about that far from the camera's link)."""
+    MODEL.set_state(_q(base, arm), None)
+    p_WC = MODEL.plant.GetFrameByName("camera_optical").CalcPoseInWorld(
+        MODEL._plant_context).translation()
+    yaw = base[2]
+    along = np.array([math.cos(yaw), math.sin(yaw)])
+    board_xy = p_WC[:2] + (0.1 + gap_m) * along
+    centre = board_xy + 0.45 * along  # the board is 0.45 m behind the vehicle's centre
+    return np.array([centre[0], centre[1], yaw])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), gap=st.floats(0.02, 0.25))
+def test_the_rows_are_the_distances_rates(seed, gap):
+    """a qdot = d_dot for qdot in the base-frame convention, against central differences of
+    the signed distance along each joint. The configurations are generic (every joint off
+    the start pose): where two flat faces are parallel the closest points are not unique and
+    the distance has no derivative."""
+    rng = np.random.default_rng(seed)
+    arm = np.array(ARM_HOME) + rng.uniform(-0.3, 0.3, 6)
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    base = np.array([0.4, -0.3, yaw])
+    X_WT = _X_WT(_near_board(base, arm, gap))
+    q = _q(base, arm)
+    MODEL.set_state(q, X_WT)
+    pairs = MODEL.pairs(0.5)
+    h = 1e-5
+    for pair in pairs[:2]:
+        for i in range(N):
+            qdot = np.zeros(N)
+            qdot[i] = 1.0
+            v = np.array(base_command_to_joint_rates(qdot, yaw))
+            d = []
+            for sign in (1.0, -1.0):
+                MODEL.set_state(q + sign * h * v, X_WT)
+                [same] = [p for p in MODEL.pairs(1.0)
+                          if (p.link, p.part) == (pair.link, pair.part)]
+                d.append(same.d)
+            assert (d[0] - d[1]) / (2 * h) == pytest.approx(pair.a[i], abs=5e-3), (pair.link, i)
+        MODEL.set_state(q, X_WT)
+
+
+def _pair(d: float, a=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), obstacle="target"):
+    return DistancePair("ur_wrist_3_link", obstacle, "board", d, np.array(a, dtype=float),
+                        np.array([1.0, 0.0, 0.0]))
+
+
+def test_the_dampers_form():
+    A, u = np.zeros((C.max_rows, N)), np.zeros(C.max_rows)
+    lower, upper = -np.ones(N), np.ones(N)
+    pairs = [_pair(0.2), _pair(C.d_i + 0.01), _pair(C.d_s)]
+    assert damper_rows(pairs, C, lower, upper, A, u) == 2  # the one beyond d_i: no row
+    assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s))
+    assert np.array_equal(A[0], -pairs[0].a)
+    assert u[1] == 0.0  # at d_s: no approach at all
+    assert np.all(A[2:] == 0.0) and np.all(u[2:] == 1.0)  # inactive: 0 qdot <= 1
+    # inside d_s the row asks for motion away, eased to half the fastest the box allows
+    damper_rows([_pair(-0.5)], C, lower, upper, A, u)
+    assert u[0] == pytest.approx(-0.5)  # fastest: -1 (qdot_x = 1 away)
+    # a target coming at 0.5 m/s along n: the bound is that much tighter
+    damper_rows([_pair(0.2)], C, lower, upper, A, u, np.array([0.5, 0.0, 0.0]))
+    assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s) - 0.5)
+    # only the closest max_rows pairs
+    many = [_pair(0.1 + 0.01 * k) for k in range(C.max_rows + 3)]
+    assert damper_rows(many, C, lower, upper, A, u) == C.max_rows
+
+
+@settings(max_examples=25, deadline=None)
+@given(yaw=st.floats(-math.pi, math.pi), gap=st.floats(-0.05, 0.12),
+       reference=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+       controller=st.sampled_from(("dt2c", "hmc", "vdt2c")))
+def test_the_qp_never_breaks_a_collision_damper(yaw, gap, reference, controller):
+    """Near the target's board, whatever the reference (even straight into it), the QP's
+    solution keeps every damper: -d_dot <= xi (d - d_s) / (d_i - d_s), eased inside d_s."""
+    qp = WholeBodyQp(controller, P, collision=C)
+    base = np.array([0.0, 0.0, yaw])
+    arm = np.array(ARM_HOME)
+    X_WT = _X_WT(_near_board(base, arm, gap))
+    q = _q(base, arm)
+    kin = qp.kinematics.compute(q)
+    X_CT = np.linalg.inv(kin.X_WC) @ X_WT
+    solution = qp.step(q, np.asarray(reference), X_CT=X_CT, kin=kin)
+    assert qp.collision_pairs, "no pair within d_i: the case tests nothing"
+    n_det = qp.C.shape[0] - C.max_rows
+    rows, bounds = qp.C[n_det:, :N], qp.u[n_det:]
+    assert solution.ok
+    assert np.all(rows @ solution.qdot[:N] <= bounds + 1e-5)
+
+
+def test_clearances_along_a_run():
+    """distance_log: the least robot-target distance the pair query gives, and a positive
+    self distance at the start pose."""
+    base, arm = np.array([0.0, 0.0, 0.0]), np.array(ARM_HOME)
+    vehicle = _near_board(base, arm, 0.15)
+    far = vehicle + np.array([3.0, 0.0, 0.0])
+    distances = distance_log(np.array([_q(base, arm)] * 2), np.array([vehicle, far]))
+    MODEL.set_state(_q(base, arm), None, vehicle)
+    assert distances["robot_target_distance_m"][0] == pytest.approx(
+        MODEL.closest()["target"], abs=1e-9)
+    assert distances["robot_target_distance_m"][0] < 0.3
+    assert distances["robot_target_distance_m"][1] > 2.5
+    assert np.all(distances["self_distance_m"] > 0.1)
+
+
+def test_no_target_known_leaves_only_the_robots_own_pairs():
+    MODEL.set_state(_q([0.0, 0.0, 0.0], ARM_HOME), None)
+    assert all(p.obstacle != "target" for p in MODEL.pairs(10.0))
+    assert {p.obstacle for p in MODEL.pairs(10.0)} == {"base", "ground"}
+
+
+def test_the_collision_parameters_come_from_the_yaml():
+    assert isinstance(C, CollisionParams)
+    assert (C.xi, C.d_i, C.d_s) == (1.0, 0.3, 0.05) and C.max_rows > 0
