@@ -150,3 +150,8 @@ def test_seed_perturbs_the_initial_pose_reproducibly():
     first = scenario.perturbed_base_pose()
     assert 0 < np.linalg.norm(first - base) < 0.5
     np.testing.assert_allclose(scenario.perturbed_base_pose(), first)
+
+
+def test_a_leg_without_waypoints_is_named():
+    with pytest.raises(ConfigError, match=r"target\.then\[0\]\.waypoints"):
+        load_scenario("target_reverses", ["target.then=[{hold_s: 1.0}]"])

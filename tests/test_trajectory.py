@@ -122,3 +122,23 @@ def test_line_arc_line_rejects_a_bad_side_or_radius():
         line_arc_line([0.0, 0.0, 0.0], 3.0, 90.0, 0.0, "left", 3.0)
     with pytest.raises(ValueError, match=r"turn 400\.0"):
         line_arc_line([0.0, 0.0, 0.0], 3.0, 400.0, 1.0, "left", 3.0)
+
+
+def test_legs_drive_away_stop_and_reverse():
+    """A leg that follows another starts where it ends, after its own hold; driving backwards
+    the vehicle keeps its heading and moves against it."""
+    trajectory = TargetTrajectory([1.0, 0.0, 0.0], [[4.0, 0.0]], hold_s=2.0, duration_s=3.0,
+                                  then=[([[0.5, 0.0]], 1.0, 6.0, True)])
+    assert trajectory.end_time() == pytest.approx(2.0 + 3.0 + 1.0 + 6.0)
+    assert trajectory.total_length == pytest.approx(3.0 + 3.5, abs=1e-3)
+    assert trajectory.peak_speed == pytest.approx(1.5, abs=1e-3)  # the first leg's
+    stop = trajectory.state(5.5)  # between the legs
+    assert np.allclose(stop.pose, [4.0, 0.0, 0.0], atol=1e-6)
+    assert np.allclose(stop.velocity, 0.0)
+    backing = trajectory.state(9.0)  # the middle of the reverse leg
+    assert backing.pose[2] == pytest.approx(0.0, abs=1e-9)  # still heading +x
+    assert backing.velocity[0] == pytest.approx(-1.5 * 3.5 / 6.0, rel=1e-3)
+    assert np.allclose(trajectory.state(20.0).pose, [0.5, 0.0, 0.0], atol=1e-6)
+    for t in (4.999, 5.0, 5.001, 6.0, 6.001):  # continuous through the stop
+        assert np.all(np.isfinite(trajectory.state(t).pose))
+    assert np.allclose(trajectory.state(5.999).pose, trajectory.state(6.001).pose, atol=1e-4)

@@ -12,6 +12,11 @@ the timed run (``/proc/self/statm``). At the start the AVS reference (about 2.4 
 4.5 m) is beyond what DT²C's bounds can realise: those steps scale it down
 (``WholeBodyQp.reference_factor``; with ``exact`` scaling a linear program, timed with the
 build), counted in the output; ``--reference-scaling`` picks the scaling.
+
+``--collision``: each controller also with the collision dampers
+(:mod:`dt2c_drake.control.collision`), its goal {C*} brought to ``_NEAR_STANDOFF_M`` from the
+board, which stands still, so that the camera's links settle within the dampers' influence
+distance: the steps with a damper active are counted.
 """
 
 import argparse
@@ -39,6 +44,7 @@ _TARGET_SPEED = 0.6  # m/s, then drives a circle
 _TARGET_TURN_RATE = 0.05  # rad/s
 _NOISE_M, _NOISE_RAD = 2e-3, 5e-3  # on the measured X_CT
 _WARMUP_STEPS = 200
+_NEAR_STANDOFF_M = 0.25  # --collision: {C*} this far from the board (the paper's: 0.7 m)
 
 
 def _resident_mb() -> float:
@@ -46,12 +52,13 @@ def _resident_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
-    """X_WT at time t: still, then driving a circle with its board facing back at the robot."""
+def _target_path(X_WT0: np.ndarray, t: float, hold_s: float = _HOLD_S) -> np.ndarray:
+    """X_WT at time t: still for ``hold_s``, then driving a circle with its board facing back
+    at the robot."""
     X = X_WT0.copy()
-    if t <= _HOLD_S:
+    if t <= hold_s:
         return X
-    s = t - _HOLD_S
+    s = t - hold_s
     r = _TARGET_SPEED / _TARGET_TURN_RATE
     heading = _TARGET_TURN_RATE * s
     # Drive along the initial +x_W direction, turning left; the board turns with the vehicle.
@@ -60,13 +67,19 @@ def _target_path(X_WT0: np.ndarray, t: float) -> np.ndarray:
     return X
 
 
-def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "exact"
-        ) -> dict[str, float]:
-    """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop."""
+def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "exact",
+        collision: bool = False) -> dict[str, float]:
+    """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop;
+    ``collision``: with the collision dampers and the near goal (module docstring)."""
     P = paper_params()
-    qp = WholeBodyQp(controller, P, reference_scaling)
+    X_TCstar = P.frames.X_TCstar()
+    if collision:
+        X_TCstar[:3, 3] *= _NEAR_STANDOFF_M / X_TCstar[2, 3]
+    qp = WholeBodyQp(controller, P, reference_scaling, X_TCstar=X_TCstar,
+                     collision=P.collision if collision else None)
+    hold_s = np.inf if collision else _HOLD_S  # near the board, the target stands still
     dt = 1.0 / P.experiments.qp_rate_hz
-    X_TCstar_rows = P.frames.X_TCstar().tolist()
+    X_TCstar_rows = X_TCstar.tolist()
     C_t_E = rigid_inverse(qp.kinematics.X_EC)[:3, 3]
     q_lower, q_upper = qp.kinematics.q_lower, qp.kinematics.q_upper
     x_lower, x_upper = qp.policy.x_lower[:N], qp.policy.x_upper[:N]
@@ -74,7 +87,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     q = np.concatenate([np.zeros(N_BASE), _HOME_ARM])
     kin = qp.kinematics.compute(q)
     X_CT0 = np.eye(4)
-    X_CT0[:3, :3] = P.frames.X_TCstar()[:3, :3].T  # board facing the camera
+    X_CT0[:3, :3] = X_TCstar[:3, :3].T  # board facing the camera
     X_CT0[:3, 3] = [0.2, 0.1, _TARGET_AHEAD_M]
     X_WT0 = kin.X_WC @ X_CT0
     X_WC = kin.X_WC
@@ -85,9 +98,10 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
             rss_start = _resident_mb()
+            qp.collision_steps = 0  # counted over the timed steps
         elif k == steps // 2:
             rss_half = _resident_mb()
-        X_CT = rigid_inverse(X_WC) @ _target_path(X_WT0, (k + _WARMUP_STEPS) * dt)
+        X_CT = rigid_inverse(X_WC) @ _target_path(X_WT0, (k + _WARMUP_STEPS) * dt, hold_s)
         X_CT[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, _NOISE_RAD, 3)).as_matrix() @ X_CT[
             :3, :3]
         X_CT[:3, 3] += rng.normal(0.0, _NOISE_M, 3)
@@ -130,6 +144,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         "damper_steps": float(damped),  # vDT²C: steps with a detectability damper active
         "relaxed_steps": float(qp.relaxed_steps),
         "backoff_steps": float(qp.backoff_steps),
+        "collision_steps": float(qp.collision_steps),  # steps with a collision damper active
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
@@ -142,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20000, help="timed steps per controller")
     parser.add_argument("--reference-scaling", choices=REFERENCE_SCALINGS, default="exact",
                         help="how an unreachable reference is scaled (WholeBodyQp)")
+    parser.add_argument("--collision", action="store_true",
+                        help="each controller also with the collision dampers, near the board")
     parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -170,6 +187,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"solved without the dampers {r['relaxed_steps']:.0f}; against DT²C: "
                   f"median x{r['median_us'] / dt2c['median_us']:.2f}, p99 "
                   f"x{r['p99_us'] / dt2c['p99_us']:.2f}")
+        if args.collision:
+            near = results[f"{controller}+collision"] = run(
+                controller, args.steps, reference_scaling=args.reference_scaling,
+                collision=True)
+            print(f"      with the collision dampers, {_NEAR_STANDOFF_M} m from the board: "
+                  f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}  (steps with "
+                  f"a damper active {near['collision_steps']:.0f} of {args.steps}, failures "
+                  f"{near['failures']:.0f}, final ||C_t_C*|| "
+                  f"{near['final_distance_C_Cstar_m']:.3f} m)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
