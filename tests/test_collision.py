@@ -10,9 +10,11 @@ from hypothesis import strategies as st
 
 from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows, distance_log
 from dt2c_drake.control.wholebody import WholeBodyQp
+from dt2c_drake.experiment import configure, run
 from dt2c_drake.models import ARM_HOME, TARGET_FRAME, N
 from dt2c_drake.params import CollisionParams, paper_params
 from dt2c_drake.sim.plant import base_command_to_joint_rates
+from dt2c_drake.sim.scenario import load_scenario
 
 P = paper_params()
 C = P.collision
@@ -146,3 +148,14 @@ def test_no_target_known_leaves_only_the_robots_own_pairs():
 def test_the_collision_parameters_come_from_the_yaml():
     assert isinstance(C, CollisionParams)
     assert (C.xi, C.d_i, C.d_s) == (1.0, 0.3, 0.05) and C.max_rows > 0
+
+
+@pytest.mark.slow
+def test_the_reversing_target_hits_the_robot_and_the_summary_says_so():
+    """diagrams/target_reverses.yaml shows the hazard: the vehicle backs into the robot
+    (APVS + HMC, without the dampers), seen by the simulated contact and the clearances."""
+    scenario = configure(load_scenario("target_reverses"), "apvs+hmc", 1, "projected", 16.0)
+    _, summary = run(scenario)
+    assert summary["contact_time_s"] > 0.5
+    assert summary["min_robot_target_distance_m"] <= 0.0
+    assert summary["min_self_distance_m"] > C.d_s

@@ -10,7 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dt2c_drake import parallel
 from dt2c_drake.analysis.metrics import pose_errors, success_failures
+from dt2c_drake.cli import main as dt2c
 from dt2c_drake.commands.recovery import table_lines
 from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
 from dt2c_drake.experiment import configure, run
@@ -109,3 +111,15 @@ def test_the_reliability_page_shows_the_committed_recovery_results():
                                   results["durations_s"]))
     assert table in (root / "docs/reliability.md").read_text()
     assert len(results["runs"]) == 150
+
+
+@pytest.mark.parametrize("option, value", [("--durations", "1,x"), ("--durations", "-1"),
+                                           ("--runs", "0"), ("--strategies", "apvs+nope")])
+def test_bad_recovery_options_are_named_and_nothing_runs(option, value, capsys, monkeypatch,
+                                                         tmp_path):
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a run was started")
+
+    monkeypatch.setattr(parallel, "run_in_processes", no_pool)
+    assert dt2c(["recovery", option, value, "--out", str(tmp_path)]) == 2
+    assert value.split(",")[-1] in capsys.readouterr().err

@@ -91,8 +91,9 @@ def main(argv: list[str] | None = None) -> int:
                          ) from None
     if any(not d >= 0.0 for d in durations):
         raise ValueError(f"--durations {args.durations}: must be >= 0")
-    if args.runs < 1 or args.jobs < 1:
-        raise ValueError("--runs and --jobs must be at least 1")
+    for option, value in (("--runs", args.runs), ("--jobs", args.jobs)):
+        if value < 1:
+            raise ValueError(f"{option} {value}: must be at least 1")
     strategies = parse_strategies(args.strategies)
     tasks = [(s, p, d, seed, args.camera) for s in strategies for d in durations
              for p in POLICIES for seed in range(1, args.runs + 1)]
