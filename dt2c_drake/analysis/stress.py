@@ -207,12 +207,20 @@ def stress_one(case: StressCase, camera: str, after_s: float) -> dict[str, Any]:
                       wall_s=summary["wall_s"], qp_failures=summary["qp_failures"],
                       lost_max_s=summary["lost_max_s"])
     except Exception as exc:  # a crash is what the campaign looks for: recorded, never lost
-        violations["crash"] = 1
-        outcome = "crash"
-        record.update(error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc(),
-                      success=False)
+        return crash_record(case, camera, after_s, f"{type(exc).__name__}: {exc}",
+                            traceback.format_exc())
     record.update(outcome=outcome, violations=violations)
     return record
+
+
+def crash_record(case: StressCase, camera: str, after_s: float, error: str,
+                 trace: str | None = None) -> dict[str, Any]:
+    """The record of a run that crashed (raised, or its worker process died): outcome
+    ``crash``, the ``crash`` violation and the error."""
+    return {"key": case.key(camera, after_s), "camera": camera, "after_stop_s": after_s,
+            **case.to_json(), "strategy": case.strategy, "error": error, "traceback": trace,
+            "success": False, "outcome": "crash",
+            "violations": {**dict.fromkeys(VIOLATIONS, 0), "crash": 1}}
 
 
 def campaign_counts(records: list[dict[str, Any]]) -> dict[str, int]:

@@ -21,7 +21,7 @@ from dt2c_drake.commands.run import add_common_arguments
 from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.parallel import run_in_processes
+from dt2c_drake.parallel import Backend, CrashLog, add_backend_arguments, run_in_processes
 from dt2c_drake.sim.scenario import load_scenario, parse_strategy
 
 ALL_STRATEGIES = tuple(f"{s}+{c}" for c in CONTROLLERS for s in reversed(SERVOS))
@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=5, help="runs per strategy (seeds 1..N)")
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", help="output folder")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = Backend.from_args(args)
     if args.runs < 1 or args.jobs < 1:
         raise ValueError("--runs and --jobs must be at least 1")
 
@@ -77,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         run_one, [(scenario_file, args.set, s, seed, args.camera, args.duration, args.renderer)
                   for s, seed in tasks],
         args.jobs, save, desc="runs",
-        interrupt_message="interrupted: writing the tables of the finished runs")
+        interrupt_message="interrupted: writing the tables of the finished runs",
+        backend=backend, on_crash=CrashLog(out / "crashed.json"))
     table = write_report(out, strategies, complete, args.set)
     print((out / "table.md").read_text())
     print(f"{sum(e['runs'] for e in table.values())} runs in "

@@ -83,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera", choices=CAMERA_MODES, default="projected")
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", default="out/recovery", help="output folder")
+    parallel.add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = parallel.Backend.from_args(args)
     try:
         durations = [float(d) for d in args.durations.split(",")]
     except ValueError:
@@ -123,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     if todo:
         complete = parallel.run_in_processes(
             recovery_one, todo, args.jobs, save, desc="recovery",
-            interrupt_message="interrupted: writing the finished runs")
+            interrupt_message="interrupted: writing the finished runs",
+            backend=backend, on_crash=parallel.CrashLog(out / "crashed.json"))
     table = "\n".join(table_lines(write(), strategies, durations)) + "\n"
     (out / "table.md").write_text(table)
     print(table)

@@ -11,7 +11,8 @@ contact at any logged sample. The draws, ranges and invariants:
 
 Writes into ``--out`` (default ``out/stress``): ``runs/<key>.json`` as each run finishes (a
 rerun with the same ``--out`` and ``--seed`` skips the runs done; ``--runs`` larger than
-before adds runs) and ``stress.json``: ``runs``, ``crashes``, ``nonfinite``,
+before adds runs; a run whose worker process died twice, ``--backend ray``, is recorded as a
+crash) and ``stress.json``: ``runs``, ``crashes``, ``nonfinite``,
 ``velocity_bound_violations``, ``joint_limit_violations``, ``unanswered_qp_failures``,
 ``contacts`` (each: the runs with that violation), ``successes`` and ``per_run`` (seed,
 strategy, faults, outcome, violations of each run). Prints the counts; exits 1 if any run
@@ -27,6 +28,7 @@ from dt2c_drake.analysis.stress import (
     SCENARIO,
     VIOLATIONS,
     campaign_counts,
+    crash_record,
     draw_case,
     stress_one,
     stress_scenario,
@@ -53,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--after-stop", type=float, default=AFTER_STOP_S,
                         help=f"simulated time after the target stops (s; {AFTER_STOP_S:g})")
     parser.add_argument("--out", default="out/stress", help="output folder")
+    parallel.add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = parallel.Backend.from_args(args)
     if args.runs < 1:
         raise ValueError(f"--runs {args.runs}: must be at least 1")
     if args.jobs < 1:
@@ -94,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     if todo:
         complete = parallel.run_in_processes(
             stress_one, [(c, args.camera, args.after_stop) for c in todo], args.jobs, save,
-            desc="stress", interrupt_message="interrupted: writing the finished runs")
+            desc="stress", interrupt_message="interrupted: writing the finished runs",
+            backend=backend, on_crash=lambda task, error: save(crash_record(*task, error)))
     summary = write()
     print(" ".join(f"{key} {summary[key]}" for key in (
         "runs", "crashes", "nonfinite", "velocity_bound_violations", "joint_limit_violations",

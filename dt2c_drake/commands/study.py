@@ -174,7 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="out/study", help="output folder")
     parser.add_argument("--plan", action="store_true",
                         help="print the grid's size and time left, run nothing")
+    parallel.add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = parallel.Backend.from_args(args)
 
     # every check here, before a worker starts
     grid = parse_grid(args)
@@ -236,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         # looked up in its module at the call: a test can stand in for the pool
         complete = parallel.run_in_processes(
             study_one, [(c, args.camera, after_s, args.set) for c, _ in todo], args.jobs, save,
-            desc="study", interrupt_message="interrupted: writing the finished runs")
+            desc="study", interrupt_message="interrupted: writing the finished runs",
+            backend=backend, on_crash=parallel.CrashLog(out / "crashed.json"))
     finished = write_study()
     if finished:
         plot_study_maps(finished, grid_json, out / "study_maps.png",

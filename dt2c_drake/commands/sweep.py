@@ -19,7 +19,7 @@ import numpy as np
 from dt2c_drake.analysis.report import plot_sweep
 from dt2c_drake.commands.benchmark import parse_strategies
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.parallel import run_in_processes
+from dt2c_drake.parallel import Backend, CrashLog, add_backend_arguments, run_in_processes
 from dt2c_drake.sim.camera import CAMERA_MODES
 from dt2c_drake.sim.scenario import load_scenario
 from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, random_path
@@ -52,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="override the simulated time (s)")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/sweep")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = Backend.from_args(args)
     # fail here, not in every worker
     configure(load_scenario(args.scenario), camera=args.camera, duration_s=args.duration)
     speeds = [float(s) for s in args.speeds.split(",")]
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     run_in_processes(sweep_one,
                      [(args.scenario, s, v, k, args.camera, args.duration) for s, v, k in tasks],
                      args.jobs, record, desc="sweep",
-                     interrupt_message="interrupted: plotting the finished runs")
+                     interrupt_message="interrupted: plotting the finished runs",
+                     backend=backend, on_crash=CrashLog(out / "crashed.json"))
     if results:
         plot_sweep(results, out / "sweep.png", title=f"{args.scenario}, {args.camera} camera")
     for strategy in strategies:

@@ -5,14 +5,58 @@ factor (:class:`LargestFeasibleScale`, ``reference_scaling: exact``).
 
 import atexit
 import dataclasses
+import importlib.machinery
+import importlib.util
+import logging
 import math
+import sys
+import types
 import weakref
+from pathlib import Path
 
 import numpy as np
-import proxsuite
 
 from dt2c_drake.models import N
 from dt2c_drake.params import PaperParams
+
+_log = logging.getLogger(__name__)
+
+
+def _load_proxsuite() -> types.ModuleType:
+    """ProxSuite's baseline (SSE2) build, not the AVX2 one its package picks on this machine.
+
+    The AVX2 build's results depend on where the heap puts its work arrays: its 32-byte
+    vectors meet glibc's 16-byte-aligned blocks aligned or not, from one process (and one
+    solver) to the next, and the summation order, so the last bits, differ with it. Measured:
+    the same QP inputs gave different solutions from the 11th warm-started step, and a 3 s
+    APVS + DT²C run ended with 3 different errors in 4 fresh processes; with every heap block
+    64-byte aligned (an LD_PRELOADed allocator), or with this build, every process gives the
+    same digits. The package's own loader imports the AVX2 build as soon as ``proxsuite``
+    is imported, and the two cannot share a process, so the baseline build is loaded by
+    file and registered as ``proxsuite``: an ``import proxsuite`` after this one gets it. If
+    ``proxsuite`` was imported first, that build is used (logged: runs then repeat only up
+    to the heap's alignment)."""
+    if "proxsuite" in sys.modules:
+        module = sys.modules["proxsuite"]
+        if getattr(module, "__name__", "") != "proxsuite_pywrap":
+            _log.warning("proxsuite was imported before dt2c_drake: its %s build is used, "
+                         "whose results depend on the heap's alignment", getattr(
+                             getattr(module, "_submodule", module), "__name__", "?"))
+        return module
+    spec = importlib.util.find_spec("proxsuite")
+    folder = Path(spec.origin).parent
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = folder / f"proxsuite_pywrap{suffix}"
+        if path.exists():
+            spec = importlib.util.spec_from_file_location("proxsuite_pywrap", path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            sys.modules["proxsuite"] = module
+            return module
+    raise ImportError(f"proxsuite's baseline build proxsuite_pywrap is not in {folder}")
+
+
+proxsuite = _load_proxsuite()
 
 N_SLACK = 6
 N_X = N + N_SLACK
