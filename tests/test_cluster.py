@@ -77,3 +77,31 @@ def test_a_dying_worker_is_retried_once_then_recorded_and_the_campaign_goes_on(t
     recorded = json.loads((tmp_path / "crashed.json").read_text())
     assert len(recorded) == 2 and all("Worker" in r["error"] or "died" in r["error"].lower()
                                       for r in recorded)
+
+
+def _no_pool(*args, **kwargs):
+    raise AssertionError("a run was started")
+
+
+@pytest.mark.slow
+def test_a_rerun_skips_the_finished_runs_of_a_benchmark_and_a_sweep(tmp_path, monkeypatch):
+    benchmark = ["benchmark", "static_target", "--strategies", "apvs+hmc", "--runs", "1",
+                 "--jobs", "1", "--duration", "0.5", "--camera", "projected",
+                 "--out", str(tmp_path / "b")]
+    sweep = ["sweep", "--scenario", "static_target", "--strategies", "apvs+hmc", "--speeds",
+             "1.0", "--paths", "1", "--duration", "0.5", "--jobs", "1",
+             "--out", str(tmp_path / "s")]
+    assert dt2c(benchmark) == 0 and dt2c(sweep) == 0
+    saved = (tmp_path / "b" / "runs" / "apvs+hmc_seed1.json").read_text()
+    results = (tmp_path / "b" / "results.json").read_text()
+    monkeypatch.setattr(parallel, "run_in_processes", _no_pool)
+    monkeypatch.setattr("dt2c_drake.commands.benchmark.run_in_processes", _no_pool)
+    monkeypatch.setattr("dt2c_drake.commands.sweep.run_in_processes", _no_pool)
+    assert dt2c(benchmark) == 0 and dt2c(sweep) == 0  # all done: nothing runs
+    assert (tmp_path / "b" / "runs" / "apvs+hmc_seed1.json").read_text() == saved
+    assert (tmp_path / "b" / "results.json").read_text() == results
+    assert len(json.loads((tmp_path / "s" / "sweep.json").read_text())) == 1
+    # other options: the saved run is not this benchmark's, so it runs again
+    with pytest.raises(AssertionError, match="a run was started"):
+        dt2c([*benchmark[:-2], "--set", "seed=3", "--out", str(tmp_path / "b")])
+    assert not (tmp_path / "b" / "runs" / "apvs+hmc_seed1.json").exists()

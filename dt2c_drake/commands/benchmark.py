@@ -3,7 +3,8 @@ seeded runs each, in parallel worker processes.
 
 Writes into ``--out`` (default ``out/benchmark_<scenario>``): ``runs/<strategy>_seed<k>.json``
 and ``.npz`` as each run finishes (an interrupted benchmark keeps them and still writes the
-tables of what it has), ``results.json`` (``complete``, the ``--set`` ``overrides``, and per
+tables of what it has; a rerun with the same options skips them, and drops the runs of other
+options), ``results.json`` (``complete``, the ``--set`` ``overrides``, and per
 strategy: ``runs``, ``successes`` and, per metric, the settling-time RMSE ``mean``/``sd``
 (or ``settled_at_start``) and the whole-run RMSE), ``table.md`` (Table
 IV's layout) and ``strategies.png`` (one representative run per strategy, like Fig. 5).
@@ -11,6 +12,8 @@ The runs of a strategy differ by seed: initial-pose perturbation and projected-c
 """
 
 import argparse
+import contextlib
+import json
 import time
 from pathlib import Path
 
@@ -40,7 +43,32 @@ def run_one(scenario_file: str, overrides: list[str], strategy: str, seed: int,
     scenario = configure(load_scenario(scenario_file, overrides), strategy, seed, camera,
                          duration_s, renderer)
     result, summary = run(scenario)
+    summary["run_config"] = run_config(scenario_file, overrides, camera, duration_s, renderer)
     return summary, result.log
+
+
+def run_config(scenario_file: str, overrides: list[str], camera: str | None,
+               duration_s: float | None, renderer: str | None) -> dict:
+    """What a saved run was run with, besides its strategy and seed: a run saved with another
+    configuration is not one of this benchmark's."""
+    return {"scenario": scenario_file, "overrides": list(overrides), "camera": camera,
+            "duration_s": duration_s, "renderer": renderer}
+
+
+def finished_runs(folder: Path, stems: set[str], config: dict) -> set[str]:
+    """The runs of ``stems`` saved whole in ``folder`` with ``config``; every other file
+    there (another configuration, another strategy or seed, a run cut short) is removed, so
+    that the report is of this benchmark's runs only."""
+    done = set()
+    for path in folder.glob("*.json"):
+        with contextlib.suppress(json.JSONDecodeError):
+            if (path.stem in stems and path.with_suffix(".npz").exists()
+                    and json.loads(path.read_text()).get("run_config") == config):
+                done.add(path.stem)
+    for path in folder.iterdir():
+        if path.stem not in done:
+            path.unlink()
+    return done
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,10 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     strategies = parse_strategies(args.strategies)
     out = Path(args.out or f"out/benchmark_{scenario.name}")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    for stale in (out / "runs").glob("*"):
-        stale.unlink()
-    tasks = [(s, seed) for s in strategies for seed in range(1, args.runs + 1)]
     scenario_file = str(args.scenario)
+    config = run_config(scenario_file, args.set, args.camera, args.duration, args.renderer)
+    tasks = [(s, seed) for s in strategies for seed in range(1, args.runs + 1)]
+    done = finished_runs(out / "runs", {f"{s}_seed{seed}" for s, seed in tasks}, config)
+    todo = [(s, seed) for s, seed in tasks if f"{s}_seed{seed}" not in done]
+    print(f"{len(tasks)} runs, {len(done)} done in {out}, {len(todo)} to run")
     start = time.perf_counter()
 
     def save(result: tuple[dict, dict[str, np.ndarray]]) -> str:
@@ -75,9 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         return (f"{summary['strategy']} seed {summary['seed']}: "
                 f"{'ok' if summary['success'] else 'fail'}")
 
-    complete = run_in_processes(
+    complete = not todo or run_in_processes(
         run_one, [(scenario_file, args.set, s, seed, args.camera, args.duration, args.renderer)
-                  for s, seed in tasks],
+                  for s, seed in todo],
         args.jobs, save, desc="runs",
         interrupt_message="interrupted: writing the tables of the finished runs",
         backend=backend, on_crash=CrashLog(out / "crashed.json"))

@@ -4,13 +4,13 @@ For each peak speed (default 0.5 to 2.5 m/s) and each of ``--paths`` random path
 dynamic scenario's target drives a random smooth path (``trajectory.random_path``: three
 turns of up to +-60 degrees) whose length gives that peak speed with the scenario's cubic law
 (L = peak x duration / 1.5), and every strategy tries to track it, with the projected camera
-by default. Writes ``sweep.json`` (one entry per run) and ``sweep.png`` (success rate against
-peak speed per strategy) into ``--out``.
+by default. Writes ``runs/<key>.json`` as each run finishes (a rerun with the same ``--out``
+skips the runs done), ``sweep.json`` (one entry per run) and ``sweep.png`` (success rate
+against peak speed per strategy) into ``--out``.
 """
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -19,10 +19,24 @@ import numpy as np
 from dt2c_drake.analysis.report import plot_sweep
 from dt2c_drake.commands.benchmark import parse_strategies
 from dt2c_drake.experiment import configure, run
-from dt2c_drake.parallel import Backend, CrashLog, add_backend_arguments, run_in_processes
+from dt2c_drake.parallel import (
+    Backend,
+    CrashLog,
+    add_backend_arguments,
+    load_records,
+    run_in_processes,
+    write_json,
+)
 from dt2c_drake.sim.camera import CAMERA_MODES
 from dt2c_drake.sim.scenario import load_scenario
 from dt2c_drake.sim.trajectory import CUBIC_PEAK_TO_MEAN, random_path
+
+
+def run_key(scenario_file: str, strategy: str, peak_speed: float, path_seed: int,
+            camera: str, duration_s: float | None) -> str:
+    """A run's file name in ``runs/``, naming every parameter of it."""
+    return (f"{Path(scenario_file).stem}_{strategy}_v{peak_speed:g}_path{path_seed}_{camera}"
+            f"_duration{duration_s if duration_s is not None else 'default'}")
 
 
 def sweep_one(scenario_file: str, strategy: str, peak_speed: float, path_seed: int,
@@ -35,7 +49,8 @@ def sweep_one(scenario_file: str, strategy: str, peak_speed: float, path_seed: i
                             length)
     scenario.target = dataclasses.replace(target, waypoints=waypoints.tolist())
     _, summary = run(scenario)
-    return {"strategy": strategy, "peak_speed": peak_speed, "path_seed": path_seed,
+    return {"task": [strategy, peak_speed, path_seed, camera, duration_s],
+            "strategy": strategy, "peak_speed": peak_speed, "path_seed": path_seed,
             "success": summary["success"], "failure_reasons": summary["failure_reasons"],
             "final_position_error_m": summary["final_position_error_m"],
             "lost_max_s": summary["lost_max_s"], "wall_s": summary["wall_s"]}
@@ -64,18 +79,26 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = [(s, v, k) for v in speeds for k in range(1, args.paths + 1) for s in strategies]
-    results: list[dict] = []
+    keys = [run_key(args.scenario, s, v, k, args.camera, args.duration) for s, v, k in tasks]
+    (out / "runs").mkdir(exist_ok=True)
+    done = load_records(out / "runs", keys)
+    results: list[dict] = [done[k] for k in keys if k in done]
+    todo = [task for task, key in zip(tasks, keys, strict=True) if key not in done]
+    print(f"{len(tasks)} runs, {len(results)} done in {out}, {len(todo)} to run")
     start = time.perf_counter()
 
     def record(result: dict) -> None:
+        write_json(out / "runs" / f"{run_key(args.scenario, *result['task'])}.json", result)
         results.append(result)
-        (out / "sweep.json").write_text(json.dumps(results, indent=2))
+        write_json(out / "sweep.json", results)
 
-    run_in_processes(sweep_one,
-                     [(args.scenario, s, v, k, args.camera, args.duration) for s, v, k in tasks],
-                     args.jobs, record, desc="sweep",
-                     interrupt_message="interrupted: plotting the finished runs",
-                     backend=backend, on_crash=CrashLog(out / "crashed.json"))
+    write_json(out / "sweep.json", results)
+    if todo:
+        run_in_processes(sweep_one,
+                         [(args.scenario, s, v, k, args.camera, args.duration) for s, v, k in todo],
+                         args.jobs, record, desc="sweep",
+                         interrupt_message="interrupted: plotting the finished runs",
+                         backend=backend, on_crash=CrashLog(out / "crashed.json"))
     if results:
         plot_sweep(results, out / "sweep.png", title=f"{args.scenario}, {args.camera} camera")
     for strategy in strategies:
