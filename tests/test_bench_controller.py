@@ -2,6 +2,7 @@
 
 import json
 
+from dt2c_drake.bench.controller import run
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.control.policies import CONTROLLERS
 
@@ -19,3 +20,12 @@ def test_every_controller_is_timed_and_vdt2c_against_dt2c(tmp_path, capsys):
     assert results["dt2c"]["damper_steps"] == 0.0 == results["hmc"]["damper_steps"]
     assert results["vdt2c"]["damper_steps"] > 0.0  # its dampers act in the benchmark's loop
     assert "against DT²C: median x" in printed
+
+
+def test_the_collision_benchmark_brings_the_camera_within_the_dampers_reach():
+    """``--collision``: the goal near a still board, so that the dampers act in the timed
+    steps (the loop closes in from 4.5 m in about 10 s)."""
+    r = run("hmc", 6000, collision=True)
+    assert r["failures"] == 0.0
+    assert r["collision_steps"] > 0.0
+    assert r["final_distance_C_Cstar_m"] < 0.1
