@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 R = TypeVar("R")
 BACKENDS = ("local", "ray")
-
 RAY_INSTALL = 'pip install -e ".[cluster]"'
 
 

@@ -161,12 +161,18 @@ class ControlLog:
 
     def __init__(self, builder: DiagramBuilder, station: Station, controller: LeafSystem,
                  period_s: float) -> None:
-        ports = [controller.GetOutputPort("velocity_command"), controller.GetOutputPort("qp_info"),
-                 controller.GetOutputPort("failures"), station.robot_state]
+        ports = {"velocity_command": controller.GetOutputPort("velocity_command"),
+                 "qp_info": controller.GetOutputPort("qp_info"),
+                 "qp_failures": controller.GetOutputPort("failures"),
+                 "robot_state": station.robot_state}
         mux = builder.AddNamedSystem("control_log_signals",
-                                     Multiplexer([port.size() for port in ports]))
-        for i, port in enumerate(ports):
+                                     Multiplexer([port.size() for port in ports.values()]))
+        self._rows: dict[str, slice] = {}
+        start = 0
+        for i, (name, port) in enumerate(ports.items()):
             builder.Connect(port, mux.get_input_port(i))
+            self._rows[name] = slice(start, start + port.size())
+            start += port.size()
         self.sink: VectorLogSink = LogVectorOutput(mux.get_output_port(), builder, period_s)
         self.sink.set_name("control_log")
         self._n = station.plant.num_positions(station.robot)
@@ -175,8 +181,10 @@ class ControlLog:
         """``t``, ``velocity_command`` (K, 9), ``qp_status``, ``reference_scale``,
         ``qp_failures`` (K,), ``q`` and ``v`` (K, 9)."""
         log = self.sink.FindLog(context)
-        data, n, m = log.data().T, self._n, 9
-        return {"t": log.sample_times().copy(), "velocity_command": data[:, :m].copy(),
-                "qp_status": data[:, m + 2].copy(), "reference_scale": data[:, m + 3].copy(),
-                "qp_failures": data[:, m + 4].copy(), "q": data[:, m + 5:m + 5 + n].copy(),
-                "v": data[:, m + 5 + n:m + 5 + 2 * n].copy()}
+        data = {name: log.data()[rows].T for name, rows in self._rows.items()}
+        qp_info, state = data["qp_info"], data["robot_state"]
+        return {"t": log.sample_times().copy(),
+                "velocity_command": data["velocity_command"].copy(),
+                "qp_status": qp_info[:, 2].copy(), "reference_scale": qp_info[:, 3].copy(),
+                "qp_failures": data["qp_failures"][:, 0].copy(),
+                "q": state[:, :self._n].copy(), "v": state[:, self._n:].copy()}

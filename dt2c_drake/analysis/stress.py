@@ -192,9 +192,7 @@ def check_invariants(control: dict[str, np.ndarray], log: dict[str, np.ndarray]
 def stress_one(case: StressCase, camera: str, after_s: float) -> dict[str, Any]:
     """One run in a worker process: its record (``key``, the case, ``outcome``, the
     violations' counts, the summary's figures). An exception is recorded, not raised."""
-    record: dict[str, Any] = {"key": case.key(camera, after_s), "camera": camera,
-                              "after_stop_s": after_s, **case.to_json(),
-                              "strategy": case.strategy}
+    record = _record_head(case, camera, after_s)
     violations = dict.fromkeys(VIOLATIONS, 0)
     try:
         scenario = stress_scenario(load_scenario(SCENARIO), case, camera, after_s)
@@ -217,10 +215,15 @@ def crash_record(case: StressCase, camera: str, after_s: float, error: str,
                  trace: str | None = None) -> dict[str, Any]:
     """The record of a run that crashed (raised, or its worker process died): outcome
     ``crash``, the ``crash`` violation and the error."""
-    return {"key": case.key(camera, after_s), "camera": camera, "after_stop_s": after_s,
-            **case.to_json(), "strategy": case.strategy, "error": error, "traceback": trace,
+    return {**_record_head(case, camera, after_s), "error": error, "traceback": trace,
             "success": False, "outcome": "crash",
             "violations": {**dict.fromkeys(VIOLATIONS, 0), "crash": 1}}
+
+
+def _record_head(case: StressCase, camera: str, after_s: float) -> dict[str, Any]:
+    """What every record of a run starts with: its key, camera and case."""
+    return {"key": case.key(camera, after_s), "camera": camera, "after_stop_s": after_s,
+            **case.to_json(), "strategy": case.strategy}
 
 
 def campaign_counts(records: list[dict[str, Any]]) -> dict[str, int]:

@@ -36,7 +36,6 @@ from pydrake.geometry import (
     CollisionFilterDeclaration,
     GeometryId,
     GeometrySet,
-    SceneGraph,
 )
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
@@ -58,9 +57,9 @@ from dt2c_drake.params import CollisionParams
 # The robot's links in each group of pairs (SDF link names), and the ground's carrier.
 TARGET_NEAR_LINKS = ("base_link", "ur_forearm_link", "ur_wrist_1_link", "ur_wrist_2_link",
                      "ur_wrist_3_link")
-# The upper arm is left out: its mount keeps it 0.16 m from the chassis at the start pose,
-# inside d_i, so its damper would be active at every step to guard a contact the shoulder's
-# own geometry prevents.
+# The upper arm is left out: its mount keeps it inside d_i of the chassis at the start pose,
+# so its damper would act at every step to guard a contact the shoulder's own geometry
+# prevents (docs/collision.md).
 ARM_LINKS = ("ur_forearm_link", "ur_wrist_1_link", "ur_wrist_2_link", "ur_wrist_3_link")
 GROUND_CARRIER = "base_y_link"  # moves with the base's x and y, never yaws
 _GROUND_SIZE_M = (20.0, 20.0, 0.2)  # top face at z = 0
@@ -139,10 +138,6 @@ class CollisionModel:
         self._X_TV = X_BodyT.inverse().GetAsMatrix4()  # the vehicle's body frame in {T}
         self._world = plant.world_frame()
         self._query_port = plant.get_geometry_query_input_port()
-
-    @property
-    def scene_graph(self) -> SceneGraph:
-        return self._scene_graph
 
     def set_state(self, q: np.ndarray, X_WT: np.ndarray | None,
                   vehicle_pose: np.ndarray | None = None) -> None:
@@ -245,9 +240,7 @@ def distance_log(q: np.ndarray, vehicle_pose: np.ndarray) -> dict[str, np.ndarra
     [x, y, yaw] ``vehicle_pose`` (K x 3)): ``robot_target_distance_m`` (every robot link
     against the vehicle) and ``self_distance_m`` (the arm from the forearm on against the
     chassis), each (K,)."""
-    with_collision = [link for link in (BASE_FRAME, "ur_shoulder_link", "ur_upper_arm_link",
-                                        *ARM_LINKS)]
-    model = CollisionModel(tuple(with_collision))
+    model = CollisionModel((BASE_FRAME, "ur_shoulder_link", "ur_upper_arm_link", *ARM_LINKS))
     target, own = np.empty(len(q)), np.empty(len(q))
     for k, (q_k, pose_k) in enumerate(zip(q, vehicle_pose, strict=True)):
         model.set_state(q_k, None, pose_k)

@@ -30,7 +30,7 @@ _log = logging.getLogger(__name__)
 LOSS_POLICIES: tuple[str, ...] = ("stop", "hold_fov", "recover")
 
 
-STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, "stop")
+STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, the robot stopped)
 _SUCCEEDED = EventStatus.Succeeded()
 
 
@@ -55,11 +55,11 @@ class WholeBodyController(LeafSystem):
     ``failures`` (1): the number of steps whose solve failed or whose input was not finite
     (the command is then zero; the first one is logged); ``qp_info`` (4) = [iterations,
     solve time (us, wall clock), status (ProxQP's QPSolverOutput value; -1: non-finite input;
-    -2: not solved, the target lost under "stop"), reference scale (1: B_v_E as given; < 1:
-    scaled to be reachable, see ``WholeBodyQp.reference_factor``)], [0, 0, 0, 1] before the
-    first update; ``command_time`` (1): the time at which ``velocity_command`` was computed
-    (set at every update; the robot's watchdog, :func:`dt2c_drake.sim.plant.command_watchdog`,
-    stops the robot when it grows old).
+    -2: not solved, the target lost under "stop" or "recover"), reference scale (1: B_v_E as
+    given; < 1: scaled to be reachable, see ``WholeBodyQp.reference_factor``)], [0, 0, 0, 1]
+    before the first update; ``command_time`` (1): the time at which ``velocity_command`` was
+    computed (set at every update; the robot's watchdog,
+    :func:`dt2c_drake.sim.plant.command_watchdog`, stops the robot when it grows old).
 
     ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
     ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the

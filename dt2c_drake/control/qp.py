@@ -23,19 +23,16 @@ _log = logging.getLogger(__name__)
 
 
 def _load_proxsuite() -> types.ModuleType:
-    """ProxSuite's baseline (SSE2) build, not the AVX2 one its package picks on this machine.
+    """ProxSuite's baseline (SSE2) build, not the AVX2 one its package picks on an AVX2 CPU.
 
-    The AVX2 build's results depend on where the heap puts its work arrays: its 32-byte
-    vectors meet glibc's 16-byte-aligned blocks aligned or not, from one process (and one
-    solver) to the next, and the summation order, so the last bits, differ with it. Measured:
-    the same QP inputs gave different solutions from the 11th warm-started step, and a 3 s
-    APVS + DT²C run ended with 3 different errors in 4 fresh processes; with every heap block
-    64-byte aligned (an LD_PRELOADed allocator), or with this build, every process gives the
-    same digits. The package's own loader imports the AVX2 build as soon as ``proxsuite``
-    is imported, and the two cannot share a process, so the baseline build is loaded by
-    file and registered as ``proxsuite``: an ``import proxsuite`` after this one gets it. If
-    ``proxsuite`` was imported first, that build is used (logged: runs then repeat only up
-    to the heap's alignment)."""
+    The AVX2 build's results depend on where the heap puts its work arrays (its 32-byte
+    vectors meet glibc's 16-byte-aligned blocks aligned or not), so a run's last digits
+    would differ from one process to the next; the baseline build's do not (measured:
+    docs/comparison.md, "Reproducibility"). The package's own loader imports the AVX2 build
+    as soon as ``proxsuite`` is imported, and the two cannot share a process, so the
+    baseline build is loaded by file and registered as ``proxsuite``: an ``import proxsuite``
+    after this one gets it. If ``proxsuite`` was imported first, that build is used (logged:
+    runs then repeat only up to the heap's alignment)."""
     if "proxsuite" in sys.modules:
         module = sys.modules["proxsuite"]
         if getattr(module, "__name__", "") != "proxsuite_pywrap":

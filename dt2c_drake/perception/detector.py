@@ -174,7 +174,6 @@ class TargetSensing(LeafSystem):
         state.get_mutable_abstract_state(self._estimator_state).set_value(estimator_state)
         state.get_mutable_abstract_state(self._pending_state).set_value(pending)
 
-
     def _output_pose(self, estimate: TargetEstimate, t_capture: float) -> RigidTransform:
         """The estimate's X_CT, or the fault's outlier that replaces it."""
         if self._faults is not None:

@@ -30,6 +30,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from dt2c_drake.config import ConfigError
+
 # Streams of the fault generators (with the run's seed and the frame index).
 _STREAM_FRAME, _STREAM_BURST, _STREAM_OUTLIER = 0xFA17, 0xB125, 0x0F11
 # The grossly wrong pose (an outlier that is not the flip): ranges of its errors.
@@ -63,10 +65,10 @@ class FaultsConfig:
     controller_stalls: list[list[float]] = dataclasses.field(default_factory=list)
 
     def validate(self, source: str, marker_ids: Sequence[int]) -> None:
-        """Raises ValueError naming the key (``faults.<key>``) and the value."""
+        """Raises ConfigError naming the key (``faults.<key>``) and the value."""
         def need(ok: bool, key: str, what: str) -> None:
             if not ok:
-                raise ValueError(f"{source}: key 'faults.{key}': {what}")
+                raise ConfigError(f"{source}: key 'faults.{key}': {what}")
 
         for key in ("drop_probability", "burst_probability", "outlier_probability",
                     "nonfinite_probability"):

@@ -239,10 +239,7 @@ class Scenario:
         need(0 < self.plant_step_s <= 0.01, "plant_time_step_s",
              f"must be in (0, 0.01], got {self.plant_time_step_s}")
         self.vision().validate(source)
-        try:
-            self.faults.validate(source, marker_layout().ids)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from exc
+        self.faults.validate(source, marker_layout().ids)
         try:
             self.target.trajectory()
         except ValueError as exc:
