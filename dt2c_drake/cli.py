@@ -22,6 +22,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
                     "occlusion during the turn"),
     ("stress",): ("commands.stress", "fault-injection campaign of randomized runs, invariants "
                   "checked"),
+    ("prediction",): ("commands.prediction", "APVS against IPVS: prediction errors 0.1-0.5 s "
+                      "ahead and the closed loop, from benchmark and study runs"),
     ("profile",): ("bench.profile", "where a simulated second goes, per stage"),
     ("compare",): ("commands.compare", "several benchmarks' Table IVs side by side (the A/Bs)"),
     ("diagrams",): ("commands.diagrams",

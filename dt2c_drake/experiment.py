@@ -26,8 +26,10 @@ from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
+from dt2c_drake.estimation.world_predictor import WorldTargetPredictor
 from dt2c_drake.params import paper_params
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
+from dt2c_drake.sim.odometry import Odometry
 from dt2c_drake.sim.plant import Station, add_station, connect_command
 from dt2c_drake.sim.scenario import Scenario, parse_strategy
 from dt2c_drake.sim.visualization import Playback
@@ -43,18 +45,20 @@ class Experiment:
     diagram: Diagram
     station: Station
     detector: LeafSystem
-    predictor: TargetPredictor | None
+    predictor: TargetPredictor | WorldTargetPredictor | None
     pbvs: AdaptivePbvs
     controller: WholeBodyController
     run_log: RunLog
     playback: Playback | None
     control_log: ControlLog | None = None
+    odometry: Odometry | None = None
 
 
 def _connect_measurement(builder: DiagramBuilder, detector: LeafSystem, goal: GoalMeasurement,
                          consumer: LeafSystem) -> None:
     """The detector's measurement into ``consumer``'s TargetMeasurementInputs ports."""
-    builder.Connect(goal.goal, consumer.GetInputPort("goal"))
+    if consumer.HasInputPort("goal"):
+        builder.Connect(goal.goal, consumer.GetInputPort("goal"))
     for name in ("valid", "measurement_time", "X_CT"):
         if consumer.HasInputPort(name):
             builder.Connect(detector.GetOutputPort(name), consumer.GetInputPort(name))
@@ -90,12 +94,26 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     recovery = paper_params().pbvs.recovery if scenario.loss_policy == "recover" else None
     avoid = scenario.whole_body.collision_avoidance
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
-        strategy.servo, rate, robot.C_t_E, recovery=recovery, target_motion=avoid))
+        strategy.servo, rate, robot.C_t_E, recovery=recovery, target_motion=avoid,
+        X_TCstar=X_TCstar))
+    odometry = None
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
             scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
         _connect_measurement(builder, detector, goal, predictor)
         builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
+    elif strategy.servo == "ipvs":
+        odometry = builder.AddNamedSystem("odometry", Odometry(
+            scenario.control_period_s, scenario.robot.odometry, scenario.seed))
+        builder.Connect(station.robot_state, odometry.robot_state)
+        predictor = builder.AddNamedSystem("world_target_predictor", WorldTargetPredictor(
+            scenario.camera.period_s, detector.release_offset_s,
+            scenario.detector.latency_s + scenario.faults.extra_latency_s))
+        _connect_measurement(builder, detector, goal, predictor)
+        builder.Connect(kinematics.kinematics, predictor.kinematics)
+        for consumer in (predictor, pbvs):
+            builder.Connect(odometry.x_OB, consumer.GetInputPort("x_OB"))
+        builder.Connect(predictor.vehicle, pbvs.GetInputPort("vehicle"))
     controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
@@ -120,7 +138,9 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         "B_v_E": pbvs.GetOutputPort("B_v_E"), "servo_phase": pbvs.GetOutputPort("phase"),
         "velocity_command": controller.GetOutputPort("velocity_command"),
         "qp_failures": controller.GetOutputPort("failures"),
-        "qp_info": controller.GetOutputPort("qp_info")})
+        "qp_info": controller.GetOutputPort("qp_info"),
+        **({} if predictor is None else {"predictor_model": predictor.get_output_port(0)}),
+        **({} if odometry is None else {"x_OB": odometry.x_OB})})
 
     commands = (ControlLog(builder, station, controller, scenario.control_period_s)
                 if control_log else None)
@@ -130,7 +150,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     diagram = builder.Build()
     diagram.set_name(f"dt2c_{scenario.name}_{strategy.name}_{scenario.camera_mode}")
     return Experiment(scenario, diagram, station, detector, predictor, pbvs, controller,
-                      run_log, playback, commands)
+                      run_log, playback, commands, odometry)
 
 
 @dataclasses.dataclass

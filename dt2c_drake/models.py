@@ -9,6 +9,7 @@ Robot generalized positions (9, in this order): world-frame virtual base joints 
 then the six UR5e joints; velocities likewise (world-frame rates of the base joints).
 """
 
+import functools
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -103,3 +104,17 @@ def make_robot_kinematics_plant() -> tuple[MultibodyPlant, ModelInstanceIndex]:
     robot = add_robot(plant)
     plant.Finalize()
     return plant, robot
+
+
+@functools.cache
+def _X_TV() -> tuple[tuple[float, ...], ...]:
+    plant = MultibodyPlant(0.0)
+    target = _parse(plant, TARGET_SDF, collision=False, prefix="target")
+    X_VT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
+    return tuple(map(tuple, X_VT.inverse().GetAsMatrix4()))
+
+
+def vehicle_in_board() -> np.ndarray:
+    """X_TV (4 x 4): the target vehicle's body frame {V} (``TARGET_BODY``) in {T}, the known
+    geometry of the target (the frame ``target_T`` of its model)."""
+    return np.array(_X_TV())

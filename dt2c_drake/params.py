@@ -182,6 +182,41 @@ class KalmanParams:
 
 
 @dataclasses.dataclass
+class IpvsParams:
+    """Ours (the paper's future work): IPVS's interacting multiple models of the target
+    vehicle's planar motion in {W} (:mod:`dt2c_drake.estimation.imm`), constant velocity (CV)
+    and coordinated turn (CT) on the state [x, y, psi, v, omega].
+
+    Process noise: white longitudinal acceleration ``acceleration_std`` (m/s^2, both models),
+    white heading rate ``cv_heading_rate_std`` (rad/s, CV), white yaw acceleration
+    ``ct_yaw_acceleration_std`` (rad/s^2, CT), and in both a velocity ``frame_drift_std``
+    (m/s) of the position in any direction: the drift of the odometry's frame against {W},
+    which moves a still vehicle sideways to its heading. Mode switching: mean sojourn times
+    ``sojourn_s`` [CV, CT] (s). Measurement noise grows with the distance d to the board:
+    position std ``position_std_base_m`` + ``position_std_per_m`` d, heading std
+    ``heading_std_base_rad`` + ``heading_std_per_m`` d. Initial std of the speed and turn
+    rate ``p0_speed_std``, ``p0_turn_rate_std``. A measurement whose innovation's squared
+    Mahalanobis distance exceeds ``gate_chi2`` is rejected; after ``gate_max_rejections``
+    in a row the filter restarts from the next one. ``z_window``: the board's height is the
+    mean of at most this many measurements."""
+
+    acceleration_std: float = _NAN
+    cv_heading_rate_std: float = _NAN
+    ct_yaw_acceleration_std: float = _NAN
+    frame_drift_std: float = _NAN
+    sojourn_s: list[float] = dataclasses.field(default_factory=_nan_list)
+    position_std_base_m: float = _NAN
+    position_std_per_m: float = _NAN
+    heading_std_base_rad: float = _NAN
+    heading_std_per_m: float = _NAN
+    p0_speed_std: float = _NAN
+    p0_turn_rate_std: float = _NAN
+    gate_chi2: float = _NAN
+    gate_max_rejections: int = 0
+    z_window: int = 0
+
+
+@dataclasses.dataclass
 class VisionParams:
     """Sec. III: the distance-dependent low-pass is off below ``no_filter_below_m``."""
 
@@ -228,14 +263,28 @@ class CommandWatchdogParams:
 
 
 @dataclasses.dataclass
+class OdometryParams:
+    """Ours: the errors of the base's odometry (:mod:`dt2c_drake.sim.odometry`): each
+    displacement measured in the base frame is scaled by ``1 + scale_error`` (x, y), the yaw
+    drifts at ``yaw_rate_bias`` (rad/s), and both random-walk with the noise densities
+    ``translation_noise_density`` (m/sqrt(s)) and ``yaw_noise_density`` (rad/sqrt(s))."""
+
+    scale_error: list[float] = dataclasses.field(default_factory=_nan_list)
+    yaw_rate_bias: float = _NAN
+    translation_noise_density: float = _NAN
+    yaw_noise_density: float = _NAN
+
+
+@dataclasses.dataclass
 class RobotParams:
-    """Published data of the paper's robot (Sec. VI) that its text does not give, and our
-    watchdog on its command."""
+    """Published data of the paper's robot (Sec. VI) that its text does not give, our
+    watchdog on its command and the errors of its odometry."""
 
     base_acceleration_limits: BaseAccelerationLimits = dataclasses.field(
         default_factory=BaseAccelerationLimits)
     command_watchdog: CommandWatchdogParams = dataclasses.field(
         default_factory=CommandWatchdogParams)
+    odometry: OdometryParams = dataclasses.field(default_factory=OdometryParams)
 
 
 @dataclasses.dataclass
@@ -260,6 +309,7 @@ class PaperParams:
     collision: CollisionParams = dataclasses.field(default_factory=CollisionParams)
     pbvs: PbvsParams = dataclasses.field(default_factory=PbvsParams)
     kalman: KalmanParams = dataclasses.field(default_factory=KalmanParams)
+    ipvs: IpvsParams = dataclasses.field(default_factory=IpvsParams)
     vision: VisionParams = dataclasses.field(default_factory=VisionParams)
     experiments: ExperimentParams = dataclasses.field(default_factory=ExperimentParams)
 

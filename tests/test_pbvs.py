@@ -1,5 +1,7 @@
 """The Adaptive(-Predictive) PBVS law (eqs. 14a-14b), its frame change and its LeafSystem."""
 
+import math
+
 import numpy as np
 import pytest
 from helpers import fix_target
@@ -16,12 +18,19 @@ from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.pbvs import (
     AdaptivePbvs,
     PbvsCommand,
+    apvs_feedforward,
     camera_to_flange_in_base,
     pbvs_law,
 )
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor
 from dt2c_drake.estimation.measurement import measured_pose_error
-from dt2c_drake.models import BASE_FRAME, CAMERA_FRAME, FLANGE_FRAME, make_robot_kinematics_plant
+from dt2c_drake.models import (
+    BASE_FRAME,
+    CAMERA_FRAME,
+    FLANGE_FRAME,
+    make_robot_kinematics_plant,
+    vehicle_in_board,
+)
 from dt2c_drake.params import paper_params
 
 PP = paper_params()
@@ -61,16 +70,14 @@ def test_apvs_law_adds_the_gated_feedforward() -> None:
     C_t_Cstar = np.array([0.2, 0.1, 0.3])  # ||.|| inside (t_min, t_max)
     C_v_Cstar_kf, C_v_C_hat = np.array([0.1, 0.0, 0.2]), np.array([0.2, 0.1, -0.1])
     C_v_Cstar_FF = C_v_Cstar_kf + C_v_C_hat
-    cmd = law(C_t_Cstar, np.eye(3), C_v_Cstar_kf, C_v_C_hat)
+    cmd = law(C_t_Cstar, np.eye(3), apvs_feedforward(C_v_Cstar_kf, C_v_C_hat))
     k_fl = gains.k_fl(np.linalg.norm(C_t_Cstar), np.linalg.norm(C_v_Cstar_FF))
     assert k_fl > 0.0 and cmd.k_fl == pytest.approx(k_fl)
     np.testing.assert_allclose(cmd.C_v_C, cmd.k_l * C_t_Cstar + k_fl * C_v_Cstar_FF)
     np.testing.assert_allclose(cmd.C_omega_C, 0.0)
     # Far from {C*} (beyond t_max) the feedforward is off: APVS = AVS on the same C_t_C*.
-    far = law(4.0 * C_t_Cstar / np.linalg.norm(C_t_Cstar), np.eye(3), C_v_Cstar_kf, C_v_C_hat)
+    far = law(4.0 * C_t_Cstar / np.linalg.norm(C_t_Cstar), np.eye(3), C_v_Cstar_FF)
     assert far.k_fl == 0.0
-    with pytest.raises(ValueError, match="both"):
-        law(C_t_Cstar, np.eye(3), C_v_Cstar_kf)
 
 
 @settings(max_examples=50, deadline=None)
@@ -137,7 +144,7 @@ def _closed_loop(mode: str, duration: float, p_CstarC0, rotvec_CstarC0, v_WT, ra
             cmd = law(C_t_Cstar, Cstar_R_C)
         else:
             C_t_Cstar_kf, C_v_Cstar_kf = kf.predict_to(t)
-            cmd = law(C_t_Cstar_kf, Cstar_R_C, C_v_Cstar_kf, C_v_C_hat)
+            cmd = law(C_t_Cstar_kf, Cstar_R_C, apvs_feedforward(C_v_Cstar_kf, C_v_C_hat))
         C_v_C_hat = cmd.C_v_C
         p_WC = p_WC + R_WC @ cmd.C_v_C * dt
         R_WC = R_WC @ Rotation.from_rotvec(cmd.C_omega_C * dt).as_matrix()
@@ -251,7 +258,7 @@ def _X_CT(C_t_Cstar, rpy_CCstar) -> RigidTransform:
 
 
 def _pbvs(robot, mode: str) -> AdaptivePbvs:
-    return AdaptivePbvs(mode, CONTROL_HZ, robot.C_t_E)
+    return AdaptivePbvs(mode, CONTROL_HZ, robot.C_t_E, X_TCstar=X_TCstar.GetAsMatrix4())
 
 
 def _pbvs_fixture(robot, mode: str):
@@ -277,7 +284,8 @@ def _fix(system, context, X_CT, valid, t_meas, robot_state, kf=None) -> None:
 
 def _expected(robot, robot_state, C_t_Cstar, Cstar_R_C, kf=None) -> tuple[np.ndarray, np.ndarray]:
     B_R_C, C_v_C_hat = _camera(robot, robot_state)
-    cmd = law(C_t_Cstar, Cstar_R_C) if kf is None else law(kf[0], Cstar_R_C, kf[1], C_v_C_hat)
+    cmd = (law(C_t_Cstar, Cstar_R_C) if kf is None
+           else law(kf[0], Cstar_R_C, apvs_feedforward(kf[1], C_v_C_hat)))
     B_V_E = np.array(camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E))
     return B_V_E, np.array([cmd.k_l, cmd.k_fl, cmd.k_o])
 
@@ -289,8 +297,12 @@ def test_ports_and_mode_validation(robot) -> None:
     assert apvs.num_input_ports() == 5 and apvs.HasInputPort("xi")
     assert avs.GetOutputPort("B_v_E").size() == 6 and avs.GetOutputPort("gains").size() == 3
     assert avs.GetOutputPort("tracking").size() == 1
+    ipvs = _pbvs(robot, "ipvs")
+    assert ipvs.HasInputPort("vehicle") and ipvs.HasInputPort("x_OB")
     with pytest.raises(ValueError, match="mode"):
         _pbvs(robot, "ibvs")
+    with pytest.raises(ValueError, match="X_TCstar"):
+        AdaptivePbvs("ipvs", CONTROL_HZ, robot.C_t_E)
 
 
 @pytest.mark.parametrize("mode", ["avs", "apvs"])
@@ -377,3 +389,45 @@ def test_forced_update_computes_the_output_without_a_simulator(robot) -> None:
     Cstar_R_C = RotationMatrix(RollPitchYaw(*rpy)).matrix().T
     B_V_E, _ = _expected(robot, x, C_t_Cstar, Cstar_R_C)
     np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), B_V_E, atol=1e-9)
+
+
+def _planar(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = RotationMatrix.MakeZRotation(yaw).matrix()
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+def test_ipvs_output_is_the_law_on_the_imm_goal_seen_through_the_odometry(robot) -> None:
+    """The IMM's vehicle (in the drifted odometry frame {O}) and the odometric base pose: the
+    command is eq. (14) on X_CC* = X_CW X_WV X_VC* and the rigid velocity of {C*}, the drift
+    cancelled."""
+    system, simulator, context = _pbvs_fixture(robot, "ipvs")
+    x = _robot_state(4)
+    kin = ROBOT.compute(x)
+    X_WV = _planar(*(kin.X_WC[:2, 3] + [1.0, 0.3]), 0.4, 0.05)  # 1 m ahead, turned
+    v, omega = 0.6, 0.3
+    X_OW = _planar(0.2, -0.1, 0.03)  # the odometry's drift
+    X_OV = X_OW @ X_WV
+    x_OB = X_OW @ _planar(x[0], x[1], x[2])
+    fix_target(system, context, RigidTransform(kin.X_WC).inverse() @ RigidTransform(X_WV)
+               @ RigidTransform(vehicle_in_board()).inverse())
+    system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(kin))
+    system.GetInputPort("valid").FixValue(context, [1.0])
+    system.GetInputPort("measurement_time").FixValue(context, [0.0])
+    system.GetInputPort("x_OB").FixValue(context, [x_OB[0, 3], x_OB[1, 3],
+                                                   math.atan2(x_OB[1, 0], x_OB[0, 0])])
+    system.GetInputPort("vehicle").FixValue(  # horizon 0: the pose stays where it is
+        context, [X_OV[0, 3], X_OV[1, 3], math.atan2(X_OV[1, 0], X_OV[0, 0]), v, omega,
+                  X_OV[2, 3], 0.0, 0.0, 0.5])
+    simulator.AdvanceTo(0.01)
+    X_VCstar = np.linalg.inv(vehicle_in_board()) @ X_TCstar.GetAsMatrix4()
+    X_CCstar = np.linalg.inv(kin.X_WC) @ X_WV @ X_VCstar
+    r = X_WV[:3, :3] @ X_VCstar[:3, 3]
+    v_WCstar = v * X_WV[:3, 0] + np.cross([0.0, 0.0, omega], r)
+    cmd = law(X_CCstar[:3, 3], X_CCstar[:3, :3].T, kin.X_WC[:3, :3].T @ v_WCstar)
+    B_R_C, _ = _camera(robot, x)
+    expected = camera_to_flange_in_base(cmd.C_v_C, cmd.C_omega_C, B_R_C, robot.C_t_E)
+    np.testing.assert_allclose(system.GetOutputPort("B_v_E").Eval(context), expected, atol=1e-9)
+    assert system.GetOutputPort("gains").Eval(context)[1] == pytest.approx(cmd.k_fl)
+    np.testing.assert_allclose(system.GetOutputPort("tracking").Eval(context), [1.0])

@@ -72,10 +72,15 @@ def test_dynamic_scenario_matches_the_paper():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("strategy: {servo: fast}", "key 'strategy.servo': expected one of ['avs', 'apvs']"),
+    ("strategy: {servo: fast}", "key 'strategy.servo': expected one of ['avs', 'apvs', 'ipvs']"),
     ("camera: {rate_hz: fast}", "key 'camera.rate_hz': expected a number, got 'fast'"),
     ("camera: {width: 64.5}", "key 'camera.width': expected an integer"),
     ("robot: {arm_q: [1, 2]}", "key 'robot.arm_q': expected 6 joint angles"),
+    ("robot: {odometry: {scale_error: [0.1]}}",
+     "key 'robot.odometry.scale_error': expected [x, y], got [0.1]"),
+    ("robot: {odometry: {yaw_noise_density: -1}}",
+     "key 'robot.odometry.yaw_noise_density': must be >= 0, got -1.0"),
+    ("robot: {odometry: {yaw_rate: 1}}", "unknown key 'robot.odometry.yaw_rate'"),
     ("target: {waypoints: [[1, 2, 3]]}", "key 'target.waypoints[0]': expected [x, y]"),
     ("target: {speed: 3}", "unknown key 'target.speed'"),
     ("durations: 3", "unknown key 'durations'"),

@@ -23,6 +23,8 @@ from dt2c_drake.analysis.stress import (
 )
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.control.controller import STATUS_STOPPED
+from dt2c_drake.control.pbvs import SERVOS
+from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.models import N
 from dt2c_drake.params import paper_params
 from dt2c_drake.sim.scenario import load_scenario
@@ -38,8 +40,8 @@ def test_the_draws_are_reproducible_within_their_ranges_and_cover_the_choices():
     cases = [draw_case(7, i, BASE) for i in range(120)]
     assert [draw_case(7, i, BASE) for i in range(3)] == cases[:3]
     assert draw_case(8, 0, BASE) != cases[0]
-    assert len({c.strategy for c in cases}) == 6 and {c.loss_policy for c in cases} == {
-        "stop", "recover"}
+    assert len({c.strategy for c in cases}) == len(SERVOS) * len(CONTROLLERS)
+    assert {c.loss_policy for c in cases} == {"stop", "recover"}
     assert len({c.seed for c in cases}) == len(cases)
     for c in cases:
         assert TURN_DEG[0] <= c.turn_deg <= TURN_DEG[1]

@@ -114,7 +114,8 @@ class RunLog:
         ``WholeBodyQp.reference_factor``), ``qp_status`` (its ``qp_info``) and
         ``servo_phase`` (the PBVS's ``phase``: :class:`~dt2c_drake.control.recovery.
         LossPhase`); with ``robot_target_contact``, ``robot_target_contacts``
-        (:class:`ContactMonitor`)."""
+        (:class:`ContactMonitor`); with a predictor, ``predictor_model`` (K, its model's
+        size: APVS's Kalman model, IPVS's IMM model); with odometry, ``x_OB`` (K, 3)."""
         log = self.sink.FindLog(context)
         data = {name: log.data()[rows] for name, rows in self._rows.items()}
         t = log.sample_times().copy()
@@ -130,6 +131,8 @@ class RunLog:
         seen = np.maximum.accumulate(detection_valid) if K else np.zeros(0, bool)
         qp_info = data["qp_info"].T
         contacts = data.get("robot_target_contacts")
+        optional = {name: data[name].T.copy() for name in ("predictor_model", "x_OB")
+                    if name in data}
         return {
             "t": t, "q": data["robot_state"][:n_robot].T.copy(),
             "v": data["robot_state"][n_robot:].T.copy(),
@@ -149,6 +152,7 @@ class RunLog:
             "qp_status": qp_info[:, 2].copy(),
             "servo_phase": data["servo_phase"][0].copy(),
             **({} if contacts is None else {"robot_target_contacts": contacts[0].copy()}),
+            **optional,
         }
 
 

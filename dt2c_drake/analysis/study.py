@@ -8,8 +8,9 @@ timed by the cubic law for a peak speed v_peak (duration D = 1.5 L / v_peak); it
 and seed. :func:`study_record` is the JSON record of one run: its parameters, ``success``,
 the ``failure_cause`` from ground truth (``loss.classify_failure``), the peak bearing and
 viewing angle up to the loss, the undetected time, the RMSEs to the run's settling time and
-over the whole run, the final errors, the QP failures and the times (the fields are listed
-in ``dt2c study --help``).
+over the whole run, the final errors, the QP failures, the times, and for a predictive servo
+its prediction errors 0.1-0.5 s ahead (:mod:`dt2c_drake.analysis.prediction`; the fields
+are listed in ``dt2c study --help``).
 """
 
 import dataclasses
@@ -30,6 +31,8 @@ from dt2c_drake.analysis.loss import (
     view_hold_speed,
 )
 from dt2c_drake.analysis.metrics import pose_errors, rmse_until
+from dt2c_drake.analysis.prediction import error_figures, prediction_errors
+from dt2c_drake.control.pbvs import PREDICTIVE_SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.sim.scenario import Scenario, TargetConfig, load_scenario
@@ -145,6 +148,8 @@ def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray]
         **{k: v for k, v in summary.items() if k.startswith("final_")},
         "qp_failures": summary["qp_failures"], "sim_s": summary["sim_s"],
         "wall_s": summary["wall_s"], "error": summary["error"],
+        "prediction": (error_figures(prediction_errors(log, case.servo, scenario.X_TCstar()))
+                       if case.servo in PREDICTIVE_SERVOS else None),
     }
 
 

@@ -21,13 +21,14 @@ import numpy as np
 
 from dt2c_drake.analysis.benchmark import save_run, write_report
 from dt2c_drake.commands.run import add_common_arguments
-from dt2c_drake.control.pbvs import SERVOS
+from dt2c_drake.control.pbvs import PAPER_SERVOS
 from dt2c_drake.control.policies import CONTROLLERS
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.parallel import Backend, CrashLog, add_backend_arguments, run_in_processes
 from dt2c_drake.sim.scenario import load_scenario, parse_strategy
 
-ALL_STRATEGIES = tuple(f"{s}+{c}" for c in CONTROLLERS for s in reversed(SERVOS))
+# "all": Table IV's servos (the paper's AVS and APVS) with every controller; IPVS by name.
+ALL_STRATEGIES = tuple(f"{s}+{c}" for c in CONTROLLERS for s in reversed(PAPER_SERVOS))
 
 
 def parse_strategies(text: str) -> list[str]:
@@ -75,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dt2c benchmark", description=__doc__)
     add_common_arguments(parser)
     parser.add_argument("--strategies", default="all",
-                        help="'all' or a comma-separated list, e.g. apvs+dt2c,avs+hmc")
+                        help="'all' (AVS and APVS with every controller: Table IV's) or a "
+                        "comma-separated list, e.g. apvs+dt2c,ipvs+hmc")
     parser.add_argument("--runs", type=int, default=5, help="runs per strategy (seeds 1..N)")
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", help="output folder")

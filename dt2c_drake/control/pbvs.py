@@ -5,8 +5,11 @@ gains used; :func:`camera_to_flange_in_base` turns it into the reference ``B_V_E
 [B_v_E, B_omega_E]`` of constraint (1b), from ``B_R_C``, ``C_t_E`` and ``C_v_C_hat`` of the
 robot's kinematics (:class:`~dt2c_drake.control.kinematics.ControllerKinematics`).
 
-Two modes (Sec. VI): ``"apvs"`` uses the Kalman prediction (C_t_C*,KF, C_v_C*,KF) with the
-k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no feedforward.
+Three modes: the paper's (Sec. VI) ``"apvs"`` uses the Kalman prediction (C_t_C*,KF,
+C_v_C*,KF) with the k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no
+feedforward. Ours, ``"ipvs"``: the same law on the goal predicted from the IMM of the target
+vehicle's motion in the odometry's frame (:mod:`dt2c_drake.estimation.imm`): position,
+rotation and feedforward velocity of {C*}, seen from the camera's odometric pose now.
 """
 
 import dataclasses
@@ -20,14 +23,19 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
 from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
+from dt2c_drake.estimation.imm import PlanarTargetImm, frame_on_vehicle, predict_vehicle
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
+from dt2c_drake.models import vehicle_in_board
 from dt2c_drake.params import PbvsParams, RecoveryParams, paper_params
+from dt2c_drake.sim.odometry import to_world
 
 _log = logging.getLogger(__name__)
 
-SERVOS = ("avs", "apvs")  # the paper's AVS and APVS (Sec. VI)
+SERVOS = ("avs", "apvs", "ipvs")  # the paper's AVS and APVS (Sec. VI), and ours
+PAPER_SERVOS = SERVOS[:2]  # Table IV's
+PREDICTIVE_SERVOS = ("apvs", "ipvs")  # with a predictor (and a feedforward)
 
 
 @dataclasses.dataclass(slots=True)
@@ -45,15 +53,15 @@ def pbvs_law(
     C_t_Cstar: Sequence[float],
     theta: float,
     u: Sequence[float],
-    C_v_Cstar_kf: Sequence[float] | None = None,
-    C_v_C_hat: Sequence[float] | None = None,
+    C_v_Cstar_ff: Sequence[float] | None = None,
     params: PbvsParams | None = None,
 ) -> PbvsCommand:
     """The Adaptive(-Predictive) PBVS law, eqs. (14a)-(14b).
 
-        C_v_C     = k_l C_t_C* + k_fl (C_v_C*,KF + C_v_C_hat)          (14a)
+        C_v_C     = k_l C_t_C* + k_fl C_v_C*,FF                         (14a)
         C_omega_C = -k_o theta u                                        (14b)
 
+    with C_v_C*,FF = C_v_C*,KF + C_v_C_hat in APVS (:func:`apvs_feedforward`).
     ``C_t_Cstar`` is the position of {C*}'s origin in {C} (C_t_C*,KF in APVS, the measured
     C_t_C* in AVS); (``theta``, ``u``) is the axis-angle of C*_R_C, theta in [0, pi] (the
     printed C_R_C is a typo: paper_parameters.yaml, pbvs.readings.axis_angle). The axis of a
@@ -64,13 +72,12 @@ def pbvs_law(
     d/dt C*_R_C = C*_R_C [C_omega_C]x = exp(theta [u]x) [-k_o theta u]x, i.e. the same axis
     with theta_dot = -k_o theta.
 
-    Gains (Sec. V-A): k_l(||C_t_C*||), k_o(theta), and, in APVS only (``C_v_Cstar_kf`` and
-    ``C_v_C_hat`` given), k_fl(||C_t_C*||, ||C_v_C*,FF||), C_v_C*,FF = C_v_C*,KF + C_v_C_hat.
-    In AVS the feedforward term is absent and k_fl is reported as 0. Vectors are three
-    floats (arrays work too); the result's vectors are tuples of floats.
+    Gains (Sec. V-A): k_l(||C_t_C*||), k_o(theta), and, with a feedforward
+    (``C_v_Cstar_ff``, the velocity of {C*} expressed in {C}: APVS and IPVS),
+    k_fl(||C_t_C*||, ||C_v_C*,FF||). In AVS the feedforward term is absent and k_fl is
+    reported as 0. Vectors are three floats (arrays work too); the result's vectors are
+    tuples of floats.
     """
-    if (C_v_Cstar_kf is None) != (C_v_C_hat is None):
-        raise ValueError("pbvs_law: give both C_v_Cstar_kf and C_v_C_hat (APVS) or neither (AVS)")
     p = params or paper_params().pbvs
     tx, ty, tz = C_t_Cstar
     ux, uy, uz = u
@@ -79,16 +86,21 @@ def pbvs_law(
     k_o = gains.k_o(theta, p.k_o)
     vx, vy, vz = k_l * tx, k_l * ty, k_l * tz  # (14a), feedback part
     k_fl = 0.0
-    if C_v_Cstar_kf is not None and C_v_C_hat is not None:
-        # C_v_C*,KF is the rate of C_t_C* seen from the moving camera, so adding the camera's
-        # own velocity gives (up to the omega x C_t_C* term, which the paper omits) the
-        # velocity of {C*} itself: the feedforward of a moving target.
-        (ax, ay, az), (bx, by, bz) = C_v_Cstar_kf, C_v_C_hat
-        fx, fy, fz = ax + bx, ay + by, az + bz
+    if C_v_Cstar_ff is not None:
+        fx, fy, fz = C_v_Cstar_ff
         k_fl = gains.k_fl(t, math.sqrt(fx * fx + fy * fy + fz * fz), p.k_fl)
         vx, vy, vz = vx + k_fl * fx, vy + k_fl * fy, vz + k_fl * fz  # (14a), feedforward
     w = -k_o * theta  # (14b)
     return PbvsCommand((vx, vy, vz), (w * ux, w * uy, w * uz), k_l, k_fl, k_o)
+
+
+def apvs_feedforward(C_v_Cstar_kf: Sequence[float], C_v_C_hat: Sequence[float]) -> Vec3:
+    """APVS's C_v_C*,FF = C_v_C*,KF + C_v_C_hat (eq. 14a). C_v_C*,KF is the rate of C_t_C*
+    seen from the moving camera, so adding the camera's own velocity gives (up to the
+    omega x C_t_C* term, which the paper omits) the velocity of {C*} itself: the feedforward
+    of a moving target."""
+    (ax, ay, az), (bx, by, bz) = C_v_Cstar_kf, C_v_C_hat
+    return (ax + bx, ay + by, az + bz)
 
 
 def camera_to_flange_in_base(C_v_C: Sequence[float], C_omega_C: Sequence[float], B_R_C: Rows3,
@@ -129,14 +141,16 @@ class AdaptivePbvs(LeafSystem):
     (:class:`~dt2c_drake.estimation.measurement.TargetMeasurementInputs`); in APVS mode also
     ``xi``, the Kalman predictor's model
     (:class:`~dt2c_drake.estimation.predictor.TargetPredictor`), evaluated at the current time for
-    (C_t_C*,KF, C_v_C*,KF).
+    (C_t_C*,KF, C_v_C*,KF); in IPVS mode ``vehicle``, the IMM's model
+    (:class:`~dt2c_drake.estimation.world_predictor.WorldTargetPredictor`), and ``x_OB`` (3),
+    the base's odometric pose (:class:`~dt2c_drake.sim.odometry.Odometry`).
     Outputs (state reads): ``B_v_E`` (6) = [B_v_E, B_omega_E], ``gains`` (3) = [k_l, k_fl,
     k_o] used for it, ``tracking`` (1): 1.0 while ``B_v_E`` is a servo command from a live
     measurement, 0.0 while the outputs are zero because the target is lost (or not yet
     seen, or the predictor not ready, or an input was non-finite); ``phase`` (1): the
     :class:`~dt2c_drake.control.recovery.LossPhase` (0 lost, 1 tracking, 2 coasting, 3
     searching); ``v_WT`` (3): the target's velocity in {W} estimated at the last
-    measurement (with ``target_motion`` or ``recovery``, APVS; else zero).
+    measurement (with ``target_motion`` or ``recovery``, APVS and IPVS; else zero).
 
     Every control period it remembers the latest valid measurement (C_t_C*, the axis-angle
     of C*_R_C and its measurement_time; a measurement is identified by its time, as in
@@ -146,12 +160,15 @@ class AdaptivePbvs(LeafSystem):
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
     feedforward from C_v_C*,KF and C_v_C_hat (zero output until the predictor has fused a
     measurement: one control period after the first); the rotation is the measured one in
-    both modes (the paper does not estimate it). A non-finite input is ignored (zero output
-    for that period if it is needed), counted, and logged once.
+    both modes (the paper does not estimate it). IPVS applies it to the goal X_OC* predicted
+    by the IMM now, seen from the camera's odometric pose X_OC now: C_t_C*, C*_R_C and the
+    feedforward C_v_C*,FF = C_R_O v_OC* (the velocity of {C*}'s origin, omega x r
+    included). A non-finite input is ignored (zero output for that period if it is needed),
+    counted, and logged once.
 
     With ``recovery`` (``loss_policy: recover``), a loss goes through the phases of
-    :mod:`dt2c_drake.control.recovery` instead of stopping at once: coasting on the Kalman
-    prediction (APVS), then a search that turns the camera toward the target's predicted
+    :mod:`dt2c_drake.control.recovery` instead of stopping at once: coasting on the
+    prediction (APVS, IPVS), then a search that turns the camera toward the target's predicted
     position; ``tracking`` stays 1 until the search ends. It then needs the ``X_CT`` input
     too (the target's position in {W} is remembered at every measurement).
     """
@@ -165,8 +182,10 @@ class AdaptivePbvs(LeafSystem):
         params: PbvsParams | None = None,
         recovery: RecoveryParams | None = None,
         target_motion: bool = False,
+        X_TCstar: np.ndarray | None = None,
     ) -> None:
-        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``recovery``:
+        """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``X_TCstar``
+        (4 x 4, IPVS only): the goal {C*} in {T}; ``recovery``:
         the phases of a loss (None: the paper's, a loss stops the servo); ``target_motion``:
         remember the target's position and velocity in {W} at every measurement (recovery
         does) and output the velocity (``v_WT``, for the collision dampers)."""
@@ -185,7 +204,8 @@ class AdaptivePbvs(LeafSystem):
         x, y, z = (float(c) for c in C_t_E)
         self._C_t_E = (x, y, z)
         self._recovery = recovery
-        coast_s = recovery.coast_s if recovery is not None and mode == "apvs" else 0.0
+        coast_s = (recovery.coast_s if recovery is not None and mode in PREDICTIVE_SERVOS
+                   else 0.0)
         self._prediction_horizon_s = self._lost_timeout_s + coast_s
 
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
@@ -194,6 +214,16 @@ class AdaptivePbvs(LeafSystem):
         if mode == "apvs":
             self._xi = self.DeclareVectorInputPort(
                 "xi", ConstantAccelerationPredictor.MODEL_SIZE)
+        if mode == "ipvs":
+            if X_TCstar is None:
+                raise ValueError("AdaptivePbvs: IPVS needs X_TCstar")
+            X_VT = np.linalg.inv(vehicle_in_board())
+            X_VCstar = X_VT @ np.asarray(X_TCstar, dtype=float)
+            # (R as rows, p) of the board and the goal on the vehicle
+            self._X_VT = (X_VT[:3, :3].tolist(), X_VT[:3, 3].tolist())
+            self._X_VCstar = (X_VCstar[:3, :3].tolist(), X_VCstar[:3, 3].tolist())
+            self._vehicle = self.DeclareVectorInputPort("vehicle", PlanarTargetImm.MODEL_SIZE)
+            self._x_OB = self.DeclareVectorInputPort("x_OB", 3)
 
         memory = np.zeros(_MEMORY_SIZE)
         memory[_T_LAST] = np.nan  # no valid measurement yet
@@ -241,7 +271,7 @@ class AdaptivePbvs(LeafSystem):
                 self._reject(memory, "measurement", t)
         B_V_E, used_gains = _ZEROS_6, _ZEROS_3
         phase = loss_phase(t - memory[_T_LAST], self._lost_timeout_s, self._recovery,
-                           self._mode == "apvs")
+                           self._mode in PREDICTIVE_SERVOS)
         command = None
         if phase in (LossPhase.TRACKING, LossPhase.COASTING):
             command = self._command(context, memory, t)
@@ -260,7 +290,7 @@ class AdaptivePbvs(LeafSystem):
     def _remember_target(self, context: Context, discrete_state: DiscreteValues,
                          memory: np.ndarray, t: float) -> None:
         """The target's position in {W} from the measurement on the inputs and the current
-        camera pose, and its velocity from the Kalman prediction (APVS; AVS: none)."""
+        camera pose, and its velocity from the prediction (APVS, IPVS; AVS: none)."""
         kinematics = self._kinematics.Eval(context)
         if kinematics is None:
             return
@@ -272,6 +302,10 @@ class AdaptivePbvs(LeafSystem):
             prediction = predict(self._xi.Eval(context).tolist(), t)
             if prediction is not None:
                 v_WT = R_WC @ (np.asarray(prediction[1]) + np.asarray(kinematics.C_v_C_hat))
+        elif self._mode == "ipvs":
+            vehicle = self._vehicle_now(context, kinematics, t)
+            if vehicle is not None:
+                v_WT = np.array(frame_on_vehicle(vehicle, *self._X_VT)[2])
         if np.all(np.isfinite(p_WT)) and np.all(np.isfinite(v_WT)):
             memory[_P_WT], memory[_V_WT] = p_WT, v_WT
             discrete_state.set_value(self._v_WT_state, v_WT)
@@ -303,7 +337,15 @@ class AdaptivePbvs(LeafSystem):
         _, *C_t_Cstar, theta, u_x, u_y, u_z = memory[_MEASUREMENT].tolist()
         u = (u_x, u_y, u_z)
         if self._mode == "avs":
-            command = pbvs_law(C_t_Cstar, theta, u, None, None, self._params)
+            command = pbvs_law(C_t_Cstar, theta, u, None, self._params)
+        elif self._mode == "ipvs":
+            goal = self._predicted_goal(context, kinematics, t)
+            if goal is None:
+                return None
+            if not all_finite(goal[0]) or not all_finite(goal[3]):
+                self._reject(memory, "IMM prediction", t)
+                return None
+            command = pbvs_law(*goal, self._params)
         else:
             prediction = predict(self._xi.Eval(context).tolist(), t)  # eq. (11)
             if prediction is None:  # the predictor has not fused a measurement yet
@@ -312,7 +354,36 @@ class AdaptivePbvs(LeafSystem):
             if not (all_finite(C_t_Cstar_kf) and all_finite(C_v_Cstar_kf)):
                 self._reject(memory, "Kalman prediction", t)
                 return None
-            command = pbvs_law(C_t_Cstar_kf, theta, u, C_v_Cstar_kf, C_v_C_hat, self._params)
+            command = pbvs_law(C_t_Cstar_kf, theta, u,
+                               apvs_feedforward(C_v_Cstar_kf, C_v_C_hat), self._params)
         return (camera_to_flange_in_base(command.C_v_C, command.C_omega_C, B_R_C, self._C_t_E),
                 [command.k_l, command.k_fl, command.k_o])
 
+
+    def _vehicle_now(self, context: Context, kinematics, t: float) -> list[float] | None:
+        """The vehicle's [x, y, psi, v, omega, height] the IMM predicts now, put from the
+        odometry's frame into {W} through the base's odometric and true poses now (the
+        drift cancels; the robot's kinematics are in {W}); None before its first
+        measurement."""
+        vehicle = predict_vehicle(self._vehicle.Eval(context).tolist(), t)
+        if vehicle is None:
+            return None
+        q_x, q_y, q_yaw = kinematics.q[:3].tolist()
+        x, y, psi = to_world(vehicle[:3], self._x_OB.Eval(context).tolist(), (q_x, q_y, q_yaw))
+        return [x, y, psi, *vehicle[3:]]
+
+    def _predicted_goal(self, context: Context, kinematics, t: float
+                        ) -> tuple[Vec3, float, Vec3, Vec3] | None:
+        """IPVS's (C_t_C*, theta, u, C_v_C*,FF) of the goal the IMM predicts now, seen from
+        the camera now; None before the IMM's first measurement."""
+        vehicle = self._vehicle_now(context, kinematics, t)
+        if vehicle is None:
+            return None
+        R_WCstar, p_WCstar, v_WCstar = frame_on_vehicle(vehicle, *self._X_VCstar)
+        X_WC = kinematics.X_WC
+        R_WC, (x, y, z) = X_WC[:3, :3].tolist(), X_WC[:3, 3].tolist()
+        R_CW = tuple(zip(*R_WC, strict=True))
+        Cstar_R_C = [mat_vec(R_CW, column) for column in zip(*R_WCstar, strict=True)]
+        theta, u = axis_angle(Cstar_R_C)  # rows of R_C*W R_WC: R_CW times C*'s axes
+        C_t_Cstar = mat_vec(R_CW, (p_WCstar[0] - x, p_WCstar[1] - y, p_WCstar[2] - z))
+        return C_t_Cstar, theta, u, mat_vec(R_CW, v_WCstar)

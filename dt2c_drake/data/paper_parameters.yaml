@@ -31,6 +31,15 @@ robot:                        # the paper's robot (Sec. VI): published data its 
   command_watchdog:
     timeout_s: 0.1
     arm_deceleration: 10.0
+  # Ours: the errors of the base's odometry (dt2c_drake.sim.odometry), which IPVS uses to put
+  # its measurements in {W}. Of the order of a mecanum base's wheel odometry with a gyro for
+  # the yaw: a few per cent of scale error, larger sideways (the rollers slip), a MEMS gyro's
+  # uncompensated bias of 0.2 deg/s, and random walks of 1 cm and 0.3 deg in a second.
+  odometry:
+    scale_error: [0.02, 0.04]
+    yaw_rate_bias: 0.0035
+    translation_noise_density: 0.01
+    yaw_noise_density: 0.005
 
 whole_body_qp:                # Table III, eqs. (1)-(7)
   M: 1.0e3
@@ -138,6 +147,32 @@ kalman:                       # Sec. V, eqs. (9)-(13)
   p0_velocity_std: 1.0        # ours: m/s, initial velocity std (position starts at r)
   p0_acceleration_std: 2.0    # ours: m/s^2, initial acceleration std
   reset_timeout_s: 1.0        # ours: a measurement gap longer than this restarts the filter
+
+ipvs:                         # ours, the paper's future work: IMM of the target (estimation/imm.py)
+  # CV and CT on [x, y, psi, v, omega] of the vehicle's frame in {W}. Process noise: the
+  # vehicle's longitudinal acceleration (the paper's path: up to 0.6 m/s^2; the study's: 1.4),
+  # a CV heading that wanders slowly, a CT turn rate that changes within a second (the
+  # study's 0.5 m arcs at 2 m/s turn at 4 rad/s).
+  acceleration_std: 1.0
+  cv_heading_rate_std: 0.05
+  ct_yaw_acceleration_std: 3.0
+  # The odometry's frame {O} drifts against {W} (robot.odometry): a vehicle at rest in {W}
+  # moves in {O}, also sideways to its heading, which neither model can do otherwise. Its
+  # speed: the scale error times the base's speed (4 % of 1 m/s, Table III's kappa) plus the
+  # gyro's bias times the board's range (0.0035 rad/s at 2 m): 0.05 m/s.
+  frame_drift_std: 0.05
+  sojourn_s: [3.0, 2.0]         # mean time in CV, in CT
+  # Measurement noise from the vision's closed-loop errors (dt2c_drake/data/vision.yaml,
+  # detector: 0.7-1.4 % of the distance and 0.3-1.1 deg median, p95 about 3 x that).
+  position_std_base_m: 0.005
+  position_std_per_m: 0.02
+  heading_std_base_rad: 0.02
+  heading_std_per_m: 0.01
+  p0_speed_std: 1.0             # m/s, the vehicle's speed unknown at the first measurement
+  p0_turn_rate_std: 1.0         # rad/s
+  gate_chi2: 16.27              # chi-square, 3 degrees of freedom, 0.999
+  gate_max_rejections: 5        # in a row (1/6 s at 30 Hz): then restart from the next one
+  z_window: 30                  # measurements: the board's height (flat ground)
 
 vision:                       # Sec. III
   no_filter_below_m: 2.5      # the distance-dependent low-pass is off below this distance

@@ -45,13 +45,15 @@ class GoalMeasurement(LeafSystem):
 
 
 class TargetMeasurementInputs:
-    """The input ports ``goal`` (a :data:`Goal`, from :class:`GoalMeasurement`), ``valid``,
-    (``with_time``) ``measurement_time`` and (``with_X_CT``) ``X_CT`` of ``system``,
-    declared in this order; their handles are the ports' names."""
+    """The input ports (``with_goal``) ``goal`` (a :data:`Goal`, from
+    :class:`GoalMeasurement`), ``valid``, (``with_time``) ``measurement_time`` and
+    (``with_X_CT``) ``X_CT`` of ``system``, declared in this order; their handles are the
+    ports' names."""
 
     def __init__(self, system: LeafSystem, with_time: bool = True,
-                 with_X_CT: bool = False) -> None:
-        self.goal = system.DeclareAbstractInputPort("goal", AbstractValue.Make(_AT_GOAL))
+                 with_X_CT: bool = False, with_goal: bool = True) -> None:
+        self.goal = (system.DeclareAbstractInputPort("goal", AbstractValue.Make(_AT_GOAL))
+                     if with_goal else None)
         self.valid = system.DeclareVectorInputPort("valid", 1)
         self.measurement_time = (system.DeclareVectorInputPort("measurement_time", 1)
                                  if with_time else None)

@@ -16,7 +16,8 @@ and the key. Schema (every key optional; defaults in brackets):
   robot's self-contact never is: the controller, like the paper's, does not avoid it).
 - ``control_rate_hz`` [paper's ``qp_rate_hz``]: rate of the PBVS and the QP (the predictor
   runs at the camera's frame events).
-- ``strategy``: ``servo`` (``avs`` | ``apvs``) and ``controller`` (``hmc`` | ``dt2c``).
+- ``strategy``: ``servo`` (``avs`` | ``apvs`` | ``ipvs``, ours: the IMM of the target's
+  planar motion in the odometry's frame) and ``controller`` (``hmc`` | ``dt2c`` | ``vdt2c``).
 - ``loss_policy`` [stop]: once the servo has lost the target, ``stop`` (the paper's: the
   command is zero and the robot stops), ``hold_fov`` (ours: the QP runs on with a zero
   reference, DT²C's FoV term turning the camera toward the last pose seen) or ``recover``
@@ -35,7 +36,10 @@ and the key. Schema (every key optional; defaults in brackets):
   accelerations (the RB-KAIROS+'s published limits, ``paper_parameters.yaml``, ``robot``);
   ``command_watchdog`` [true]: a command older than the watchdog's timeout is stale and the
   robot brakes to rest (``paper_parameters.yaml``, ``robot.command_watchdog``); false: a
-  stale command is followed on.
+  stale command is followed on; ``odometry`` [``paper_parameters.yaml``, ``robot.odometry``]:
+  the errors of the base's odometry, which IPVS uses (``scale_error`` [x, y],
+  ``yaw_rate_bias``, ``translation_noise_density``, ``yaw_noise_density``; all 0: exact),
+  its noise seeded by ``seed``.
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law; ``reverse``
   [false]: driven backwards; ``then`` [[]]: legs that follow, each with ``waypoints``,
@@ -56,6 +60,7 @@ and the key. Schema (every key optional; defaults in brackets):
 """
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -68,7 +73,7 @@ from dt2c_drake.control.policies import CONTROLLERS, HMC_FORMS
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS
 from dt2c_drake.markers import marker_layout
 from dt2c_drake.models import N_ARM
-from dt2c_drake.params import paper_params
+from dt2c_drake.params import OdometryParams, paper_params
 from dt2c_drake.perception.camera_model import CameraConfig
 from dt2c_drake.perception.config import (
     DetectorConfig,
@@ -126,6 +131,8 @@ class RobotConfig:
     initial_perturbation: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 3)
     base_acceleration_limits: bool = True
     command_watchdog: bool = True
+    odometry: OdometryParams = dataclasses.field(
+        default_factory=lambda: dataclasses.replace(paper_params().robot.odometry))
 
 
 @dataclasses.dataclass
@@ -220,6 +227,15 @@ class Scenario:
         need(len(self.robot.arm_q) == N_ARM, "robot.arm_q", f"expected {N_ARM} joint angles")
         need(len(self.robot.initial_perturbation) == 3, "robot.initial_perturbation",
              "expected [dx, dy, dyaw]")
+        odometry = self.robot.odometry
+        need(len(odometry.scale_error) == 2, "robot.odometry.scale_error",
+             f"expected [x, y], got {odometry.scale_error}")
+        for key in ("yaw_rate_bias", "translation_noise_density", "yaw_noise_density"):
+            value = getattr(odometry, key)
+            need(math.isfinite(value), f"robot.odometry.{key}", f"must be finite, got {value}")
+        for key in ("translation_noise_density", "yaw_noise_density"):
+            value = getattr(odometry, key)
+            need(value >= 0, f"robot.odometry.{key}", f"must be >= 0, got {value}")
         need(len(self.target.initial_pose) == 3, "target.initial_pose", "expected [x, y, yaw]")
         for i, w in enumerate(self.target.waypoints):
             need(len(w) == 2, f"target.waypoints[{i}]", "expected [x, y]")
