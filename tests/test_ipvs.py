@@ -3,6 +3,7 @@ estimate, put back in {W} through the odometry, is checked against the plant's t
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -102,7 +103,7 @@ def test_prediction_errors_are_measured_for_every_horizon(ipvs_run) -> None:
 
 
 def test_prediction_command_reports_benchmark_and_study_folders(ipvs_run, tmp_path, capsys):
-    scenario, log, _ = ipvs_run
+    _, log, _ = ipvs_run
     bench = tmp_path / "bench"
     (bench / "runs").mkdir(parents=True)
     np.savez(bench / "runs" / "ipvs+hmc_seed1.npz", **log)
@@ -129,3 +130,11 @@ def test_prediction_command_reports_benchmark_and_study_folders(ipvs_run, tmp_pa
                                                  "ipvs_mean_m": 0.9, "ipvs_lower": 1}
     assert "| ipvs+hmc |" in capsys.readouterr().out
     assert main(["prediction", "--study", str(tmp_path / "none")]) == 2
+
+
+def test_the_committed_prediction_tables_are_the_commands_output():
+    """docs/ipvs.md quotes `dt2c prediction`'s tables as its committed JSON has them."""
+    root = Path(__file__).resolve().parents[1]
+    figures = json.loads((root / "docs" / "results" / "ipvs" / "prediction.json").read_text())
+    assert figures["markdown"] in (root / "docs" / "ipvs.md").read_text()
+    assert set(figures["benchmarks"]) == {"benchmark_dynamic", "benchmark_static"}

@@ -127,6 +127,18 @@ results:
       --set projected.max_view_angle_deg=90 --set projected.min_marker_side_px=10
       --out out/ab/static_all_reverted
 
+  # docs/ipvs.md: APVS against IPVS (the paper's future work), the declared grid.
+  ipvs_dynamic:
+    command: >-
+      dt2c benchmark dynamic_target
+      --strategies apvs+dt2c,apvs+hmc,apvs+vdt2c,ipvs+dt2c,ipvs+hmc,ipvs+vdt2c
+      --runs 5 --jobs 2 --camera projected --out out/ipvs/benchmark_dynamic
+  ipvs_static:
+    command: >-
+      dt2c benchmark static_target
+      --strategies apvs+dt2c,apvs+hmc,apvs+vdt2c,ipvs+dt2c,ipvs+hmc,ipvs+vdt2c
+      --runs 5 --jobs 2 --camera projected --out out/ipvs/benchmark_static
+
 blocks:
   dynamic_projected:
     kind: table_iv
@@ -169,3 +181,11 @@ blocks:
       - {label: slack_box, result: static_slack_box}
       - {label: hmc_public_code, result: static_hmc_public_code}
       - {label: all_reverted, result: static_all_reverted}
+  ipvs_dynamic:
+    kind: table_iv
+    files: [docs/ipvs.md]
+    results: [{result: ipvs_dynamic}]
+  ipvs_static:
+    kind: table_iv
+    files: [docs/ipvs.md]
+    results: [{result: ipvs_static}]
