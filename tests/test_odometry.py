@@ -94,12 +94,16 @@ def test_the_system_reports_the_pose_between_its_samples() -> None:
     odometry = builder.AddSystem(Odometry(0.002, params, seed=3))
     builder.Connect(source.get_output_port(), odometry.robot_state)
     diagram = builder.Build()
-    simulator = Simulator(diagram)
-    simulator.Initialize()
-    context = odometry.GetMyContextFromRoot(simulator.get_context())
-    np.testing.assert_allclose(odometry.x_OB.Eval(context), q[:3])  # starts at the truth
-    simulator.AdvanceTo(1.0)
-    x_OB = odometry.x_OB.Eval(context)
+    ends = []
+    for _ in range(2):  # every simulation from the start draws the same noise
+        simulator = Simulator(diagram)
+        simulator.Initialize()
+        context = odometry.GetMyContextFromRoot(simulator.get_context())
+        np.testing.assert_allclose(odometry.x_OB.Eval(context), q[:3])  # starts at the truth
+        simulator.AdvanceTo(1.0)
+        ends.append(odometry.x_OB.Eval(context))
+    np.testing.assert_array_equal(ends[0], ends[1])
+    x_OB = ends[0]
     assert x_OB[2] - 0.5 == pytest.approx(params.yaw_rate_bias * 1.0,
                                           abs=4 * params.yaw_noise_density)
     assert np.all(np.isfinite(x_OB))

@@ -22,6 +22,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control import gains
+from dt2c_drake.control.kinematics import KinematicsResult
 from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
 from dt2c_drake.estimation.imm import PlanarTargetImm, frame_on_vehicle, predict_vehicle
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
@@ -360,7 +361,8 @@ class AdaptivePbvs(LeafSystem):
                 [command.k_l, command.k_fl, command.k_o])
 
 
-    def _vehicle_now(self, context: Context, kinematics, t: float) -> list[float] | None:
+    def _vehicle_now(self, context: Context, kinematics: KinematicsResult, t: float
+                     ) -> list[float] | None:
         """The vehicle's [x, y, psi, v, omega, height] the IMM predicts now, put from the
         odometry's frame into {W} through the base's odometric and true poses now (the
         drift cancels; the robot's kinematics are in {W}); None before its first
@@ -372,7 +374,7 @@ class AdaptivePbvs(LeafSystem):
         x, y, psi = to_world(vehicle[:3], self._x_OB.Eval(context).tolist(), (q_x, q_y, q_yaw))
         return [x, y, psi, *vehicle[3:]]
 
-    def _predicted_goal(self, context: Context, kinematics, t: float
+    def _predicted_goal(self, context: Context, kinematics: KinematicsResult, t: float
                         ) -> tuple[Vec3, float, Vec3, Vec3] | None:
         """IPVS's (C_t_C*, theta, u, C_v_C*,FF) of the goal the IMM predicts now, seen from
         the camera now; None before the IMM's first measurement."""

@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
+from dt2c_drake.control.kinematics import KinematicsResult
 from dt2c_drake.estimation.imm import PlanarTargetImm, vehicle_measurement
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.models import vehicle_in_board
@@ -23,7 +24,7 @@ _TIME_MATCH_S = 1e-9
 _POSE_SIZE = 13  # [t, X_OC's top 3 x 4 rows (12)]
 
 
-def odometric_camera_pose(x_OB: np.ndarray, kinematics) -> np.ndarray:
+def odometric_camera_pose(x_OB: np.ndarray, kinematics: KinematicsResult) -> np.ndarray:
     """X_OC (4 x 4): the camera's pose as the robot knows it, its arm's kinematics
     (``kinematics.X_WC`` at the true base) moved by the odometry's drift, X_OW X_WC
     (:func:`~dt2c_drake.sim.odometry.odometry_correction`)."""
@@ -68,7 +69,7 @@ class WorldTargetPredictor(LeafSystem):
         if not max_latency_s >= 0.0:
             raise ValueError(f"WorldTargetPredictor: max_latency_s must be >= 0, got "
                              f"{max_latency_s}")
-        self._params = params
+        self._params, self._frame_period_s = params, frame_period_s
         self._core = PlanarTargetImm(frame_period_s, params)
         self._X_TV = vehicle_in_board()
         self.ring_size = math.ceil(max_latency_s / frame_period_s) + 2
@@ -89,7 +90,7 @@ class WorldTargetPredictor(LeafSystem):
 
     def filter_state(self, context: Context) -> PlanarTargetImm:
         """A core object holding this context's filter (for logging and tests)."""
-        core = PlanarTargetImm(1.0, self._params)
+        core = PlanarTargetImm(self._frame_period_s, self._params)
         core.load_vector(context.get_discrete_state(self._filter_state).get_value())
         return core
 

@@ -90,13 +90,15 @@ class Odometry(LeafSystem):
     ``x_OB`` (3): the odometric pose [x, y, yaw] now: the last sample's, extended by the
     displacement since (without noise), so a reader between samples, or at a sample's
     instant before its update, sees the current pose. Noise is drawn per sample from a
-    generator seeded with ``seed``."""
+    generator seeded with ``seed`` at the simulation's initialization, so every simulation
+    of the system from its start draws the same noise."""
 
     def __init__(self, period_s: float, params: OdometryParams | None = None,
                  seed: int = 0) -> None:
         super().__init__()
         self._core = WheelOdometry(params)
-        self._rng = np.random.default_rng([seed, 0x0D0])
+        self._seed = seed
+        self._rng = np.random.default_rng()
         self.robot_state = self.DeclareVectorInputPort("robot_state", 2 * N)
         state = np.zeros(_SIZE)
         state[_LAST_T] = math.nan
@@ -113,6 +115,7 @@ class Odometry(LeafSystem):
         return (x, y, yaw)
 
     def _start(self, context: Context, discrete_state: DiscreteValues) -> None:
+        self._rng = np.random.default_rng([self._seed, 0x0D0])
         true = self._true_pose(context)
         discrete_state.set_value(self._state, [*true, *true, context.get_time()])
 
