@@ -1,7 +1,8 @@
 """One experiment run: the whole diagram of the paper's pipeline, simulated and logged.
 
-camera (rendered or projected) -> MarkerDetector -> TargetPredictor (APVS only) ->
-AdaptivePbvs -> WholeBodyController -> station (velocity-controlled robot, moving target),
+camera (rendered or projected) -> MarkerDetector -> TargetPredictor (APVS) or
+WorldTargetPredictor with the base's Odometry (IPVS) -> AdaptivePbvs -> WholeBodyController
+-> station (velocity-controlled robot, moving target),
 plus the Meshcat visualizer and the :class:`~dt2c_drake.analysis.run_log.RunLog` of every
 signal the metrics need (ground truth from the plant: the paper's Vicon).
 """

@@ -135,6 +135,9 @@ def test_prediction_command_reports_benchmark_and_study_folders(ipvs_run, tmp_pa
 def test_the_committed_prediction_tables_are_the_commands_output():
     """docs/ipvs.md quotes `dt2c prediction`'s tables as its committed JSON has them."""
     root = Path(__file__).resolve().parents[1]
-    figures = json.loads((root / "docs" / "results" / "ipvs" / "prediction.json").read_text())
-    assert figures["markdown"] in (root / "docs" / "ipvs.md").read_text()
-    assert set(figures["benchmarks"]) == {"benchmark_dynamic", "benchmark_static"}
+    doc = (root / "docs" / "ipvs.md").read_text()
+    for name, benchmarks in (("prediction", {"benchmark_dynamic", "benchmark_static"}),
+                             ("prediction_rendered", {"benchmark_dynamic_rendered"})):
+        figures = json.loads((root / "docs" / "results" / "ipvs" / f"{name}.json").read_text())
+        assert figures["markdown"] in doc
+        assert set(figures["benchmarks"]) == benchmarks

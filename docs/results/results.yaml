@@ -138,6 +138,10 @@ results:
       dt2c benchmark static_target
       --strategies apvs+dt2c,apvs+hmc,apvs+vdt2c,ipvs+dt2c,ipvs+hmc,ipvs+vdt2c
       --runs 5 --jobs 2 --camera projected --out out/ipvs/benchmark_static
+  ipvs_dynamic_rendered:
+    command: >-
+      dt2c benchmark dynamic_target --strategies apvs+hmc,apvs+vdt2c,ipvs+hmc,ipvs+vdt2c
+      --runs 5 --jobs 2 --out out/ipvs/benchmark_dynamic_rendered
 
 blocks:
   dynamic_projected:
@@ -189,3 +193,7 @@ blocks:
     kind: table_iv
     files: [docs/ipvs.md]
     results: [{result: ipvs_static}]
+  ipvs_dynamic_rendered:
+    kind: table_iv
+    files: [docs/ipvs.md]
+    results: [{result: ipvs_dynamic_rendered}]

@@ -9,7 +9,7 @@ Three modes: the paper's (Sec. VI) ``"apvs"`` uses the Kalman prediction (C_t_C*
 C_v_C*,KF) with the k_fl feedforward; ``"avs"`` uses the latest measured C_t_C* and no
 feedforward. Ours, ``"ipvs"``: the same law on the goal predicted from the IMM of the target
 vehicle's motion in the odometry's frame (:mod:`dt2c_drake.estimation.imm`): position,
-rotation and feedforward velocity of {C*}, seen from the camera's odometric pose now.
+rotation and feedforward velocity of {C*} predicted now, seen from the camera.
 """
 
 import dataclasses
@@ -161,9 +161,10 @@ class AdaptivePbvs(LeafSystem):
     AVS applies :func:`pbvs_law` to the measured C_t_C*; APVS to C_t_C*,KF with the
     feedforward from C_v_C*,KF and C_v_C_hat (zero output until the predictor has fused a
     measurement: one control period after the first); the rotation is the measured one in
-    both modes (the paper does not estimate it). IPVS applies it to the goal X_OC* predicted
-    by the IMM now, seen from the camera's odometric pose X_OC now: C_t_C*, C*_R_C and the
-    feedforward C_v_C*,FF = C_R_O v_OC* (the velocity of {C*}'s origin, omega x r
+    both modes (the paper does not estimate it). IPVS applies it to the goal the IMM
+    predicts now, put from the odometry's frame into {W} through the base's odometric and
+    true poses now (the odometry's drift cancels), seen from the camera now: C_t_C*, C*_R_C
+    and the feedforward C_v_C*,FF = C_R_W v_WC* (the velocity of {C*}'s origin, omega x r
     included). A non-finite input is ignored (zero output for that period if it is needed),
     counted, and logged once.
 
