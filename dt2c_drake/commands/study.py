@@ -14,7 +14,7 @@ scenario stay fixed whatever the outcomes):
   peak speed is v_peak. A run lasts hold + D + 14 s: the time the shipped 30 s run leaves
   after its target stops at 6 + 10 s (``--after-stop`` overrides it, for quick checks).
 - Strategies: DT2C, HMC and vDT2C (``--controllers``), with APVS (``--servos``, e.g.
-  apvs,avs). The seed perturbs the robot's start pose and the camera's noise.
+  apvs,avs,ipvs). The seed perturbs the robot's start pose and the camera's noise.
 
 Default grid: v_peak 1.0, 1.5, 2.0 m/s x phi 45, 90, 135, 180 deg x r 0.5, 1, 2, 4 m x left,
 right x seed 1 x DT2C, HMC, vDT2C: 288 runs, 8781 s simulated (a run 25 to 48 s); its measured
@@ -43,7 +43,9 @@ run if it never loses the target); at the loss's sample, the distance {C} to {T}
 (``loss_hold_speed_mps``, ``loss.view_hold_speed``) and its own (``loss_camera_speed_mps``);
 ``undetected_s`` (in all), ``lost_max_s``; per position
 and yaw, the RMSE from t = 0 to the run's own settling time (Sec. VI tolerances) and over the
-whole run; final errors; ``qp_failures``; ``wall_s``.
+whole run; final errors; ``qp_failures``; ``wall_s``; for a predictive servo (APVS, IPVS)
+``prediction``, its prediction errors of C_t_C* 0.1-0.5 s ahead (``analysis.prediction``:
+per horizon ``rmse_m``, ``median_m``, ``p95_m``, ``n``), else null.
 
 Writes into ``--out`` (default ``out/study``): ``runs/<key>.json`` as each run finishes (the
 key names all of its parameters; a rerun with the same ``--out`` skips the runs done),
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sides", help="turning sides: left, right")
     parser.add_argument("--seeds", help="seeds, e.g. 1,2,3")
     parser.add_argument("--controllers", help="dt2c, hmc, vdt2c")
-    parser.add_argument("--servos", help="apvs, avs")
+    parser.add_argument("--servos", help="apvs, avs, ipvs")
     parser.add_argument("--camera", choices=CAMERA_MODES, default="projected")
     parser.add_argument("--after-stop", type=float,
                         help="simulated time after the target stops (s; default: the shipped "
