@@ -1,9 +1,9 @@
-"""Interacting multiple models of the target vehicle's planar motion in {W} (IPVS).
+"""Interacting multiple models of the target vehicle's planar motion on the ground (IPVS),
+in the frame {O} of the robot's odometry, its estimate of {W}.
 
 The paper's predictor (:mod:`dt2c_drake.estimation.kalman`) models C_t_C* in the moving camera
 frame, so the robot's own motion and the target's turns both enter it as acceleration. IPVS
-models what moves: the vehicle, on the ground plane of {W}, with a heading, a speed and a
-turn rate. The state is
+models what moves: the vehicle, on the ground, with a heading, a speed and a turn rate. The state is
 
     x = [x, y, psi, v, omega]
 
@@ -16,7 +16,7 @@ the heading (negative when it backs up) and turn rate. Two models share it:
 filterpy's :class:`~filterpy.kalman.IMMEstimator` mixes them (Blom and Bar-Shalom's IMM):
 the mode probabilities follow the models' likelihoods, the switching matrix comes from the
 mean sojourn times in each mode. The measurement z = [x, y, psi] of {V} is the board's pose
-X_WT (the detector's X_CT put in {W} through the robot's odometry) times the vehicle's known
+X_OT (the detector's X_CT put in {O} through the robot's odometry) times the vehicle's known
 X_TV (:func:`vehicle_measurement`); its noise grows with the distance to the board.
 
 Core: :class:`PlanarTargetImm` (numpy + filterpy). The control-rate path evaluates a
@@ -35,7 +35,6 @@ from numpy.typing import ArrayLike
 from dt2c_drake.floatmath import Rows3, Vec3
 from dt2c_drake.params import IpvsParams, paper_params
 
-MODES = ("cv", "ct")
 _DIM_X, _DIM_Z = 5, 3
 _H = np.eye(_DIM_Z, _DIM_X)  # z = [x, y, psi]
 # CV's turn rate is 0 by its model; this variance only keeps P positive definite.
@@ -193,7 +192,9 @@ class PlanarTargetImm:
       ``num_gated``); after ``gate_max_rejections`` in a row the next one restarts it.
     * Initialisation on the first accepted measurement: [z, 0, 0], covariance from the
       measurement's noise and ``p0_speed_std``, ``p0_turn_rate_std``; equal mode
-      probabilities. The height of {V} (flat ground) is the mean of the last ``z_window``.
+      probabilities. The height of {V} (flat ground) is the mean of the measured heights,
+      the first ``z_window`` equally weighted, then a moving exponential mean of that
+      window.
     * Rejected as by the paper's filter: non-finite input (``num_rejected_nan``), a time not
       after the last (``num_rejected_time``); a gap over ``reset_timeout_s`` restarts the
       filter (``num_resets``), and it also caps the prediction's horizon.
