@@ -79,8 +79,8 @@ def to_world(pose_O: Sequence[float], odometric: Pose2, true: Pose2) -> Pose2:
     return (true[0] + c * dx + s * dy, true[1] - s * dx + c * dy, pose_O[2] - yaw)
 
 
-# Layout of the discrete state: the odometric pose, the true pose and time of the last sample.
-_ODOMETRY, _LAST_TRUE, _LAST_T, _SIZE = slice(0, 3), slice(3, 6), 6, 7
+# The discrete state: the odometric pose, the true pose and the time of the last sample.
+_LAST_T, _SIZE = 6, 7
 
 
 class Odometry(LeafSystem):
@@ -121,16 +121,16 @@ class Odometry(LeafSystem):
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         state = discrete_state.get_mutable_value(self._state)
-        odometry, last_true, last_t = state[_ODOMETRY], state[_LAST_TRUE], state[_LAST_T]
+        x, y, yaw, x_t, y_t, yaw_t, last_t = state.tolist()
         true, t = self._true_pose(context), context.get_time()
         if not all(math.isfinite(c) for c in true):
             return  # a broken state: the odometry keeps its last pose
-        state[_ODOMETRY] = self._core.extend(odometry.tolist(), last_true.tolist(), true,
-                                             t - last_t, self._rng.standard_normal(3).tolist())
-        state[_LAST_TRUE], state[_LAST_T] = true, t
+        state[:] = (*self._core.extend((x, y, yaw), (x_t, y_t, yaw_t), true, t - last_t,
+                                       self._rng.standard_normal(3).tolist()), *true, t)
 
     def _calc(self, context: Context, output: BasicVector) -> None:
-        state = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(self._core.extend(
-            state[_ODOMETRY].tolist(), state[_LAST_TRUE].tolist(), self._true_pose(context),
-            context.get_time() - state[_LAST_T]))
+        x, y, yaw, x_t, y_t, yaw_t, last_t = (
+            context.get_discrete_state(self._state).get_value().tolist())
+        output.SetFromVector(self._core.extend((x, y, yaw), (x_t, y_t, yaw_t),
+                                               self._true_pose(context),
+                                               context.get_time() - last_t))
