@@ -97,12 +97,13 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
         strategy.servo, rate, robot.C_t_E, recovery=recovery, target_motion=avoid,
         X_TCstar=X_TCstar))
-    odometry = None
+    odometry, model = None, None  # the predictor's model output (logged)
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
             scenario.camera.period_s, frame_offset_s=detector.release_offset_s))
         _connect_measurement(builder, detector, goal, predictor)
-        builder.Connect(predictor.GetOutputPort("xi"), pbvs.GetInputPort("xi"))
+        model = predictor.xi
+        builder.Connect(model, pbvs.GetInputPort("xi"))
     elif strategy.servo == "ipvs":
         odometry = builder.AddNamedSystem("odometry", Odometry(
             scenario.control_period_s, scenario.robot.odometry, scenario.seed))
@@ -114,7 +115,8 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         builder.Connect(kinematics.kinematics, predictor.kinematics)
         for consumer in (predictor, pbvs):
             builder.Connect(odometry.x_OB, consumer.GetInputPort("x_OB"))
-        builder.Connect(predictor.vehicle, pbvs.GetInputPort("vehicle"))
+        model = predictor.vehicle
+        builder.Connect(model, pbvs.GetInputPort("vehicle"))
     controller = builder.AddNamedSystem("whole_body_controller", WholeBodyController(
         strategy.controller, rate, loss_policy=scenario.loss_policy,
         reference_scaling=scenario.whole_body.reference_scaling,
@@ -140,7 +142,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         "velocity_command": controller.GetOutputPort("velocity_command"),
         "qp_failures": controller.GetOutputPort("failures"),
         "qp_info": controller.GetOutputPort("qp_info"),
-        **({} if predictor is None else {"predictor_model": predictor.get_output_port(0)}),
+        **({} if model is None else {"predictor_model": model}),
         **({} if odometry is None else {"x_OB": odometry.x_OB})})
 
     commands = (ControlLog(builder, station, controller, scenario.control_period_s)

@@ -27,6 +27,22 @@ from dt2c_drake.sim.scenario import Scenario
 LOG_RATE_HZ = 50.0
 
 
+def _log_ports(builder: DiagramBuilder, ports: dict[str, OutputPort], name: str,
+               period_s: float) -> tuple[VectorLogSink, dict[str, slice]]:
+    """One ``VectorLogSink`` ``name`` of ``ports`` stacked by a ``Multiplexer``
+    (``<name>_signals``), sampled every ``period_s``: the sink and each port's rows in it."""
+    mux = builder.AddNamedSystem(f"{name}_signals",
+                                 Multiplexer([port.size() for port in ports.values()]))
+    rows, start = {}, 0
+    for i, (port_name, port) in enumerate(ports.items()):
+        builder.Connect(port, mux.get_input_port(i))
+        rows[port_name] = slice(start, start + port.size())
+        start += port.size()
+    sink = LogVectorOutput(mux.get_output_port(), builder, period_s)
+    sink.set_name(name)
+    return sink, rows
+
+
 class ContactMonitor(LeafSystem):
     """Contact between the robot and the target, from the plant's ``contact_results`` (input):
     output ``robot_target_contacts`` (1), the number of point contacts between a body of one
@@ -71,18 +87,7 @@ class RunLog:
             builder.Connect(station.plant.get_contact_results_output_port(),
                             monitor.contact_results)
             sources["robot_target_contacts"] = monitor.robot_target_contacts
-        self._rows: dict[str, slice] = {}
-        start = 0
-        for name, port in sources.items():
-            self._rows[name] = slice(start, start + port.size())
-            start += port.size()
-        mux = builder.AddNamedSystem("run_log_signals",
-                                     Multiplexer([port.size() for port in sources.values()]))
-        for i, port in enumerate(sources.values()):
-            builder.Connect(port, mux.get_input_port(i))
-        self.sink: VectorLogSink = LogVectorOutput(mux.get_output_port(), builder,
-                                                   1.0 / rate_hz)
-        self.sink.set_name("run_log")
+        self.sink, self._rows = _log_ports(builder, sources, "run_log", 1.0 / rate_hz)
 
     def _poses(self, robot_q: np.ndarray, target_q: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -169,16 +174,7 @@ class ControlLog:
                  "qp_info": controller.GetOutputPort("qp_info"),
                  "qp_failures": controller.GetOutputPort("failures"),
                  "robot_state": station.robot_state}
-        mux = builder.AddNamedSystem("control_log_signals",
-                                     Multiplexer([port.size() for port in ports.values()]))
-        self._rows: dict[str, slice] = {}
-        start = 0
-        for i, (name, port) in enumerate(ports.items()):
-            builder.Connect(port, mux.get_input_port(i))
-            self._rows[name] = slice(start, start + port.size())
-            start += port.size()
-        self.sink: VectorLogSink = LogVectorOutput(mux.get_output_port(), builder, period_s)
-        self.sink.set_name("control_log")
+        self.sink, self._rows = _log_ports(builder, ports, "control_log", period_s)
         self._n = station.plant.num_positions(station.robot)
 
     def arrays(self, context: Context) -> dict[str, np.ndarray]:

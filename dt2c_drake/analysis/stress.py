@@ -56,6 +56,8 @@ FAULT_RANGES: dict[str, tuple[float, float]] = {
 }
 VIOLATIONS = ("crash", "nonfinite", "velocity_bound_violations", "joint_limit_violations",
               "unanswered_qp_failures", "contacts")
+# campaign_counts' name of each violation's count of runs
+VIOLATION_COUNTS = tuple("crashes" if v == "crash" else v for v in VIOLATIONS)
 _COMMAND_TOLERANCE, _JOINT_TOLERANCE_RAD = 1e-9, 1e-6
 
 
@@ -229,8 +231,7 @@ def _record_head(case: StressCase, camera: str, after_s: float) -> dict[str, Any
 def campaign_counts(records: list[dict[str, Any]]) -> dict[str, int]:
     """``runs``, the runs with each violation (``crashes`` for ``crash``) and ``successes``."""
     counts = {"runs": len(records)}
-    for name in VIOLATIONS:
-        counts["crashes" if name == "crash" else name] = sum(
-            r["violations"][name] > 0 for r in records)
+    for name, count in zip(VIOLATIONS, VIOLATION_COUNTS, strict=True):
+        counts[count] = sum(r["violations"][name] > 0 for r in records)
     counts["successes"] = sum(bool(r.get("success")) for r in records)
     return counts

@@ -26,6 +26,7 @@ from pathlib import Path
 from dt2c_drake import parallel
 from dt2c_drake.analysis.stress import (
     SCENARIO,
+    VIOLATION_COUNTS,
     VIOLATIONS,
     campaign_counts,
     crash_record,
@@ -101,9 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             desc="stress", interrupt_message="interrupted: writing the finished runs",
             backend=backend, on_crash=lambda task, error: save(crash_record(*task, error)))
     summary = write()
-    print(" ".join(f"{key} {summary[key]}" for key in (
-        "runs", "crashes", "nonfinite", "velocity_bound_violations", "joint_limit_violations",
-        "unanswered_qp_failures", "contacts", "successes")))
+    print(" ".join(f"{key} {summary[key]}" for key in ("runs", *VIOLATION_COUNTS, "successes")))
     for r in summary["per_run"]:
         bad = {name: n for name, n in r["violations"].items() if n}
         if bad:
@@ -113,6 +112,4 @@ def main(argv: list[str] | None = None) -> int:
           f"wrote {out}/stress.json")
     if not complete:
         return 130
-    return 1 if any(summary[k] for k in ("crashes", "nonfinite", "velocity_bound_violations",
-                                         "joint_limit_violations", "unanswered_qp_failures",
-                                         "contacts")) else 0
+    return 1 if any(summary[k] for k in VIOLATION_COUNTS) else 0

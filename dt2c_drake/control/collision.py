@@ -47,10 +47,10 @@ from dt2c_drake.models import (
     BASE_FRAME,
     BASE_YAW,
     TARGET_BODY,
-    TARGET_FRAME,
     N,
     add_robot,
     add_target,
+    vehicle_in_board,
 )
 from dt2c_drake.params import CollisionParams
 
@@ -134,8 +134,7 @@ class CollisionModel:
                                  inspector.GetName(g))
         self._robot_v = slice(plant.GetJointByName("base_x", self._robot).velocity_start(),
                               plant.GetJointByName("base_x", self._robot).velocity_start() + N)
-        X_BodyT = plant.GetFrameByName(TARGET_FRAME, self._target).GetFixedPoseInBodyFrame()
-        self._X_TV = X_BodyT.inverse().GetAsMatrix4()  # the vehicle's body frame in {T}
+        self._X_TV = vehicle_in_board()
         self._world = plant.world_frame()
         self._query_port = plant.get_geometry_query_input_port()
 

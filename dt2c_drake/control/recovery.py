@@ -6,8 +6,9 @@ The paper's servo stops the robot once the target is lost (``loss_policy: stop``
 the age of its last valid measurement (:func:`loss_phase`):
 
 1. tracking, while the age is within ``lost_timeout_s`` (the paper's law, as with ``stop``);
-2. coasting, for ``recovery.coast_s`` more (APVS only): the same law on the Kalman
-   predictor's extrapolation (eq. 11), which is capped at the filter's ``reset_timeout_s``;
+2. coasting, for ``recovery.coast_s`` more (APVS and IPVS: the servos with a predictor):
+   the same law on the predictor's extrapolation (APVS: eq. 11), which is capped at the
+   filter's ``reset_timeout_s``;
 3. searching, for ``recovery.search_s`` more: the camera turns, without translating, toward
    the target's predicted position (:func:`predicted_position`: the last one seen in {W},
    carried on at its estimated velocity over the coasting horizon, then held), with the
@@ -39,7 +40,7 @@ def loss_phase(age_s: float, lost_timeout_s: float, recovery: RecoveryParams | N
                can_coast: bool) -> LossPhase:
     """The phase at ``age_s`` since the last valid measurement (NaN: none ever: LOST).
     Without ``recovery`` (the paper's stop) a loss is final; ``can_coast``: a prediction to
-    coast on (APVS)."""
+    coast on (APVS, IPVS)."""
     if age_s <= lost_timeout_s:
         return LossPhase.TRACKING
     if recovery is None or math.isnan(age_s):

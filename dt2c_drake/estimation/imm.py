@@ -148,9 +148,10 @@ class _ModeFilter(KalmanFilter):
 
     @property
     def likelihood(self) -> float:
-        """N(y; 0, S) of the last update's innovation, what the IMM weighs the modes by
-        (filterpy's goes through scipy's multivariate_normal, 40 times slower for 3 x 3);
-        floored at the smallest float as filterpy's is."""
+        """N(y; 0, S) of the last update's innovation, what the IMM weighs the modes by,
+        computed directly (filterpy's goes through scipy's multivariate_normal, whose
+        per-call checks outweigh a 3 x 3 density); floored at the smallest float as
+        filterpy's is."""
         y = self.y[:, 0]
         d2 = y @ np.linalg.solve(self.S, y)
         value = math.exp(-0.5 * d2) / math.sqrt((2.0 * math.pi) ** _DIM_Z

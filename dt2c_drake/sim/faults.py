@@ -29,6 +29,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RotationMatrix
 
 from dt2c_drake.config import ConfigError
 
@@ -112,10 +114,8 @@ def _within(intervals: Sequence[Sequence[float]], t: float) -> bool:
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues' rotation of ``angle`` about the unit ``axis``."""
-    x, y, z = axis
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+    """The rotation of ``angle`` about the unit ``axis`` (Drake's)."""
+    return RotationMatrix(AngleAxis(angle, axis)).matrix()
 
 
 def flipped_pose(R_CT: np.ndarray, p_CT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
