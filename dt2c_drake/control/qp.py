@@ -114,11 +114,12 @@ class WarmStartedQp:
         self.needs_init = True
         self._l = np.full(n_in, -np.inf) if n_in else None
 
-    def solve_or_restart(self, problem: tuple, box_changed: bool, rows_changed: bool = True
+    def solve_or_restart(self, problem: tuple, box_changed: bool, rows_changed: bool = True,
+                         cost_changed: bool = True
                          ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """:meth:`solve`; if that does not converge (a problem far from the last one can
         exhaust the iteration cap), once more from a cold start. The iterations of both."""
-        status, iterations = self.solve(problem, box_changed, rows_changed)
+        status, iterations = self.solve(problem, box_changed, rows_changed, cost_changed)
         if status != SOLVED:
             self.needs_init = True
             status, more = self.solve(problem, True)
@@ -127,12 +128,12 @@ class WarmStartedQp:
             self.needs_init = True
         return status, iterations
 
-    def solve(self, problem: tuple, box_changed: bool, rows_changed: bool = True
-              ) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
+    def solve(self, problem: tuple, box_changed: bool, rows_changed: bool = True,
+              cost_changed: bool = True) -> tuple[proxsuite.proxqp.QPSolverOutput, int]:
         """Solves ``problem`` = (W, c, G, b, x_lower, x_upper) or, with inequality rows,
         (W, c, G, b, x_lower, x_upper, C, u), warm-started from this solver's previous result;
-        the box and the rows are handed to the solver only if ``box_changed``,
-        ``rows_changed`` (since the last solve)."""
+        the box, the rows and the cost W, c are handed to the solver only if ``box_changed``,
+        ``rows_changed``, ``cost_changed`` (since the last solve)."""
         qp = self.qp
         W, c, G, b, x_lower, x_upper = problem[:6]
         C, u = problem[6:] if len(problem) > 6 else (None, None)
@@ -144,11 +145,12 @@ class WarmStartedQp:
             qp.settings.initial_guess = _WARM_START
             self.needs_init = False
         else:
-            rows = {} if C is None or not rows_changed else {"C": C, "u": u}
+            data = {"C": C, "u": u} if C is not None and rows_changed else {}
             if box_changed:
-                qp.update(H=W, g=c, A=G, b=b, l_box=x_lower, u_box=x_upper, **rows)
-            else:
-                qp.update(H=W, g=c, A=G, b=b, **rows)
+                data.update(l_box=x_lower, u_box=x_upper)
+            if cost_changed:
+                data.update(H=W, g=c)
+            qp.update(A=G, b=b, **data)
             qp.solve()
         info = qp.results.info
         return info.status, info.iter
@@ -194,8 +196,9 @@ class LargestFeasibleScale:
         short of the optimum: the result is certified by weak duality (for any multipliers
         y of the equalities, max alpha <= sum_i max(d_i l_i, d_i u_i), d = e_alpha - A^T y,
         with ProxQP's y; with inequality rows, + z^T u for their multipliers z >= 0 and
-        d = e_alpha - A^T y - C^T z), and solved again from a cold start if the bound is
-        further than ``scale_lp_certificate`` above the alpha found. ``C`` (rows x 15) and
+        d = e_alpha - A^T y - C^T z; either sign convention of y and z, ProxQP's first), and
+        solved again from a cold start if the bound is further than ``scale_lp_certificate``
+        above the alpha found. ``C`` (rows x 15) and
         ``u``: the QP's inequality rows, if the solver was made with them."""
         self._A[:, :N_X] = G
         self._A[:, N_X] = -b
@@ -207,29 +210,30 @@ class LargestFeasibleScale:
             self._C[:, :N_X] = C
             problem = (*problem, self._C, u)
         for _ in range(2):
-            status, _ = self._solver.solve_or_restart(problem, True)
+            status, _ = self._solver.solve_or_restart(problem, True, cost_changed=False)
             if status != SOLVED:
                 return None
             results = self._solver.qp.results
             alpha = float(results.x[N_X])
             if not math.isfinite(alpha):
                 return None
-            if self._dual_bound(results.y, results.z, u) - alpha <= self._tolerance:
+            y, z = results.y, results.z
+            if any(self._dual_bound(y, z, u, sign) - alpha <= self._tolerance
+                   for sign in (1.0, -1.0)):
                 break
             self._solver.needs_init = True
         return min(max(alpha, 0.0), 1.0)
 
-    def _dual_bound(self, y: np.ndarray, z: np.ndarray, u: np.ndarray | None) -> float:
+    def _dual_bound(self, y: np.ndarray, z: np.ndarray, u: np.ndarray | None, sign: float
+                    ) -> float:
         """An upper bound of the largest alpha from the multipliers ``y`` of the equalities
-        and (with inequality rows, bounds ``u``) ``z`` of the rows: either sign convention, the
-        smaller bound (z's negative part is dropped: the bound holds for any z >= 0)."""
-        bounds = []
-        for sign in (1.0, -1.0):
-            d = self._e_alpha - sign * (self._A.T @ y)
-            bound = 0.0
-            if self._C is not None:
-                z_in = np.maximum(sign * z[:self._C.shape[0]], 0.0)
-                d -= self._C.T @ z_in
-                bound = float(z_in @ u)
-            bounds.append(bound + float(np.maximum(d * self._lower, d * self._upper).sum()))
-        return min(bounds)
+        and (with inequality rows, bounds ``u``) ``z`` of the rows, taken with ``sign`` (+1:
+        ProxQP's convention, tight at its optimum) (z's negative part is dropped: the bound
+        holds for any z >= 0)."""
+        d = self._e_alpha - sign * (y @ self._A)
+        bound = 0.0
+        if self._C is not None:
+            z_in = np.maximum(sign * z[:self._C.shape[0]], 0.0)
+            d -= z_in @ self._C
+            bound = float(z_in @ u)
+        return bound + float(np.maximum(d * self._lower, d * self._upper).sum())
