@@ -291,12 +291,15 @@ class RobotParams:
 class CollisionParams:
     """Ours (the paper's future work): NEO's velocity dampers against collisions
     (:mod:`dt2c_drake.control.collision`): gain ``xi`` (m/s), influence distance ``d_i`` and
-    stopping distance ``d_s`` (m); at most ``max_rows`` pairs (the closest) per step."""
+    stopping distance ``d_s`` (m); at most ``max_rows`` pairs (the closest) per step; once
+    the target is lost, the vehicle carried on at its last estimated ground velocity for
+    ``guard_horizon_s`` (s) (:class:`~dt2c_drake.control.controller.WholeBodyController`)."""
 
     xi: float = _NAN
     d_i: float = _NAN
     d_s: float = _NAN
     max_rows: int = 0
+    guard_horizon_s: float = _NAN
 
 
 @dataclasses.dataclass

@@ -1,16 +1,24 @@
 """Collision avoidance (control/collision.py): the distance rows against finite differences,
 the dampers' form, the QP never breaking them, and the run's clearances."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+from helpers import fix_target
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
 
 from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows, distance_log
+from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
+from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.wholebody import WholeBodyQp
 from dt2c_drake.experiment import configure, run
+from dt2c_drake.floatmath import rigid_inverse
 from dt2c_drake.models import ARM_HOME, TARGET_FRAME, N
 from dt2c_drake.params import CollisionParams, paper_params
 from dt2c_drake.sim.plant import base_command_to_joint_rates
@@ -122,6 +130,61 @@ def test_the_qp_never_breaks_a_collision_damper(yaw, gap, reference, controller)
     rows, bounds = qp.C[n_det:, :N], qp.u[n_det:]
     assert solution.ok
     assert np.all(rows @ solution.qdot[:N] <= bounds + 1e-5)
+
+
+def _lost_target(gap_m: float, v_WT: list[float], collision: CollisionParams = C,
+                 controller: str = "dt2c"):
+    """A controller with the dampers that tracks the vehicle ``gap_m`` ahead (moving at
+    ``v_WT``) for 0.01 s and then loses it (the servo stops); its robot stands still."""
+    system = WholeBodyController(controller, collision=collision)
+    context = system.CreateDefaultContext()
+    base, arm = np.zeros(3), np.array(ARM_HOME)
+    kin = RobotKinematics().compute(np.concatenate([_q(base, arm), np.zeros(N)]))
+    system.GetInputPort("kinematics").FixValue(context, AbstractValue.Make(kin))
+    system.GetInputPort("B_v_E").FixValue(context, np.zeros(6))
+    X_CT = rigid_inverse(kin.X_WC) @ _X_WT(_near_board(base, arm, gap_m))
+    fix_target(system, context, RigidTransform(X_CT))
+    system.GetInputPort("v_WT").FixValue(context, v_WT)
+    for name in ("valid", "tracking"):
+        system.GetInputPort(name).FixValue(context, [1.0])
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.01)
+    for name in ("valid", "tracking"):
+        system.GetInputPort(name).FixValue(context, [0.0])
+    return system, context, simulator
+
+
+@pytest.mark.parametrize("controller", ("dt2c", "hmc", "vdt2c"))
+def test_a_lost_target_driving_into_the_stopped_robot_is_given_way(controller):
+    """The guard: once the servo has lost the target, the robot stays stopped until the
+    vehicle, carried on at its last velocity, comes within d_i; then it backs away."""
+    speed = 0.8  # m/s, toward the robot (which looks along +x of {W})
+    system, context, simulator = _lost_target(0.15, [-speed, 0.0, 0.0], controller=controller)
+    simulator.AdvanceTo(0.02)
+    command = system.GetOutputPort("velocity_command").Eval(context)
+    qp = system._qp
+    assert system.GetOutputPort("qp_info").Eval(context)[2] != STATUS_STOPPED
+    assert qp.collision_rows_active > 0
+    n_det = qp.C.shape[0] - C.max_rows
+    assert np.all(qp.C[n_det:, :N] @ command <= qp.u[n_det:] + 1e-5)  # the dampers kept
+    assert command[0] < 0.0  # the base backs away
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0
+
+
+def test_the_guard_waits_for_the_vehicle_and_holds_it_after_its_horizon():
+    """Far off, the stopped robot stays stopped (the paper's stop); the vehicle carried on
+    at 0.5 m/s comes within d_i about 1.5 s later and the robot moves. With a horizon that
+    ends first, the vehicle is held short of d_i and the robot never moves."""
+    system, context, simulator = _lost_target(1.0, [-0.5, 0.0, 0.0])
+    simulator.AdvanceTo(0.1)
+    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
+    assert system.GetOutputPort("qp_info").Eval(context)[2] == STATUS_STOPPED
+    simulator.AdvanceTo(2.0)  # (the robot does not move here: past 2.4 s, inside it)
+    assert np.abs(system.GetOutputPort("velocity_command").Eval(context)).max() > 0.1
+    short = dataclasses.replace(C, guard_horizon_s=0.5)
+    system, context, simulator = _lost_target(1.0, [-0.5, 0.0, 0.0], short)
+    simulator.AdvanceTo(2.5)
+    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
 
 
 def test_clearances_along_a_run():

@@ -34,9 +34,12 @@ STATUS_STOPPED = -2  # qp_info status when the solver was not run (target lost, 
 _SUCCEEDED = EventStatus.Succeeded()
 
 
-# Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12)].
-_TARGET_KNOWN, _TARGET_POSE = 0, slice(1, 13)
+# Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12),
+# the time it was measured, the target's ground velocity in {W} then (3, z = 0)].
+_TARGET_KNOWN, _TARGET_POSE, _TARGET_TIME, _TARGET_VELOCITY = 0, slice(1, 13), 13, slice(14, 17)
+_TARGET_SIZE = 17
 _ZEROS_N = [0.0] * N
+_ZEROS_6 = np.zeros(6)
 _STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
 
 
@@ -62,11 +65,16 @@ class WholeBodyController(LeafSystem):
     :func:`dt2c_drake.sim.plant.command_watchdog`, stops the robot when it grows old).
 
     ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
-    ``tracking`` is 0 (the target lost, or not yet seen). With "hold_fov" the QP runs on: the
-    last valid target pose is held in {W} (a discrete state group) and, while ``valid`` is
-    0, seen from the current camera pose (a stale camera-frame estimate would keep the FoV
-    term turning the camera after the target); a target never seen: see the module
-    docstring. ``reference_scaling`` and ``hmc_form``: :class:`WholeBodyQp`.
+    ``tracking`` is 0 (the target lost, or not yet seen), unless the collision dampers are on
+    and one of them acts (the guard): the vehicle, carried on from its last estimated pose
+    at its last estimated ground velocity (``v_WT``'s horizontal part) for
+    ``collision.guard_horizon_s`` and then held, is kept off by the QP with a zero
+    reference, so that a stopped robot still gives way to a target that drives into it.
+    With "hold_fov" the QP runs on: the last valid target pose is held in {W} (a discrete
+    state group) and, while ``valid`` is 0, seen from the current camera pose (a stale
+    camera-frame estimate would keep the FoV term turning the camera after the target); a
+    target never seen: see the module docstring. ``reference_scaling`` and ``hmc_form``:
+    :class:`WholeBodyQp`.
     The ProxQP solvers' warm starts are the one memory outside the context (they change the
     iterations, not the solution beyond the solver's tolerance).
 
@@ -111,11 +119,12 @@ class WholeBodyController(LeafSystem):
         self._command = self.DeclareDiscreteState(N)
         self._failures = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState([0.0, 0.0, 0.0, 1.0])  # nothing scaled yet
-        self._target = self.DeclareDiscreteState(13)
+        self._target = self.DeclareDiscreteState(_TARGET_SIZE)
         self._time = self.DeclareDiscreteState(1)
-        self._target_memory = np.zeros(13)  # a known target's value of that group
+        self._target_memory = np.zeros(_TARGET_SIZE)  # a known target's value of that group
         self._target_memory[_TARGET_KNOWN] = 1.0
         self._X_WT_rows = self._target_memory[_TARGET_POSE].reshape(3, 4)
+        self._guard_horizon_s = collision.guard_horizon_s if collision is not None else None
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
         self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
@@ -131,26 +140,29 @@ class WholeBodyController(LeafSystem):
         if self._stalls and any(start <= t < end for start, end in self._stalls):
             return _SUCCEEDED  # stalled: the state (every output) held
         discrete_state.get_mutable_vector(self._time).SetAtIndex(0, t)
-        if self._stop_when_lost and not self._tracking.Eval(context)[0] > 0.5:
-            discrete_state.set_value(self._command, _ZEROS_N)
-            discrete_state.set_value(self._info, _STOPPED_INFO)
-            return _SUCCEEDED
+        # The update starts from the context's values: the memory is there.
+        memory = discrete_state.get_value(self._target)
+        lost = self._stop_when_lost and not self._tracking.Eval(context)[0] > 0.5
+        if lost and (self._guard_horizon_s is None or not memory[_TARGET_KNOWN] > 0.5):
+            return self._stop(discrete_state)
         kin = self._kinematics.Eval(context)
         X_CT = X_WT = goal = None
-        if self._measurement.is_valid(context):
+        v_WT = None if self._v_WT is None else self._v_WT.Eval(context)
+        B_v_E = _ZEROS_6 if lost else self._B_v_E.Eval(context)
+        if lost:
+            X_WT, v_WT = self._guarded_target(memory, t)
+        elif self._measurement.is_valid(context):
             X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
             goal = self._measurement.goal_of(context)
-        else:  # the update starts from the context's values: the memory is there
-            memory = discrete_state.get_value(self._target)
-            if memory[_TARGET_KNOWN] > 0.5:
-                X_WT = np.eye(4)
-                X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+        elif memory[_TARGET_KNOWN] > 0.5:
+            X_WT = np.eye(4)
+            X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
         if kin is None:  # a non-finite robot state
             solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         else:
-            v_WT = None if self._v_WT is None else self._v_WT.Eval(context)
-            solution = self._qp.step(kin.q, self._B_v_E.Eval(context), X_CT, X_WT, kin, goal,
-                                     v_WT)
+            solution = self._qp.step(kin.q, B_v_E, X_CT, X_WT, kin, goal, v_WT)
+        if lost and solution.ok and not self._qp.collision_rows_active:
+            return self._stop(discrete_state)  # no damper acts: the paper's stop
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
             np.maximum(solution.qdot, self._command_lower), self._command_upper))
         discrete_state.set_value(self._info, [
@@ -158,6 +170,9 @@ class WholeBodyController(LeafSystem):
         if solution.ok:
             if X_CT is not None:
                 np.matmul(solution.X_WC[:3], X_CT, out=self._X_WT_rows)  # X_WT[:3]
+                self._target_memory[_TARGET_TIME] = t
+                if v_WT is not None:  # on the ground: its horizontal part
+                    self._target_memory[_TARGET_VELOCITY] = (v_WT[0], v_WT[1], 0.0)
                 discrete_state.set_value(self._target, self._target_memory)
         else:
             failures = discrete_state.get_mutable_vector(self._failures)
@@ -170,3 +185,20 @@ class WholeBodyController(LeafSystem):
                              "(further failures are counted in the 'failures' output, not "
                              "logged)", self.controller, t, what)
         return _SUCCEEDED
+
+    def _stop(self, discrete_state: DiscreteValues) -> EventStatus:
+        """The zero command of a lost target, the solver not run (or its result not used)."""
+        discrete_state.set_value(self._command, _ZEROS_N)
+        discrete_state.set_value(self._info, _STOPPED_INFO)
+        return _SUCCEEDED
+
+    def _guarded_target(self, memory: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The guard's target (class docstring): X_WT carried on from the remembered pose at
+        the remembered ground velocity for at most ``guard_horizon_s``, and its velocity
+        (zero once held)."""
+        elapsed = t - memory[_TARGET_TIME]
+        v_WT = memory[_TARGET_VELOCITY]
+        X_WT = np.eye(4)
+        X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+        X_WT[:3, 3] += min(elapsed, self._guard_horizon_s) * v_WT
+        return X_WT, (v_WT if elapsed < self._guard_horizon_s else np.zeros(3))

@@ -315,6 +315,11 @@ class WholeBodyQp:
         """How many of the last step's detectability dampers were active (0 without the task)."""
         return self._rows_active
 
+    @property
+    def collision_rows_active(self) -> int:
+        """How many of the last step's collision dampers were active (0 without them)."""
+        return self._collision_active
+
     def _dampers(self, q_a: list[float]) -> None:
         """(3): NEO's velocity dampers, each active only within rho_i of its limit, folded
         into the arm joints' box."""

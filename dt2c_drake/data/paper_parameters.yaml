@@ -127,6 +127,11 @@ collision:                    # ours, the paper's future work: NEO's dampers (co
   d_i: 0.3
   d_s: 0.05
   max_rows: 6
+  # Once the servo has lost the target and stops the robot (loss_policy stop, or recover's
+  # end), the dampers stay on against the vehicle carried on from its last estimated pose at
+  # its last estimated ground velocity for this long, then held: as long as the recovery's
+  # search (pbvs.recovery.search_s), after which a lost target is given up.
+  guard_horizon_s: 5.0
 
 pbvs:                         # Table II, eqs. (8), (14)
   k_l: {a_l: 3.0, b_l: 2.0, c_l: 0.1, k_l_max: 0.7, a_h: 2.4, b_h: 0.03}
