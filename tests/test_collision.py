@@ -102,9 +102,16 @@ def test_the_dampers_form():
     # inside d_s the row asks for motion away, eased to half the fastest the box allows
     damper_rows([_pair(-0.5)], C, lower, upper, A, u)
     assert u[0] == pytest.approx(-0.5)  # fastest: -1 (qdot_x = 1 away)
-    # a target coming at 0.5 m/s along n: the bound is that much tighter
+    # a target coming at 0.5 m/s along n: the bound is that much tighter, at the distance
+    # look_ahead_s later; one beyond d_i now but not then gets a row
     damper_rows([_pair(0.2)], C, lower, upper, A, u, np.array([0.5, 0.0, 0.0]))
-    assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s) - 0.5)
+    later = 0.2 - C.look_ahead_s * 0.5
+    assert u[0] == pytest.approx(C.xi * (later - C.d_s) / (C.d_i - C.d_s) - 0.5)
+    assert damper_rows([_pair(C.d_i + 0.01)], C, lower, upper, A, u,
+                       np.array([0.5, 0.0, 0.0])) == 1
+    # one moving away is damped at its distance now
+    damper_rows([_pair(0.2)], C, lower, upper, A, u, np.array([-0.5, 0.0, 0.0]))
+    assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s) + 0.5)
     # only the closest max_rows pairs
     many = [_pair(0.1 + 0.01 * k) for k in range(C.max_rows + 3)]
     assert damper_rows(many, C, lower, upper, A, u) == C.max_rows
@@ -145,6 +152,7 @@ def _lost_target(gap_m: float, v_WT: list[float], collision: CollisionParams = C
     X_CT = rigid_inverse(kin.X_WC) @ _X_WT(_near_board(base, arm, gap_m))
     fix_target(system, context, RigidTransform(X_CT))
     system.GetInputPort("v_WT").FixValue(context, v_WT)
+    system.GetInputPort("measurement_time").FixValue(context, [0.0])  # captured at t = 0
     for name in ("valid", "tracking"):
         system.GetInputPort(name).FixValue(context, [1.0])
     simulator = Simulator(system, context)

@@ -15,7 +15,10 @@ an obstacle on the robot itself (its base), v_Cb = J_Cb qdot, (C1) is the row
     -n^T (J_Ca - J_Cb) qdot <= xi (d - d_s) / (d_i - d_s) - n^T v_Cb,ext              (C2)
 
 where v_Cb,ext is the velocity of an obstacle off the robot (the target's; zero: taken as
-static, as NEO's own obstacles).
+static, as NEO's own obstacles). For an obstacle closing in (n^T v_Cb,ext > 0), d in (C2) is
+the distance ``look_ahead_s`` later, d - look_ahead_s n^T v_Cb,ext (ours): the robot's drives
+follow a command with a first-order lag (sim/plant.py), so a damper that starts asking for
+motion only at the distance where an instantaneous response would suffice starts too late.
 
 The distances and the closest points come from Drake's SceneGraph (signed-distance queries,
 ``ComputeSignedDistancePairwiseClosestPoints`` within d_i, collision filters allowing only
@@ -210,23 +213,25 @@ class CollisionModel:
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
                 x_upper: np.ndarray, A: np.ndarray, u: np.ndarray,
                 v_obstacle: np.ndarray | None = None) -> int:
-    """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i into ``A`` (max_rows x 9)
-    and ``u``; the other rows inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's
-    velocity in {W} (None: static). As vDT²C's dampers (``detectability_rows``), a bound
-    the box [x_lower, x_upper] cannot meet (inside d_s the bound asks for motion away) is
-    eased to half the fastest reachable rate along the row, so that each row alone is
-    satisfiable. Returns the rows set."""
+    """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
+    within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
+    inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's velocity in {W} (None: static).
+    As vDT²C's dampers (``detectability_rows``), a bound the box [x_lower, x_upper] cannot
+    meet (inside d_s the bound asks for motion away) is eased to half the fastest reachable
+    rate along the row, so that each row alone is satisfiable. Returns the rows set."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0
     for pair in pairs:
         if k == params.max_rows:
             break
-        bound = velocity_damper(pair.d, params.d_i, params.d_s, params.xi)
+        closing = (float(pair.n @ v_obstacle)
+                   if v_obstacle is not None and pair.obstacle == "target" else 0.0)
+        bound = velocity_damper(pair.d - params.look_ahead_s * max(closing, 0.0), params.d_i,
+                                params.d_s, params.xi)
         if bound is None:
             continue
-        if v_obstacle is not None and pair.obstacle == "target":
-            bound -= float(pair.n @ v_obstacle)
+        bound -= closing
         np.negative(pair.a, out=A[k])
         fastest = float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum())
         u[k] = max(bound, 0.5 * fastest)

@@ -3,6 +3,7 @@ the control rate, and what it does once the target is lost (``loss_policy``).
 """
 
 import logging
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -35,7 +36,8 @@ _SUCCEEDED = EventStatus.Succeeded()
 
 
 # Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12),
-# the time it was measured, the target's ground velocity in {W} then (3, z = 0)].
+# its capture time (with the dampers; else the update's), the target's ground velocity in
+# {W} (3, z = 0)].
 _TARGET_KNOWN, _TARGET_POSE, _TARGET_TIME, _TARGET_VELOCITY = 0, slice(1, 13), 13, slice(14, 17)
 _TARGET_SIZE = 17
 _ZEROS_N = [0.0] * N
@@ -67,6 +69,7 @@ class WholeBodyController(LeafSystem):
     ``loss_policy`` (:data:`LOSS_POLICIES`): with "stop" the command is zero while
     ``tracking`` is 0 (the target lost, or not yet seen), unless the collision dampers are on
     and one of them acts (the guard): the vehicle, carried on from its last estimated pose
+    (from the frame's capture time: input ``measurement_time``, declared with the dampers)
     at its last estimated ground velocity (``v_WT``'s horizontal part) for
     ``collision.guard_horizon_s`` and then held, is kept off by the QP with a zero
     reference, so that a stopped robot still gives way to a target that drives into it.
@@ -112,7 +115,8 @@ class WholeBodyController(LeafSystem):
         self._logged = False
         self._kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))
         self._B_v_E = self.DeclareVectorInputPort("B_v_E", 6)
-        self._measurement = TargetMeasurementInputs(self, with_time=False, with_X_CT=True)
+        self._measurement = TargetMeasurementInputs(self, with_time=collision is not None,
+                                                    with_X_CT=True)
         self._tracking = self.DeclareVectorInputPort("tracking", 1)
         self._v_WT = (self.DeclareVectorInputPort("v_WT", 3) if collision is not None
                       else None)
@@ -170,7 +174,9 @@ class WholeBodyController(LeafSystem):
         if solution.ok:
             if X_CT is not None:
                 np.matmul(solution.X_WC[:3], X_CT, out=self._X_WT_rows)  # X_WT[:3]
-                self._target_memory[_TARGET_TIME] = t
+                captured = (t if self._measurement.measurement_time is None
+                            else self._measurement.measurement_time.Eval(context)[0])
+                self._target_memory[_TARGET_TIME] = captured if math.isfinite(captured) else t
                 if v_WT is not None:  # on the ground: its horizontal part
                     self._target_memory[_TARGET_VELOCITY] = (v_WT[0], v_WT[1], 0.0)
                 discrete_state.set_value(self._target, self._target_memory)

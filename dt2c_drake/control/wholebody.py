@@ -64,6 +64,7 @@ LeafSystem: :class:`WholeBodyController`.
 """
 
 
+import math
 import time
 
 import numpy as np
@@ -303,7 +304,10 @@ class WholeBodyQp:
         moving at ``v_WT`` (None: static)."""
         params, was_active = self._collision_params, self._collision_active
         self._collision.set_state(q, X_WT)
-        self.collision_pairs = self._collision.pairs(params.d_i)
+        reach = params.d_i  # a target closing in counts look_ahead_s later (damper_rows)
+        if v_WT is not None:
+            reach += params.look_ahead_s * math.sqrt(float(v_WT @ v_WT))
+        self.collision_pairs = self._collision.pairs(reach)
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
                                              self._u_collision, v_WT)

@@ -127,6 +127,9 @@ collision:                    # ours, the paper's future work: NEO's dampers (co
   d_i: 0.3
   d_s: 0.05
   max_rows: 6
+  # Ours: a target closing in is damped at its distance this much later, the base drives'
+  # first-order lag (sim/plant.py, DriveGains: tau 0.1 s).
+  look_ahead_s: 0.1
   # Once the servo has lost the target and stops the robot (loss_policy stop, or recover's
   # end), the dampers stay on against the vehicle carried on from its last estimated pose at
   # its last estimated ground velocity for this long, then held: as long as the recovery's
