@@ -230,3 +230,19 @@ def test_the_reversing_target_hits_the_robot_and_the_summary_says_so():
     assert summary["contact_time_s"] > 0.5
     assert summary["min_robot_target_distance_m"] <= 0.0
     assert summary["min_self_distance_m"] > C.d_s
+
+
+@pytest.mark.slow
+def test_the_guard_gives_way_to_the_reversing_target_and_tracking_resumes():
+    """diagrams/target_reverses.yaml with the dampers and IPVS + HMC (seed 1; the run of
+    docs/collision.md's second guard): the board is lost as the vehicle backs in, the guard
+    keeps the robot off it, and the servo tracks it again and converges."""
+    scenario = configure(load_scenario("target_reverses",
+                                       ["whole_body.collision_avoidance=true"]),
+                         "ipvs+hmc", 1, "projected")
+    _, summary = run(scenario)
+    assert summary["contact_time_s"] == 0.0
+    assert summary["min_robot_target_distance_m"] >= C.d_s
+    assert summary["lost_max_s"] > 1.0  # the board was lost on the way in
+    assert summary["reacquired_and_converged"]
+
