@@ -144,6 +144,39 @@ def test_the_qp_never_breaks_a_collision_damper(yaw, gap, reference, controller)
     assert np.all(rows @ solution.qdot[:N] <= bounds + 1e-5)
 
 
+def _arm_near_the_chassis(seed: int) -> np.ndarray:
+    """An arm configuration (6) with a link from the forearm on within 0.02-0.2 m of the
+    chassis (and clear of the ground), drawn around the home pose from ``seed``."""
+    rng = np.random.default_rng(seed)
+    while True:
+        arm = np.array(ARM_HOME) + rng.uniform(-1.5, 1.5, 6)
+        MODEL.set_state(_q([0.0, 0.0, 0.0], arm), None)
+        least = MODEL.closest()
+        if 0.02 < least["base"] < 0.2 and least["ground"] > C.d_i:
+            return arm
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1),
+       reference=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+       controller=st.sampled_from(("dt2c", "hmc", "vdt2c")))
+def test_the_qp_never_breaks_a_self_collision_damper(seed, reference, controller):
+    """With the arm folded near the chassis, whatever the reference, plus 1 m/s of the flange
+    toward the chassis along the closest pair's normal, the QP's solution keeps every damper
+    between the arm and the chassis."""
+    qp = WholeBodyQp(controller, P, collision=C)
+    q = _q([0.0, 0.0, 0.0], _arm_near_the_chassis(seed))
+    MODEL.set_state(q, None)
+    [closest, *_] = [p for p in MODEL.pairs(C.d_i) if p.obstacle == "base"]
+    B_v_E = np.asarray(reference)
+    B_v_E[:3] -= closest.n  # {B} is {W} here
+    solution = qp.step(q, B_v_E)  # no target known
+    assert any(p.obstacle == "base" for p in qp.collision_pairs)
+    n_det = qp.C.shape[0] - C.max_rows
+    assert solution.ok
+    assert np.all(qp.C[n_det:, :N] @ solution.qdot[:N] <= qp.u[n_det:] + 1e-5)
+
+
 def _lost_target(gap_m: float, v_WT: list[float], collision: CollisionParams = C,
                  controller: str = "dt2c"):
     """A controller with the dampers that tracks the vehicle ``gap_m`` ahead (moving at
