@@ -198,8 +198,8 @@ class LargestFeasibleScale:
         with ProxQP's y; with inequality rows, + z^T u for their multipliers z >= 0 and
         d = e_alpha - A^T y - C^T z; either sign convention of y and z, ProxQP's first), and
         solved again from a cold start if the bound is further than ``scale_lp_certificate``
-        above the alpha found. ``C`` (rows x 15) and
-        ``u``: the QP's inequality rows, if the solver was made with them."""
+        above the alpha found. ``C`` (rows x 15) and ``u``: the QP's inequality rows, if the
+        solver was made with them."""
         self._A[:, :N_X] = G
         self._A[:, N_X] = -b
         inset = (0.5 * self._margin) * (x_upper - x_lower)
