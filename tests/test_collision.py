@@ -217,20 +217,31 @@ def test_a_lost_target_driving_into_the_stopped_robot_is_given_way(controller):
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
 
 
+def _stopped(system, context) -> bool:
+    command = system.GetOutputPort("velocity_command").Eval(context)
+    return bool(np.all(command == 0.0)
+                and system.GetOutputPort("qp_info").Eval(context)[2] == STATUS_STOPPED)
+
+
 def test_the_guard_waits_for_the_vehicle_and_holds_it_after_its_horizon():
-    """Far off, the stopped robot stays stopped (the paper's stop); the vehicle carried on
-    at 0.5 m/s comes within d_i about 1.5 s later and the robot moves. With a horizon that
-    ends first, the vehicle is held short of d_i and the robot never moves."""
+    """Far off, the stopped robot stays stopped (the paper's stop). The vehicle lost at
+    0.5 m/s is carried on accelerating (ipvs.acceleration_std, 1 m/s^2) up to the base's
+    1 m/s: about 0.9 s later it is within d_i and the robot moves (at its last speed it
+    would take about 1.6 s). With a horizon that ends first, the vehicle is held short of
+    d_i and the robot never moves. A vehicle at rest stays at rest."""
     system, context, simulator = _lost_target(1.0, [-0.5, 0.0, 0.0])
     simulator.AdvanceTo(0.1)
-    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
-    assert system.GetOutputPort("qp_info").Eval(context)[2] == STATUS_STOPPED
-    simulator.AdvanceTo(2.0)  # (the robot does not move here: past 2.4 s, inside it)
+    assert _stopped(system, context)
+    simulator.AdvanceTo(1.2)  # (the robot does not move here: past about 1.4 s, inside it)
     assert np.abs(system.GetOutputPort("velocity_command").Eval(context)).max() > 0.1
     short = dataclasses.replace(C, guard_horizon_s=0.5)
     system, context, simulator = _lost_target(1.0, [-0.5, 0.0, 0.0], short)
     simulator.AdvanceTo(2.5)
-    np.testing.assert_array_equal(system.GetOutputPort("velocity_command").Eval(context), 0.0)
+    assert _stopped(system, context)
+    # at rest (slower than the odometry's drift): held where it was lost, beyond d_i
+    system, context, simulator = _lost_target(0.6, [-P.ipvs.frame_drift_std, 0.0, 0.0])
+    simulator.AdvanceTo(3.0)
+    assert _stopped(system, context)
 
 
 def test_clearances_along_a_run():

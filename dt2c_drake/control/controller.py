@@ -70,9 +70,12 @@ class WholeBodyController(LeafSystem):
     ``tracking`` is 0 (the target lost, or not yet seen), unless the collision dampers are on
     and one of them acts (the guard): the vehicle, carried on from its last estimated pose
     (from the frame's capture time: input ``measurement_time``, declared with the dampers)
-    at its last estimated ground velocity (``v_WT``'s horizontal part) for
-    ``collision.guard_horizon_s`` and then held, is kept off by the QP with a zero
-    reference, so that a stopped robot still gives way to a target that drives into it.
+    for ``collision.guard_horizon_s`` and then held, is kept off by the QP with a zero
+    reference, so that a stopped robot still gives way to a target that drives into it. The
+    carry is the worst case the robot can still give way to: from its last estimated ground
+    velocity (``v_WT``'s horizontal part), a vehicle that was moving (faster than
+    ``ipvs.frame_drift_std``) keeps accelerating along its motion at ``ipvs.acceleration_std``
+    up to the base's top speed (kappa); one at rest stays at rest.
     With "hold_fov" the QP runs on: the last valid target pose is held in {W} (a discrete
     state group) and, while ``valid`` is 0, seen from the current camera pose (a stale
     camera-frame estimate would keep the FoV term turning the camera after the target); a
@@ -129,6 +132,12 @@ class WholeBodyController(LeafSystem):
         self._target_memory[_TARGET_KNOWN] = 1.0
         self._X_WT_rows = self._target_memory[_TARGET_POSE].reshape(3, 4)
         self._guard_horizon_s = collision.guard_horizon_s if collision is not None else None
+        # The guard's worst case (class docstring): the vehicle's acceleration (the IMM's
+        # scale), from a speed that is motion rather than the odometry's drift, up to the
+        # base's top speed.
+        self._guard_acceleration = P.ipvs.acceleration_std
+        self._guard_moving_speed = P.ipvs.frame_drift_std
+        self._guard_top_speed = float(self._command_upper[0])
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
         self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
@@ -199,12 +208,21 @@ class WholeBodyController(LeafSystem):
         return _SUCCEEDED
 
     def _guarded_target(self, memory: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The guard's target (class docstring): X_WT carried on from the remembered pose at
-        the remembered ground velocity for at most ``guard_horizon_s``, and its velocity
-        (zero once held)."""
-        elapsed = t - memory[_TARGET_TIME]
-        v_WT = memory[_TARGET_VELOCITY]
+        """The guard's target (class docstring): X_WT carried on from the remembered pose for
+        at most ``guard_horizon_s``, and its velocity then (zero once held)."""
+        since = t - memory[_TARGET_TIME]
+        elapsed = min(since, self._guard_horizon_s)
+        v_0 = memory[_TARGET_VELOCITY]
+        speed_0 = math.hypot(v_0[0], v_0[1])
+        travel, speed = speed_0 * elapsed, speed_0
+        if speed_0 > self._guard_moving_speed:  # accelerating, then at the top speed
+            a = self._guard_acceleration
+            accelerating = min(elapsed, max(self._guard_top_speed - speed_0, 0.0) / a)
+            speed = speed_0 + a * accelerating
+            travel += a * accelerating * (elapsed - 0.5 * accelerating)
         X_WT = np.eye(4)
         X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
-        X_WT[:3, 3] += min(elapsed, self._guard_horizon_s) * v_WT
-        return X_WT, (v_WT if elapsed < self._guard_horizon_s else np.zeros(3))
+        if speed_0 > 0.0:
+            X_WT[:3, 3] += (travel / speed_0) * v_0
+        return X_WT, ((speed / speed_0) * v_0 if since < self._guard_horizon_s and speed_0 > 0.0
+                      else np.zeros(3))
