@@ -244,6 +244,17 @@ def test_the_guard_waits_for_the_vehicle_and_holds_it_after_its_horizon():
     assert _stopped(system, context)
 
 
+def test_dampers_that_cannot_all_be_kept_keep_the_closest():
+    """A vehicle overrunning a robot that does not move (its kinematics fixed): once the
+    collision dampers together are infeasible, the step is solved with the closest alone, so
+    the robot keeps backing away instead of stopping, and no step fails."""
+    system, context, simulator = _lost_target(0.6, [-2.0 * P.ipvs.frame_drift_std, 0.0, 0.0])
+    simulator.AdvanceTo(2.0)
+    assert system._qp.collision_relaxed_steps > 0
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0
+    assert system.GetOutputPort("velocity_command").Eval(context)[0] < 0.0
+
+
 def test_clearances_along_a_run():
     """distance_log: the least robot-target distance the pair query gives, and a positive
     self distance at the start pose."""

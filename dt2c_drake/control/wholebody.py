@@ -119,7 +119,10 @@ class WholeBodyQp:
     ``reference_scaling`` (:data:`REFERENCE_SCALINGS`) and ``hmc_form`` (:data:`HMC_FORMS`):
     see :meth:`reference_factor` and :func:`hmc_policy`. With a detectability task (vDT²C)
     also its rows ``C`` (3 x 15) x <= ``u`` and the last step's angles ``detectability``;
-    ``relaxed_steps`` counts the steps solved without the rows (they made the QP infeasible).
+    ``relaxed_steps`` counts the steps solved without the rows (they made the QP infeasible);
+    ``collision_relaxed_steps`` those solved again with the closest collision damper alone
+    (the collision dampers together made it infeasible: a vehicle closing in faster than the
+    robot can give way along every pair).
     ``backoff_steps`` counts the steps whose solve failed and was tried once more with the
     reference backed off by ``scale_margin``: ProxQP can report a feasible reference
     infeasible where its feasible set is thin (a recorded case:
@@ -192,6 +195,7 @@ class WholeBodyQp:
         self._u_relaxed = np.ones(n_in)
         self._C_relaxed = np.zeros((n_in, N_X))
         self.relaxed_steps = 0
+        self.collision_relaxed_steps = 0
         self.backoff_steps = 0
         self._backoff = 1.0 - p.scale_margin
         self.detectability = None
@@ -372,6 +376,17 @@ class WholeBodyQp:
             status, more = self._solver.solve_or_restart(
                 (*problem[:6], self._C_relaxed, self._u_relaxed), True)
             self._rows_changed = True  # the solver holds the relaxed rows
+            iterations += more
+        if status != SOLVED and self._collision_active > 1:  # the collision dampers together
+            self.collision_relaxed_steps += 1
+            # only the closest pair's (eased: satisfiable alone), and no detectability rows
+            self._C_relaxed.fill(0.0)
+            self._u_relaxed.fill(1.0)
+            self._C_relaxed[self._n_det] = self.C[self._n_det]
+            self._u_relaxed[self._n_det] = self.u[self._n_det]
+            status, more = self._solver.solve_or_restart(
+                (*problem[:6], self._C_relaxed, self._u_relaxed), True)
+            self._rows_changed = True
             iterations += more
         solve_us = (time.perf_counter() - t0) * 1e6
         x = self._solver.qp.results.x.copy()
