@@ -145,6 +145,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         "relaxed_steps": float(qp.relaxed_steps),
         "backoff_steps": float(qp.backoff_steps),
         "collision_steps": float(qp.collision_steps),  # steps with a collision damper active
+        "collision_relaxed_steps": float(qp.collision_relaxed_steps),  # the closest alone
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
@@ -193,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
                 collision=True)
             print(f"      with the collision dampers, {_NEAR_STANDOFF_M} m from the board: "
                   f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}  (steps with "
-                  f"a damper active {near['collision_steps']:.0f} of {args.steps}, failures "
+                  f"a damper active {near['collision_steps']:.0f} of {args.steps}, solved with "
+                  f"the closest alone {near['collision_relaxed_steps']:.0f}, failures "
                   f"{near['failures']:.0f}, final ||C_t_C*|| "
                   f"{near['final_distance_C_Cstar_m']:.3f} m)")
     if args.json:
