@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import fix_target
+from helpers import fix_target, rot_z
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
@@ -14,7 +14,12 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
 from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows, distance_log
-from dt2c_drake.control.controller import STATUS_STOPPED, WholeBodyController
+from dt2c_drake.control.controller import (
+    STATUS_STOPPED,
+    WholeBodyController,
+    along_heading,
+    carried_target,
+)
 from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.wholebody import WholeBodyQp
 from dt2c_drake.experiment import configure, run
@@ -215,6 +220,41 @@ def test_a_lost_target_driving_into_the_stopped_robot_is_given_way(controller):
     assert np.all(qp.C[n_det:, :N] @ command <= qp.u[n_det:] + 1e-5)  # the dampers kept
     assert command[0] < 0.0  # the base backs away
     assert system.GetOutputPort("failures").Eval(context)[0] == 0
+
+
+def test_the_velocity_along_the_heading_drops_the_part_across_it():
+    """APVS's estimate at a loss on target_reverses (seed 2): 9 degrees off the heading."""
+    yaw = 0.3
+    R_WT = rot_z(yaw) @ P.frames.X_TCstar()[:3, :3]  # any board orientation on the vehicle
+    x_T_V = R_WT.T @ np.array([math.cos(yaw), math.sin(yaw), 0.0])  # the vehicle's x in {T}
+    v = np.array([-0.784, -0.129, 0.3])
+    along = along_heading(v, R_WT, x_T_V)
+    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    np.testing.assert_allclose(along, (v @ heading) * heading, atol=1e-15)
+    np.testing.assert_array_equal(along_heading(v, R_WT, np.array([0.0, 0.0, 0.0])), 0.0)
+
+
+def test_the_carry_accelerates_a_moving_target_and_holds_it_after_the_horizon():
+    X = np.eye(4)
+    a, moving, top, horizon = 1.0, 0.05, 1.0, 5.0
+    v = np.array([-0.6, 0.0, 0.0])
+    # 0.4 s to reach 1 m/s (0.32 m), then 0.6 s at it: 0.92 m in 1 s
+    X_1, v_1 = carried_target(X, v, 1.0, horizon, a, moving, top)
+    np.testing.assert_allclose(X_1[:3, 3], [-0.92, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(v_1, [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(X_1[:3, :3], np.eye(3))
+    X_late, v_late = carried_target(X, v, 7.0, horizon, a, moving, top)  # held from 5 s
+    np.testing.assert_allclose(X_late[:3, 3], [-(0.32 + 4.6), 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(v_late, 0.0)
+    slow = np.array([0.0, 0.04, 0.0])  # at rest: carried at its own speed, never faster
+    X_s, v_s = carried_target(X, slow, 2.0, horizon, a, moving, top)
+    np.testing.assert_allclose(X_s[:3, 3], [0.0, 0.08, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(v_s, slow)
+    fast = np.array([1.5, 0.0, 0.0])  # beyond the top speed already: no faster
+    np.testing.assert_allclose(carried_target(X, fast, 1.0, horizon, a, moving, top)[0][:3, 3],
+                               [1.5, 0.0, 0.0], atol=1e-12)
+    still = carried_target(X, np.zeros(3), 1.0, horizon, a, moving, top)
+    np.testing.assert_array_equal(still[0], X)
 
 
 def _stopped(system, context) -> bool:

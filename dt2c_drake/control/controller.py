@@ -16,7 +16,7 @@ from dt2c_drake.control.policies import ControllerName
 from dt2c_drake.control.qp import N_X, QpSolution
 from dt2c_drake.control.wholebody import STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
-from dt2c_drake.models import N
+from dt2c_drake.models import N, vehicle_in_board
 from dt2c_drake.params import CollisionParams, PaperParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -37,12 +37,48 @@ _SUCCEEDED = EventStatus.Succeeded()
 
 # Layout of the "target" discrete state group: [known (0/1), X_WT[:3, :] row-major (12),
 # its capture time (with the dampers; else the update's), the target's ground velocity in
-# {W} (3, z = 0)].
+# {W} along its heading (3, z = 0; with the dampers)].
 _TARGET_KNOWN, _TARGET_POSE, _TARGET_TIME, _TARGET_VELOCITY = 0, slice(1, 13), 13, slice(14, 17)
 _TARGET_SIZE = 17
 _ZEROS_N = [0.0] * N
 _ZEROS_6 = np.zeros(6)
 _STOPPED_INFO = [0.0, 0.0, float(STATUS_STOPPED), 1.0]  # qp_info while stopped
+
+
+def along_heading(v_WT: np.ndarray, R_WT: np.ndarray, x_T_V: np.ndarray) -> np.ndarray:
+    """The target's ground velocity along its vehicle's heading (3, z = 0): ``v_WT``'s
+    component along the vehicle's x axis {V}_x = R_WT ``x_T_V`` laid on the ground. A
+    wheeled vehicle moves along its heading, forward or back; a velocity estimate's part
+    across it is an error of the estimate."""
+    h = R_WT @ x_T_V
+    norm = math.hypot(h[0], h[1])
+    if not norm > 0.0:  # the vehicle upright, always; a degenerate estimate: no direction
+        return np.zeros(3)
+    hx, hy = h[0] / norm, h[1] / norm
+    speed = v_WT[0] * hx + v_WT[1] * hy
+    return np.array([speed * hx, speed * hy, 0.0])
+
+
+def carried_target(X_WT: np.ndarray, v_0: np.ndarray, since_s: float, horizon_s: float,
+                   acceleration: float, moving_speed: float, top_speed: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The guard's worst case of a lost target (:class:`WholeBodyController`): its pose
+    ``X_WT`` (4 x 4) when last measured, ``since_s`` ago, at ground velocity ``v_0`` (3),
+    carried on for at most ``horizon_s`` and then held; a target faster than
+    ``moving_speed`` keeps accelerating along its motion at ``acceleration`` up to
+    ``top_speed``. Returns the carried X_WT and its velocity (zero once held)."""
+    elapsed = min(since_s, horizon_s)
+    speed_0 = math.hypot(v_0[0], v_0[1])
+    travel, speed = speed_0 * elapsed, speed_0
+    if speed_0 > moving_speed:  # accelerating, then at the top speed
+        accelerating = min(elapsed, max(top_speed - speed_0, 0.0) / acceleration)
+        speed = speed_0 + acceleration * accelerating
+        travel += acceleration * accelerating * (elapsed - 0.5 * accelerating)
+    X = X_WT.copy()
+    if not speed_0 > 0.0:
+        return X, np.zeros(3)
+    X[:3, 3] += (travel / speed_0) * v_0
+    return X, ((speed / speed_0) * v_0 if since_s < horizon_s else np.zeros(3))
 
 
 class WholeBodyController(LeafSystem):
@@ -72,10 +108,10 @@ class WholeBodyController(LeafSystem):
     (from the frame's capture time: input ``measurement_time``, declared with the dampers)
     for ``collision.guard_horizon_s`` and then held, is kept off by the QP with a zero
     reference, so that a stopped robot still gives way to a target that drives into it. The
-    carry is the worst case the robot can still give way to: from its last estimated ground
-    velocity (``v_WT``'s horizontal part), a vehicle that was moving (faster than
-    ``ipvs.frame_drift_std``) keeps accelerating along its motion at ``ipvs.acceleration_std``
-    up to the base's top speed (kappa); one at rest stays at rest.
+    carry is the worst case the robot can still give way to (:func:`carried_target`): from
+    its last estimated velocity along its heading (:func:`along_heading`), a vehicle that was
+    moving (faster than ``ipvs.frame_drift_std``) keeps accelerating along its motion at
+    ``ipvs.acceleration_std`` up to the base's top speed (kappa); one at rest stays at rest.
     With "hold_fov" the QP runs on: the last valid target pose is held in {W} (a discrete
     state group) and, while ``valid`` is 0, seen from the current camera pose (a stale
     camera-frame estimate would keep the FoV term turning the camera after the target); a
@@ -138,6 +174,7 @@ class WholeBodyController(LeafSystem):
         self._guard_acceleration = P.ipvs.acceleration_std
         self._guard_moving_speed = P.ipvs.frame_drift_std
         self._guard_top_speed = float(self._command_upper[0])
+        self._x_T_V = vehicle_in_board()[:3, 0]  # the vehicle's heading axis in {T}
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self._velocity_command = self.DeclareStateOutputPort("velocity_command", self._command)
         self._failures_out = self.DeclareStateOutputPort("failures", self._failures)
@@ -186,8 +223,9 @@ class WholeBodyController(LeafSystem):
                 captured = (t if self._measurement.measurement_time is None
                             else self._measurement.measurement_time.Eval(context)[0])
                 self._target_memory[_TARGET_TIME] = captured if math.isfinite(captured) else t
-                if v_WT is not None:  # on the ground: its horizontal part
-                    self._target_memory[_TARGET_VELOCITY] = (v_WT[0], v_WT[1], 0.0)
+                if v_WT is not None:
+                    self._target_memory[_TARGET_VELOCITY] = along_heading(
+                        v_WT, self._X_WT_rows[:, :3], self._x_T_V)
                 discrete_state.set_value(self._target, self._target_memory)
         else:
             failures = discrete_state.get_mutable_vector(self._failures)
@@ -208,21 +246,9 @@ class WholeBodyController(LeafSystem):
         return _SUCCEEDED
 
     def _guarded_target(self, memory: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The guard's target (class docstring): X_WT carried on from the remembered pose for
-        at most ``guard_horizon_s``, and its velocity then (zero once held)."""
-        since = t - memory[_TARGET_TIME]
-        elapsed = min(since, self._guard_horizon_s)
-        v_0 = memory[_TARGET_VELOCITY]
-        speed_0 = math.hypot(v_0[0], v_0[1])
-        travel, speed = speed_0 * elapsed, speed_0
-        if speed_0 > self._guard_moving_speed:  # accelerating, then at the top speed
-            a = self._guard_acceleration
-            accelerating = min(elapsed, max(self._guard_top_speed - speed_0, 0.0) / a)
-            speed = speed_0 + a * accelerating
-            travel += a * accelerating * (elapsed - 0.5 * accelerating)
+        """The guard's target (:func:`carried_target`) from the remembered one."""
         X_WT = np.eye(4)
         X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
-        if speed_0 > 0.0:
-            X_WT[:3, 3] += (travel / speed_0) * v_0
-        return X_WT, ((speed / speed_0) * v_0 if since < self._guard_horizon_s and speed_0 > 0.0
-                      else np.zeros(3))
+        return carried_target(X_WT, memory[_TARGET_VELOCITY], t - memory[_TARGET_TIME],
+                              self._guard_horizon_s, self._guard_acceleration,
+                              self._guard_moving_speed, self._guard_top_speed)
