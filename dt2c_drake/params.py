@@ -292,9 +292,9 @@ class CollisionParams:
     """Ours (the paper's future work): NEO's velocity dampers against collisions
     (:mod:`dt2c_drake.control.collision`): gain ``xi`` (m/s), influence distance ``d_i`` and
     stopping distance ``d_s`` (m); at most ``max_rows`` pairs (the closest) per step; a
-    target closing in, at its distance ``look_ahead_s`` (s) later; once
-    the target is lost, the vehicle carried on at its last estimated ground velocity for
-    ``guard_horizon_s`` (s) (:class:`~dt2c_drake.control.controller.WholeBodyController`)."""
+    target closing in, at its distance ``look_ahead_s`` (s) later; once the target is lost,
+    the vehicle carried on for ``guard_horizon_s`` (s)
+    (:func:`~dt2c_drake.control.controller.carried_target`)."""
 
     xi: float = _NAN
     d_i: float = _NAN

@@ -52,7 +52,7 @@ def along_heading(v_WT: np.ndarray, R_WT: np.ndarray, x_T_V: np.ndarray) -> np.n
     across it is an error of the estimate."""
     h = R_WT @ x_T_V
     norm = math.hypot(h[0], h[1])
-    if not norm > 0.0:  # the vehicle upright, always; a degenerate estimate: no direction
+    if not norm > 0.0:  # a heading straight up: a broken estimate (the vehicle stays upright)
         return np.zeros(3)
     hx, hy = h[0] / norm, h[1] / norm
     speed = v_WT[0] * hx + v_WT[1] * hy

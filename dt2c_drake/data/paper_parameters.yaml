@@ -131,9 +131,10 @@ collision:                    # ours, the paper's future work: NEO's dampers (co
   # first-order lag (sim/plant.py, DriveGains: tau 0.1 s).
   look_ahead_s: 0.1
   # Once the servo has lost the target and stops the robot (loss_policy stop, or recover's
-  # end), the dampers stay on against the vehicle carried on from its last estimated pose at
-  # its last estimated ground velocity for this long, then held: as long as the recovery's
-  # search (pbvs.recovery.search_s), after which a lost target is given up.
+  # end), the dampers stay on against the vehicle carried on from its last estimated pose
+  # along its heading, accelerating (control/controller.py, carried_target), for this long,
+  # then held: as long as the recovery's search (pbvs.recovery.search_s), after which a lost
+  # target is given up.
   guard_horizon_s: 5.0
 
 pbvs:                         # Table II, eqs. (8), (14)
