@@ -284,6 +284,19 @@ def test_the_guard_waits_for_the_vehicle_and_holds_it_after_its_horizon():
     assert _stopped(system, context)
 
 
+def test_while_the_servo_coasts_the_dampers_take_the_carried_vehicle():
+    """Tracking still on, the measurement gone (recover's coasting, or stop's lost_timeout_s):
+    the FoV term keeps the held pose, the dampers the carried one, which comes within reach
+    of the standing robot; the held one never would."""
+    system, context, simulator = _lost_target(1.0, [-0.5, 0.0, 0.0])
+    system.GetInputPort("tracking").FixValue(context, [1.0])
+    simulator.AdvanceTo(0.5)
+    assert system._qp.collision_rows_active == 0
+    simulator.AdvanceTo(1.2)
+    assert system._qp.collision_rows_active > 0
+    assert system.GetOutputPort("failures").Eval(context)[0] == 0
+
+
 def test_dampers_that_cannot_all_be_kept_keep_the_closest():
     """A vehicle overrunning a robot that does not move (its kinematics fixed): once the
     collision dampers together are infeasible, the step is solved with the closest alone, so

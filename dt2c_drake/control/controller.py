@@ -112,11 +112,12 @@ class WholeBodyController(LeafSystem):
     its last estimated velocity along its heading (:func:`along_heading`), a vehicle that was
     moving (faster than ``ipvs.frame_drift_std``) keeps accelerating along its motion at
     ``ipvs.acceleration_std`` up to the base's top speed (kappa); one at rest stays at rest.
-    With "hold_fov" the QP runs on: the last valid target pose is held in {W} (a discrete
-    state group) and, while ``valid`` is 0, seen from the current camera pose (a stale
-    camera-frame estimate would keep the FoV term turning the camera after the target); a
-    target never seen: see the module docstring. ``reference_scaling`` and ``hmc_form``:
-    :class:`WholeBodyQp`.
+    With "hold_fov" (and while "recover" coasts and searches) the QP runs on: the last valid
+    target pose is held in {W} (a discrete state group) and, while ``valid`` is 0, seen
+    from the current camera pose (a stale camera-frame estimate would keep the FoV term
+    turning the camera after the target); the collision dampers take the guard's carried
+    pose instead. A target never seen: see the module docstring. ``reference_scaling`` and
+    ``hmc_form``: :class:`WholeBodyQp`.
     The ProxQP solvers' warm starts are the one memory outside the context (they change the
     iterations, not the solution beyond the solver's tolerance).
 
@@ -196,7 +197,7 @@ class WholeBodyController(LeafSystem):
         if lost and (self._guard_horizon_s is None or not memory[_TARGET_KNOWN] > 0.5):
             return self._stop(discrete_state)
         kin = self._kinematics.Eval(context)
-        X_CT = X_WT = goal = None
+        X_CT = X_WT = X_WT_obstacle = goal = None
         v_WT = None if self._v_WT is None else self._v_WT.Eval(context)
         B_v_E = _ZEROS_6 if lost else self._B_v_E.Eval(context)
         if lost:
@@ -204,13 +205,16 @@ class WholeBodyController(LeafSystem):
         elif self._measurement.is_valid(context):
             X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
             goal = self._measurement.goal_of(context)
-        elif memory[_TARGET_KNOWN] > 0.5:
+        elif memory[_TARGET_KNOWN] > 0.5:  # held for the FoV term; carried for the dampers
             X_WT = np.eye(4)
             X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
+            if self._guard_horizon_s is not None:
+                X_WT_obstacle, v_WT = self._guarded_target(memory, t)
         if kin is None:  # a non-finite robot state
             solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         else:
-            solution = self._qp.step(kin.q, B_v_E, X_CT, X_WT, kin, goal, v_WT)
+            solution = self._qp.step(kin.q, B_v_E, X_CT, X_WT, kin, goal, v_WT,
+                                     X_WT_obstacle)
         if lost and solution.ok and not self._qp.collision_rows_active:
             return self._stop(discrete_state)  # no damper acts: the paper's stop
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper

@@ -231,11 +231,13 @@ class WholeBodyQp:
 
     def build(self, kin: KinematicsResult, q: np.ndarray, B_v_E: np.ndarray,
               X_CT: np.ndarray | None, goal: Goal | None = None,
-              v_WT: np.ndarray | None = None) -> CostWeights:
+              v_WT: np.ndarray | None = None,
+              X_WT_obstacle: np.ndarray | None = None) -> CostWeights:
         """Fills W (4), c (5), G (2), b = B_v_E and the damper bounds (3) for this step.
         ``X_CT`` None: no target known (see the module docstring); ``goal``: its X_CC*
         (see :meth:`errors`); ``v_WT``: the target's velocity, for the collision dampers
-        (None: static)."""
+        (None: static); ``X_WT_obstacle``: where the collision dampers place the target
+        (None: at X_CT)."""
         pol = self.policy
         seen = X_CT is not None
         if not seen:
@@ -280,7 +282,9 @@ class WholeBodyQp:
         if pol.detectability is not None:
             self._detectability_rows(det)
         if self._collision is not None:
-            self._collision_rows(q, kin.X_WC @ X_CT if seen else None, v_WT)
+            if X_WT_obstacle is None and seen:
+                X_WT_obstacle = kin.X_WC @ X_CT
+            self._collision_rows(q, X_WT_obstacle, v_WT)
         self.detectability = det
         self._errors = errors
         return weights
@@ -435,17 +439,20 @@ class WholeBodyQp:
 
     def step(self, q: np.ndarray, B_v_E: np.ndarray, X_CT: np.ndarray | None = None,
              X_WT: np.ndarray | None = None, kin: KinematicsResult | None = None,
-             goal: Goal | None = None, v_WT: np.ndarray | None = None) -> QpSolution:
+             goal: Goal | None = None, v_WT: np.ndarray | None = None,
+             X_WT_obstacle: np.ndarray | None = None) -> QpSolution:
         """One control step at positions ``q`` (9) with the reference ``B_v_E`` (6);
         ``kin``: the kinematics at ``q`` if already evaluated (else computed here); ``goal``:
         X_CT's (C_t_C*, C*_R_C) if already evaluated (:meth:`errors`).
 
         The target: ``X_CT`` (4x4), its pose measured in {C}; else ``X_WT`` (4x4), a pose
-        held in {W}, seen from the current camera pose; neither: no target known. Never
+        held in {W}, seen from the current camera pose; neither: no target known. The
+        collision dampers place it there too, or at ``X_WT_obstacle`` (4x4) if given. Never
         raises on a non-finite input (returns ok False)."""
         if not (all_finite(q) and all_finite(B_v_E)
                 and (X_CT is None or all_finite(X_CT))
-                and (X_WT is None or all_finite(X_WT))):
+                and (X_WT is None or all_finite(X_WT))
+                and (X_WT_obstacle is None or all_finite(X_WT_obstacle))):
             return QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         t0 = time.perf_counter()
         if kin is None:
@@ -454,7 +461,7 @@ class WholeBodyQp:
         X_WC = kin.X_WC
         if X_CT is None and X_WT is not None:
             X_CT, goal = rigid_inverse(X_WC) @ X_WT, None
-        self.build(kin, q, B_v_E, X_CT, goal, v_WT)
+        self.build(kin, q, B_v_E, X_CT, goal, v_WT, X_WT_obstacle)
         scale = self.reference_factor()
         if scale < 1.0:
             self.b *= scale
