@@ -10,6 +10,7 @@ then the six UR5e joints; velocities likewise (world-frame rates of the base joi
 """
 
 import functools
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -118,3 +119,20 @@ def vehicle_in_board() -> np.ndarray:
     """X_TV (4 x 4): the target vehicle's body frame {V} (``TARGET_BODY``) in {T}, the known
     geometry of the target (the frame ``target_T`` of its model)."""
     return np.array(_X_TV())
+
+
+def vehicle_measurement(X_WT: np.ndarray, X_TV: np.ndarray) -> tuple[np.ndarray, float]:
+    """(z = [x, y, psi] of {V}, the height of {V}) from the board's pose X_WT and the
+    vehicle's known X_TV (4 x 4 each): X_WV = X_WT X_TV, psi the heading of V's x axis."""
+    X_WV = X_WT @ X_TV
+    return (np.array([X_WV[0, 3], X_WV[1, 3], math.atan2(X_WV[1, 0], X_WV[0, 0])]),
+            float(X_WV[2, 3]))
+
+
+def on_vehicle(X_TF: np.ndarray) -> tuple[list[list[float]], list[float]]:
+    """(R_VF as rows, p_VF) of a frame {F} given in the board's frame {T} (4 x 4), on the
+    vehicle: X_VF = X_VT X_TF (the form :func:`~dt2c_drake.estimation.imm.frame_on_vehicle`
+    takes)."""
+    X_VF = np.linalg.inv(vehicle_in_board()) @ X_TF
+    return X_VF[:3, :3].tolist(), X_VF[:3, 3].tolist()
+

@@ -17,10 +17,9 @@ from dt2c_drake.estimation.imm import (
     cv_step,
     frame_on_vehicle,
     predict_vehicle,
-    vehicle_measurement,
     wrap_angle,
 )
-from dt2c_drake.models import vehicle_in_board
+from dt2c_drake.models import vehicle_in_board, vehicle_measurement
 from dt2c_drake.params import paper_params
 
 PERIOD = 1.0 / 30.0

@@ -18,11 +18,11 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dt2c_drake.estimation.imm import frame_on_vehicle, predict_vehicle
+from dt2c_drake.estimation.imm import frame_on_vehicle
 from dt2c_drake.estimation.kalman import predict
-from dt2c_drake.models import vehicle_in_board
+from dt2c_drake.estimation.world_predictor import vehicle_in_world
+from dt2c_drake.models import on_vehicle
 from dt2c_drake.params import paper_params
-from dt2c_drake.sim.odometry import to_world
 
 HORIZONS_S = (0.1, 0.2, 0.3, 0.4, 0.5)  # the 0.1-0.5 s ahead
 
@@ -33,11 +33,9 @@ def _predicted_C_t_Cstar(servo: str, model: Sequence[float], t: float, log: Mapp
     if servo == "apvs":
         prediction = predict(model, t)
         return None if prediction is None else np.array(prediction[0])
-    vehicle = predict_vehicle(model, t)
+    vehicle = vehicle_in_world(model, t, log["x_OB"][k].tolist(), log["q"][k][:3].tolist())
     if vehicle is None:
         return None
-    q = log["q"][k]
-    vehicle[:3] = to_world(vehicle[:3], log["x_OB"][k].tolist(), (q[0], q[1], q[2]))
     _, p_WCstar, _ = frame_on_vehicle(vehicle, *X_VCstar)
     return log["R_WC"][k].T @ (np.array(p_WCstar) - log["p_WC"][k])
 
@@ -56,8 +54,7 @@ def prediction_errors(log: Mapping[str, np.ndarray], servo: str, X_TCstar: np.nd
     timeout = paper_params().pbvs.lost_timeout_s if lost_timeout_s is None else lost_timeout_s
     t = log["t"]
     dt = float(np.median(np.diff(t)))
-    X_VCstar = np.linalg.inv(vehicle_in_board()) @ X_TCstar
-    rows = (X_VCstar[:3, :3].tolist(), X_VCstar[:3, 3].tolist())
+    rows = on_vehicle(X_TCstar)
     # C_t_C* true, every sample: R_CW (p_WC* - p_WC)
     truth = np.einsum("kji,kj->ki", log["R_WC"], log["p_WCstar"] - log["p_WC"])
     tracked = log["detection_age_s"] <= timeout

@@ -54,6 +54,7 @@ from dt2c_drake.models import (
     add_robot,
     add_target,
     vehicle_in_board,
+    vehicle_measurement,
 )
 from dt2c_drake.params import CollisionParams
 
@@ -152,8 +153,7 @@ class CollisionModel:
         elif X_WT is None:
             target = [_FAR_M, _FAR_M, 0.0]
         else:
-            X_WV = X_WT @ self._X_TV
-            target = [X_WV[0, 3], X_WV[1, 3], math.atan2(X_WV[1, 0], X_WV[0, 0])]
+            target = vehicle_measurement(X_WT, self._X_TV)[0]
         self.plant.SetPositions(self._plant_context, self._target, target)
 
     def closest(self) -> dict[str, float]:

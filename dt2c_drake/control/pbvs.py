@@ -24,13 +24,13 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 from dt2c_drake.control import gains
 from dt2c_drake.control.kinematics import KinematicsResult
 from dt2c_drake.control.recovery import LossPhase, loss_phase, predicted_position, search_twist
-from dt2c_drake.estimation.imm import PlanarTargetImm, frame_on_vehicle, predict_vehicle
+from dt2c_drake.estimation.imm import PlanarTargetImm, frame_on_vehicle
 from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
+from dt2c_drake.estimation.world_predictor import vehicle_in_world
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
-from dt2c_drake.models import vehicle_in_board
+from dt2c_drake.models import on_vehicle
 from dt2c_drake.params import PbvsParams, RecoveryParams, paper_params
-from dt2c_drake.sim.odometry import to_world
 
 _log = logging.getLogger(__name__)
 
@@ -219,11 +219,9 @@ class AdaptivePbvs(LeafSystem):
         if mode == "ipvs":
             if X_TCstar is None:
                 raise ValueError("AdaptivePbvs: IPVS needs X_TCstar")
-            X_VT = np.linalg.inv(vehicle_in_board())
-            X_VCstar = X_VT @ np.asarray(X_TCstar, dtype=float)
             # (R as rows, p) of the board and the goal on the vehicle
-            self._X_VT = (X_VT[:3, :3].tolist(), X_VT[:3, 3].tolist())
-            self._X_VCstar = (X_VCstar[:3, :3].tolist(), X_VCstar[:3, 3].tolist())
+            self._X_VT = on_vehicle(np.eye(4))
+            self._X_VCstar = on_vehicle(np.asarray(X_TCstar, dtype=float))
             self._vehicle = self.DeclareVectorInputPort("vehicle", PlanarTargetImm.MODEL_SIZE)
             self._x_OB = self.DeclareVectorInputPort("x_OB", 3)
 
@@ -361,19 +359,14 @@ class AdaptivePbvs(LeafSystem):
         return (camera_to_flange_in_base(command.C_v_C, command.C_omega_C, B_R_C, self._C_t_E),
                 [command.k_l, command.k_fl, command.k_o])
 
-
     def _vehicle_now(self, context: Context, kinematics: KinematicsResult, t: float
                      ) -> list[float] | None:
         """The vehicle's [x, y, psi, v, omega, height] the IMM predicts now, put from the
         odometry's frame into {W} through the base's odometric and true poses now (the
         drift cancels; the robot's kinematics are in {W}); None before its first
         measurement."""
-        vehicle = predict_vehicle(self._vehicle.Eval(context).tolist(), t)
-        if vehicle is None:
-            return None
-        q_x, q_y, q_yaw = kinematics.q[:3].tolist()
-        x, y, psi = to_world(vehicle[:3], self._x_OB.Eval(context).tolist(), (q_x, q_y, q_yaw))
-        return [x, y, psi, *vehicle[3:]]
+        return vehicle_in_world(self._vehicle.Eval(context).tolist(), t,
+                                self._x_OB.Eval(context).tolist(), kinematics.q[:3].tolist())
 
     def _predicted_goal(self, context: Context, kinematics: KinematicsResult, t: float
                         ) -> tuple[Vec3, float, Vec3, Vec3] | None:

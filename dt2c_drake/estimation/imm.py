@@ -17,7 +17,8 @@ filterpy's :class:`~filterpy.kalman.IMMEstimator` mixes them (Blom and Bar-Shalo
 the mode probabilities follow the models' likelihoods, the switching matrix comes from the
 mean sojourn times in each mode. The measurement z = [x, y, psi] of {V} is the board's pose
 X_OT (the detector's X_CT put in {O} through the robot's odometry) times the vehicle's known
-X_TV (:func:`vehicle_measurement`); its noise grows with the distance to the board.
+X_TV (:func:`~dt2c_drake.models.vehicle_measurement`); its noise grows with the distance to
+the board.
 
 Core: :class:`PlanarTargetImm` (numpy + filterpy). The control-rate path evaluates a
 filter's :meth:`~PlanarTargetImm.model` at any time with :func:`predict_vehicle` and turns
@@ -169,14 +170,6 @@ def switching_matrix(frame_period_s: float, sojourn_s: Sequence[float]) -> np.nd
 def wrap_angle(a: float) -> float:
     """a in [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def vehicle_measurement(X_WT: np.ndarray, X_TV: np.ndarray) -> tuple[np.ndarray, float]:
-    """(z = [x, y, psi] of {V}, the height of {V}) from the board's pose X_WT and the
-    vehicle's known X_TV (4 x 4 each): X_WV = X_WT X_TV, psi the heading of V's x axis."""
-    X_WV = X_WT @ X_TV
-    return (np.array([X_WV[0, 3], X_WV[1, 3], math.atan2(X_WV[1, 0], X_WV[0, 0])]),
-            float(X_WV[2, 3]))
 
 
 class PlanarTargetImm:

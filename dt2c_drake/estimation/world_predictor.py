@@ -5,17 +5,18 @@ through the camera's odometric pose at the frame's capture time, fused by the IM
 
 import logging
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from dt2c_drake.control.kinematics import KinematicsResult
-from dt2c_drake.estimation.imm import PlanarTargetImm, vehicle_measurement
+from dt2c_drake.estimation.imm import PlanarTargetImm, predict_vehicle
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
-from dt2c_drake.models import vehicle_in_board
+from dt2c_drake.models import vehicle_in_board, vehicle_measurement
 from dt2c_drake.params import IpvsParams
-from dt2c_drake.sim.odometry import odometry_correction
+from dt2c_drake.sim.odometry import odometry_correction, to_world
 
 _log = logging.getLogger(__name__)
 
@@ -30,6 +31,20 @@ def odometric_camera_pose(x_OB: np.ndarray, kinematics: KinematicsResult) -> np.
     (:func:`~dt2c_drake.sim.odometry.odometry_correction`)."""
     q = kinematics.q
     return odometry_correction(x_OB.tolist(), (q[0], q[1], q[2])) @ kinematics.X_WC
+
+
+def vehicle_in_world(model: Sequence[float], t: float, x_OB: Sequence[float],
+                     base_pose: Sequence[float]) -> list[float] | None:
+    """The vehicle's [x, y, psi, v, omega, height] the IMM's ``model`` predicts at ``t``
+    (:func:`~dt2c_drake.estimation.imm.predict_vehicle`), put from the odometry's frame into
+    {W} through the base's odometric pose ``x_OB`` and true pose ``base_pose`` ([x, y, yaw])
+    at ``t`` (the odometry's drift cancels); None before the IMM's first measurement."""
+    vehicle = predict_vehicle(model, t)
+    if vehicle is None:
+        return None
+    x, y, yaw = base_pose
+    vehicle[:3] = to_world(vehicle[:3], x_OB, (x, y, yaw))
+    return vehicle
 
 
 class WorldTargetPredictor(LeafSystem):
