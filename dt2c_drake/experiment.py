@@ -25,6 +25,7 @@ from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.control.detectability import DetectabilityLimits
 from dt2c_drake.control.kinematics import ControllerKinematics
 from dt2c_drake.control.pbvs import AdaptivePbvs
+from dt2c_drake.drake_failure import is_drake_failure
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.estimation.world_predictor import WorldTargetPredictor
@@ -183,7 +184,8 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
              record: str | Path | None = None, realtime_rate: float = 0.0) -> RunResult:
     """Simulates the experiment for ``duration_s`` (default: the scenario's).
 
-    A failure inside the simulation (e.g. the physics solver) ends the run early; the log up
+    A failure inside the simulation (e.g. the physics solver, or one of Drake's own checks:
+    :mod:`dt2c_drake.drake_failure`) ends the run early; the log up
     to there is kept and the error is reported in the result, never lost. A playback that
     cannot be written (``record``) is logged and left out of the result (``playback`` None);
     the run is kept."""
@@ -195,7 +197,9 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
     start, start_cpu = time.perf_counter(), time.process_time()
     try:
         simulator.AdvanceTo(duration_s)
-    except RuntimeError as exc:
+    except (RuntimeError, SystemExit) as exc:
+        if isinstance(exc, SystemExit) and not is_drake_failure(exc):
+            raise
         error = f"simulation stopped at t = {simulator.get_context().get_time():.3f} s: {exc}"
         log.error(error.splitlines()[0])
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu

@@ -13,7 +13,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows, distance_log
+from dt2c_drake.control.collision import (
+    ARM_LINKS,
+    CollisionModel,
+    DistancePair,
+    damper_rows,
+    distance_log,
+)
 from dt2c_drake.control.controller import (
     STATUS_STOPPED,
     WholeBodyController,
@@ -24,7 +30,7 @@ from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.wholebody import WholeBodyQp
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.floatmath import rigid_inverse
-from dt2c_drake.models import ARM_HOME, TARGET_FRAME, N
+from dt2c_drake.models import ARM_HOME, BASE_FRAME, TARGET_FRAME, N
 from dt2c_drake.params import CollisionParams, paper_params
 from dt2c_drake.sim.plant import base_command_to_joint_rates
 from dt2c_drake.sim.scenario import load_scenario
@@ -321,6 +327,27 @@ def test_clearances_along_a_run():
     assert distances["robot_target_distance_m"][0] < 0.3
     assert distances["robot_target_distance_m"][1] > 2.5
     assert np.all(distances["self_distance_m"] > 0.1)
+
+
+# A sample of a target_reverses_curved run (IPVS + vDT²C, seed 2, projected, dampers off) with
+# the chassis touching the vehicle: there Drake's gradient of two touching boxes fails its own
+# check (distance_to_shape_touching.cc), which pydrake raises as SystemExit.
+_TOUCHING_Q = [1.9771589298978434, -1.8802993809683068, 0.6106416936367073, 0.26593454820667084,
+               -1.208333201540216, 1.0739624454046004, 0.15463971457712758, 1.7365674196061556,
+               0.0006750677638700785]
+_TOUCHING_VEHICLE = [2.900000000000002, -0.8999999999999995, 0.6382372472496144]
+
+
+@pytest.mark.parametrize("links", ["metrics", "controller"])
+def test_touching_boxes_are_queried_again_not_fatal(links):
+    """The touching sample: the run's clearances and the controller's pairs are still given
+    (the state nudged by 1e-9), the contact at about zero distance, and the retry counted."""
+    model = CollisionModel((BASE_FRAME, *ARM_LINKS)) if links == "metrics" else CollisionModel()
+    model.set_state(np.array(_TOUCHING_Q), None, np.array(_TOUCHING_VEHICLE))
+    least = model.closest() if links == "metrics" else {
+        "target": min(p.d for p in model.pairs(C.d_i) if p.obstacle == "target")}
+    assert abs(least["target"]) < 1e-6
+    assert model.touching_retries == 1
 
 
 def test_no_target_known_leaves_only_the_robots_own_pairs():

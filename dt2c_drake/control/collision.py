@@ -31,6 +31,7 @@ the ground, a box under the robot that moves with the base's x and y (never yawi
 """
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -46,6 +47,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.control.detectability import velocity_damper
+from dt2c_drake.drake_failure import is_drake_failure
 from dt2c_drake.models import (
     BASE_FRAME,
     BASE_YAW,
@@ -70,6 +72,11 @@ _GROUND_SIZE_M = (20.0, 20.0, 0.2)  # top face at z = 0
 _FAR_M = 1.0e3  # where an unknown target is put: beyond every query
 _INACTIVE_BOUND = 1.0  # an inactive row: 0 qdot <= 1
 _OBSTACLE_RANK = {"base": 1, "ground": 2, "target": 3}
+# Drake's gradient of two touching boxes can fail its own check; the query is then tried
+# again with every joint moved by these (rad or m), each far below any distance that matters.
+_TOUCHING_NUDGES = (1e-9, 1e-7, 1e-5)
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(slots=True)
@@ -141,6 +148,7 @@ class CollisionModel:
         self._X_TV = vehicle_in_board()
         self._world = plant.world_frame()
         self._query_port = plant.get_geometry_query_input_port()
+        self.touching_retries = 0  # queries tried again after Drake's touching-box failure
 
     def set_state(self, q: np.ndarray, X_WT: np.ndarray | None,
                   vehicle_pose: np.ndarray | None = None) -> None:
@@ -159,9 +167,8 @@ class CollisionModel:
     def closest(self) -> dict[str, float]:
         """The least signed distance to each obstacle (``target``, ``base``, ``ground``) over
         the allowed pairs at the state set (inf: none)."""
-        query = self._query_port.Eval(self._plant_context)
         least = dict.fromkeys(("target", "base", "ground"), math.inf)
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(math.inf):
+        for pair in self._signed_distances(math.inf):
             a, b = pair.id_A, pair.id_B
             obstacle = self._obstacle[a if self._is_obstacle_of(a, b) else b]
             least[obstacle] = min(least[obstacle], float(pair.distance))
@@ -172,11 +179,11 @@ class CollisionModel:
         its row a (d_dot = a qdot for a static obstacle; qdot in the base-frame convention
         of :mod:`dt2c_drake.control.kinematics`), closest first."""
         plant, context = self.plant, self._plant_context
-        query = self._query_port.Eval(context)
+        signed_distances = self._signed_distances(max_distance)
         yaw = plant.GetPositions(context, self._robot)[BASE_YAW]
         c, s = math.cos(yaw), math.sin(yaw)
         out = []
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+        for pair in signed_distances:
             id_link, id_obstacle, p_link, p_obstacle, n = (
                 pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb, pair.nhat_BA_W)
             if self._is_obstacle_of(id_link, id_obstacle):
@@ -193,6 +200,40 @@ class CollisionModel:
                                     np.asarray(n)))
         out.sort(key=lambda p: p.d)
         return out
+
+    def _signed_distances(self, max_distance: float) -> list:
+        """SceneGraph's pairs within ``max_distance`` at the state set. Where two boxes touch
+        (|d| < 1e-14) Drake's normal can fail its own check (a pair of a run's log did:
+        tests/test_collision.py); the state is then nudged, every joint of the robot and the
+        vehicle by the same small amount, and the query run again, so that a control step
+        never dies on it (counted in ``touching_retries``, logged once)."""
+        pairs, failure = self._try_query(max_distance)
+        if failure is None:
+            return pairs
+        plant, context = self.plant, self._plant_context
+        q, target = (plant.GetPositions(context, m) for m in (self._robot, self._target))
+        for nudge in _TOUCHING_NUDGES:
+            plant.SetPositions(context, self._robot, q + nudge)
+            plant.SetPositions(context, self._target, target + nudge)
+            pairs, again = self._try_query(max_distance)
+            if again is None:
+                if not self.touching_retries:
+                    log.warning("collision query: %s (two touching boxes); queried again with "
+                                "every joint moved by %g", failure, nudge)
+                self.touching_retries += 1
+                return pairs
+        raise RuntimeError(f"collision query failed at q = {q.tolist()}, vehicle "
+                           f"{target.tolist()}, even nudged: {failure}") from failure
+
+    def _try_query(self, max_distance: float) -> tuple[list, SystemExit | None]:
+        """The query's pairs, or Drake's failed check (:mod:`dt2c_drake.drake_failure`)."""
+        query = self._query_port.Eval(self._plant_context)
+        try:
+            return query.ComputeSignedDistancePairwiseClosestPoints(max_distance), None
+        except SystemExit as exc:
+            if not is_drake_failure(exc):
+                raise
+            return [], exc
 
     def _is_obstacle_of(self, a: GeometryId, b: GeometryId) -> bool:
         """Whether ``a`` is the obstacle of the pair (a, b): the target before the ground
