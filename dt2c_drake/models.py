@@ -51,33 +51,40 @@ ARM_HOME = (-0.27, -1.356, 1.402, -0.046, 1.301, 0.0)
 _MARKER_STANDOFF_M = 5e-4
 
 
-def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None = None
-           ) -> ModelInstanceIndex:
+def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None = None,
+           visual: bool = True) -> ModelInstanceIndex:
     """Adds the one model of ``sdf``; without its ``<collision>`` elements if not
-    ``collision`` (the models reference no files, so the text parses from a string)."""
+    ``collision``, nor its ``<visual>`` ones if not ``visual`` (the models reference no
+    files, so the text parses from a string)."""
     parser = Parser(plant, prefix) if prefix else Parser(plant)
-    if collision:
+    if collision and visual:
         (instance,) = parser.AddModels(str(sdf))
         return instance
+    dropped = [tag for tag, kept in (("collision", collision), ("visual", visual)) if not kept]
     root = ET.parse(sdf).getroot()
     for link in root.iter("link"):
-        for element in link.findall("collision"):
+        for element in [e for tag in dropped for e in link.findall(tag)]:
             link.remove(element)
     (instance,) = parser.AddModelsFromString(ET.tostring(root, encoding="unicode"), "sdf")
     return instance
 
 
-def add_robot(plant: MultibodyPlant, collision: bool = True) -> ModelInstanceIndex:
+def add_robot(plant: MultibodyPlant, collision: bool = True, visual: bool = True
+              ) -> ModelInstanceIndex:
     """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order.
-    ``collision`` False: no collision geometry (see :func:`dt2c_drake.sim.plant.add_station`)."""
-    return _parse(plant, ROBOT_SDF, collision)
+    ``collision`` False: no collision geometry (see :func:`dt2c_drake.sim.plant.add_station`);
+    ``visual`` False: no visual geometry (a model for geometric queries only)."""
+    return _parse(plant, ROBOT_SDF, collision, visual=visual)
 
 
 def add_target(plant: MultibodyPlant, layout: MarkerLayout | None = None,
-               collision: bool = True) -> ModelInstanceIndex:
-    """Adds the Husky-sized target vehicle and its textured ArUco markers from ``layout``."""
+               collision: bool = True, visual: bool = True) -> ModelInstanceIndex:
+    """Adds the Husky-sized target vehicle and its textured ArUco markers from ``layout``
+    (``visual`` False: neither its visual geometry nor the markers)."""
+    target = _parse(plant, TARGET_SDF, collision, "target", visual)
+    if not visual:
+        return target
     layout = layout or marker_layout()
-    target = _parse(plant, TARGET_SDF, collision, "target")
     body = plant.GetBodyByName(TARGET_BODY, target)
     X_BT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
     for marker_id, mesh in marker_meshes(layout).items():

@@ -139,14 +139,14 @@ def test_marker_layout_is_a_rectangle_on_the_board_and_textures_exist():
         assert path.exists() and path.with_suffix(".png").exists()
 
 
-def _model_summary(collision: bool) -> tuple:
+def _model_summary(collision: bool, visual: bool = True) -> tuple:
     from pydrake.geometry import Role
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 
     plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3),
                                            DiagramBuilder())
-    robot = add_robot(plant, collision=collision)
-    target = add_target(plant, collision=collision)
+    robot = add_robot(plant, collision=collision, visual=visual)
+    target = add_target(plant, collision=collision, visual=visual)
     plant.Finalize()
     inspector = scene_graph.model_inspector()
     return (plant.num_collision_geometries(), len(inspector.GetAllGeometryIds(Role.kPerception)),
@@ -158,3 +158,11 @@ def test_models_without_collision_geometry_are_otherwise_the_same():
     with_collision, without = _model_summary(True), _model_summary(False)
     assert with_collision[0] > 0 and without[0] == 0
     assert with_collision[1:] == without[1:]  # same visuals, joints and masses
+
+
+def test_models_without_visual_geometry_keep_their_collision_geometry():
+    """The collision model's variant (control/collision.py): no visuals, not even the markers,
+    the same collision geometry, joints and masses."""
+    with_visual, without = _model_summary(True), _model_summary(True, visual=False)
+    assert with_visual[1] > 0 and without[1] == 0
+    assert with_visual[0] == without[0] and with_visual[2:] == without[2:]

@@ -71,7 +71,10 @@ GROUND_CARRIER = "base_y_link"  # moves with the base's x and y, never yaws
 _GROUND_SIZE_M = (20.0, 20.0, 0.2)  # top face at z = 0
 _FAR_M = 1.0e3  # where an unknown target is put: beyond every query
 _INACTIVE_BOUND = 1.0  # an inactive row: 0 qdot <= 1
+# A pair's obstacle is its geometry of higher rank: the target before the ground before the
+# chassis (the chassis is also a link, against the target); 0: a robot link only.
 _OBSTACLE_RANK = {"base": 1, "ground": 2, "target": 3}
+_OBSTACLES = {rank: name for name, rank in _OBSTACLE_RANK.items()}
 # Drake's gradient of two touching boxes can fail its own check; the query is then tried
 # again with every joint moved by these (rad or m), each far below any distance that matters.
 _TOUCHING_NUDGES = (1e-9, 1e-7, 1e-5)
@@ -94,6 +97,19 @@ class DistancePair:
     n: np.ndarray  # the unit normal from the obstacle to the link, in {W}
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Geometry:
+    """A geometry of the model: its body's frame F, its pose there (R_FG, p_FG), its body's
+    name, its own, and its obstacle's rank in ``_OBSTACLE_RANK`` (0: none)."""
+
+    frame: object
+    R_FG: np.ndarray
+    p_FG: np.ndarray
+    link: str
+    name: str
+    rank: int
+
+
 class CollisionModel:
     """The controller's collision model (module docstring): :meth:`set_state` places the
     robot at q (9: the plant's base x, y, yaw in {W}, then the arm) and the target vehicle
@@ -105,8 +121,9 @@ class CollisionModel:
         builder = DiagramBuilder()
         self.plant, self._scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         plant = self.plant
-        self._robot = add_robot(plant, collision=True)
-        self._target = add_target(plant, collision=True)
+        # collision geometry only: every pose update costs per geometry
+        self._robot = add_robot(plant, collision=True, visual=False)
+        self._target = add_target(plant, collision=True, visual=False)
         carrier = plant.GetBodyByName(GROUND_CARRIER, self._robot)
         x, y, z = _GROUND_SIZE_M
         self._ground = plant.RegisterCollisionGeometry(
@@ -137,12 +154,13 @@ class CollisionModel:
                       .AllowBetween(GeometrySet(arm), GeometrySet([*base, self._ground])))
         self._obstacle = {**dict.fromkeys(target, "target"), **dict.fromkeys(base, "base"),
                           self._ground: "ground"}
-        # per geometry: its body's frame, its pose there, and the link's name
         self._geometry = {}
         for g in [*near, *arm, *base, *target, self._ground]:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
-            self._geometry[g] = (body.body_frame(), inspector.GetPoseInFrame(g), body.name(),
-                                 inspector.GetName(g))
+            X_FG = inspector.GetPoseInFrame(g)
+            self._geometry[g] = _Geometry(body.body_frame(), X_FG.rotation().matrix(),
+                                          X_FG.translation(), body.name(), inspector.GetName(g),
+                                          _OBSTACLE_RANK.get(self._obstacle.get(g), 0))
         self._robot_v = slice(plant.GetJointByName("base_x", self._robot).velocity_start(),
                               plant.GetJointByName("base_x", self._robot).velocity_start() + N)
         self._X_TV = vehicle_in_board()
@@ -156,6 +174,8 @@ class CollisionModel:
         estimate ``X_WT`` (4 x 4) puts it (its planar pose: x, y and the yaw of its body), or
         at ``vehicle_pose`` (its joints' [x, y, yaw]); neither: none."""
         self.plant.SetPositions(self._plant_context, self._robot, q)
+        yaw = float(q[BASE_YAW])
+        self._cos_sin_yaw = math.cos(yaw), math.sin(yaw)
         if vehicle_pose is not None:
             target = vehicle_pose
         elif X_WT is None:
@@ -169,35 +189,32 @@ class CollisionModel:
         the allowed pairs at the state set (inf: none)."""
         least = dict.fromkeys(("target", "base", "ground"), math.inf)
         for pair in self._signed_distances(math.inf):
-            a, b = pair.id_A, pair.id_B
-            obstacle = self._obstacle[a if self._is_obstacle_of(a, b) else b]
-            least[obstacle] = min(least[obstacle], float(pair.distance))
+            obstacle = _OBSTACLES[max(self._geometry[pair.id_A].rank,
+                                      self._geometry[pair.id_B].rank)]
+            least[obstacle] = min(least[obstacle], pair.distance)
         return least
 
     def pairs(self, max_distance: float) -> list[DistancePair]:
         """The allowed pairs closer than ``max_distance`` at the state set, each with n, d and
         its row a (d_dot = a qdot for a static obstacle; qdot in the base-frame convention
         of :mod:`dt2c_drake.control.kinematics`), closest first."""
-        plant, context = self.plant, self._plant_context
-        signed_distances = self._signed_distances(max_distance)
-        yaw = plant.GetPositions(context, self._robot)[BASE_YAW]
-        c, s = math.cos(yaw), math.sin(yaw)
+        c, s = self._cos_sin_yaw
         out = []
-        for pair in signed_distances:
-            id_link, id_obstacle, p_link, p_obstacle, n = (
-                pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb, pair.nhat_BA_W)
-            if self._is_obstacle_of(id_link, id_obstacle):
-                id_link, id_obstacle, p_link, p_obstacle, n = (
-                    id_obstacle, id_link, p_obstacle, p_link, -n)
-            J = self._point_jacobian(id_link, p_link)
-            if self._obstacle[id_obstacle] != "target":  # on the robot: it moves with qdot
-                J = J - self._point_jacobian(id_obstacle, p_obstacle)
+        for pair in self._signed_distances(max_distance):
+            link, obstacle = self._geometry[pair.id_A], self._geometry[pair.id_B]
+            if link.rank > obstacle.rank:  # A is the obstacle
+                link, obstacle, p_link, p_obstacle, n = (
+                    obstacle, link, pair.p_BCb, pair.p_ACa, -pair.nhat_BA_W)
+            else:
+                p_link, p_obstacle, n = pair.p_ACa, pair.p_BCb, pair.nhat_BA_W
+            J = self._point_jacobian(link, p_link)
+            if obstacle.rank != _OBSTACLE_RANK["target"]:  # on the robot: it moves with qdot
+                J = J - self._point_jacobian(obstacle, p_obstacle)
             a = n @ J
             # plant base rates [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]
             a[0], a[1] = c * a[0] + s * a[1], -s * a[0] + c * a[1]
-            out.append(DistancePair(self._geometry[id_link][2], self._obstacle[id_obstacle],
-                                    self._geometry[id_obstacle][3], float(pair.distance), a,
-                                    np.asarray(n)))
+            out.append(DistancePair(link.link, _OBSTACLES[obstacle.rank], obstacle.name,
+                                    pair.distance, a, n))
         out.sort(key=lambda p: p.d)
         return out
 
@@ -235,19 +252,12 @@ class CollisionModel:
                 raise
             return [], exc
 
-    def _is_obstacle_of(self, a: GeometryId, b: GeometryId) -> bool:
-        """Whether ``a`` is the obstacle of the pair (a, b): the target before the ground
-        before the chassis (the chassis is also a link, against the target)."""
-        return _OBSTACLE_RANK.get(self._obstacle.get(a), 0) > _OBSTACLE_RANK.get(
-            self._obstacle.get(b), 0)
-
-    def _point_jacobian(self, geometry: GeometryId, p_GP: np.ndarray) -> np.ndarray:
+    def _point_jacobian(self, geometry: "_Geometry", p_GP: np.ndarray) -> np.ndarray:
         """The translational Jacobian (3 x 9, plant velocities of the robot) of the point
         ``p_GP`` of ``geometry``, in {W}."""
-        frame, X_FG, _, _ = self._geometry[geometry]
         J = self.plant.CalcJacobianTranslationalVelocity(
-            self._plant_context, JacobianWrtVariable.kV, frame, X_FG @ p_GP, self._world,
-            self._world)
+            self._plant_context, JacobianWrtVariable.kV, geometry.frame,
+            geometry.R_FG @ p_GP + geometry.p_FG, self._world, self._world)
         return J[:, self._robot_v]
 
 
