@@ -304,14 +304,42 @@ def test_while_the_servo_coasts_the_dampers_take_the_carried_vehicle():
 
 
 def test_dampers_that_cannot_all_be_kept_keep_the_closest():
-    """A vehicle overrunning a robot that does not move (its kinematics fixed): once the
-    collision dampers together are infeasible, the step is solved with the closest alone, so
-    the robot keeps backing away instead of stopping, and no step fails."""
-    system, context, simulator = _lost_target(0.6, [-2.0 * P.ipvs.frame_drift_std, 0.0, 0.0])
-    simulator.AdvanceTo(2.0)
-    assert system._qp.collision_relaxed_steps > 0
-    assert system.GetOutputPort("failures").Eval(context)[0] == 0
-    assert system.GetOutputPort("velocity_command").Eval(context)[0] < 0.0
+    """A vehicle turned 0.5 rad, overlapping the wrists, and closing at 1 m/s: the collision
+    dampers together are infeasible, so the step is solved with the closest alone, which
+    backs the robot away instead of failing."""
+    qp = WholeBodyQp("dt2c", collision=C)
+    base, arm = np.zeros(3), np.array(ARM_HOME)
+    q = _q(base, arm)
+    kin = qp.kinematics.compute(q)
+    X_CT = rigid_inverse(kin.X_WC) @ _X_WT(_near_board(base, arm, 0.5))
+    vehicle = _near_board(base, arm, -0.1) + np.array([0.0, 0.0, 0.5])
+    solution = qp.step(q, np.zeros(6), X_CT, v_WT=np.array([-1.0, 0.0, 0.0]),
+                       X_WT_obstacle=_X_WT(vehicle))
+    assert qp.collision_relaxed_steps == 1
+    assert solution.ok and solution.qdot[0] < 0.0
+
+
+def test_the_carried_vehicle_rests_against_the_robot_not_inside_it():
+    """Design 5 (docs/collision.md): a vehicle carried 1 m into a standing robot is cut back
+    along its motion to d_s from the robot's nearest link, to within the bisection's
+    resolution; one clear of the robot is left where it is; and a carry that even its last
+    measured pose leaves too close is cut back to that pose."""
+    base, arm = np.zeros(3), np.array(ARM_HOME)
+    q = _q(base, arm)
+    direction = np.array([-1.0, 0.0, 0.0])  # toward the robot
+    measured = _X_WT(_near_board(base, arm, 0.4))
+    carried = measured.copy()
+    carried[:3, 3] += 1.0 * direction
+    X = MODEL.back_off(q, carried, direction, 1.0, C.d_s)
+    np.testing.assert_allclose(X[:3, :3], carried[:3, :3])
+    cut = carried[0, 3] - X[0, 3]
+    assert 0.0 < -cut < 1.0 and np.allclose(X[1:3, 3], carried[1:3, 3])
+    MODEL.set_state(q, X)
+    assert C.d_s <= MODEL.closest()["target"] <= C.d_s + 1.0 / 1024 + 1e-9
+    np.testing.assert_array_equal(MODEL.back_off(q, measured, direction, 1.0, C.d_s), measured)
+    inside = _X_WT(_near_board(base, arm, -0.3))
+    np.testing.assert_allclose(
+        MODEL.back_off(q, inside + 0.0, direction, 0.1, C.d_s)[0, 3], inside[0, 3] + 0.1)
 
 
 def test_clearances_along_a_run():

@@ -75,9 +75,11 @@ _INACTIVE_BOUND = 1.0  # an inactive row: 0 qdot <= 1
 # chassis (the chassis is also a link, against the target); 0: a robot link only.
 _OBSTACLE_RANK = {"base": 1, "ground": 2, "target": 3}
 _OBSTACLES = {rank: name for name, rank in _OBSTACLE_RANK.items()}
+_TARGET_RANK = _OBSTACLE_RANK["target"]
 # Drake's gradient of two touching boxes can fail its own check; the query is then tried
 # again with every joint moved by these (rad or m), each far below any distance that matters.
 _TOUCHING_NUDGES = (1e-9, 1e-7, 1e-5)
+_BACK_OFF_BISECTIONS = 10  # CollisionModel.back_off: its cut to 1/1024 of the travel
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +210,7 @@ class CollisionModel:
             else:
                 p_link, p_obstacle, n = pair.p_ACa, pair.p_BCb, pair.nhat_BA_W
             J = self._point_jacobian(link, p_link)
-            if obstacle.rank != _OBSTACLE_RANK["target"]:  # on the robot: it moves with qdot
+            if obstacle.rank != _TARGET_RANK:  # on the robot: it moves with qdot
                 J = J - self._point_jacobian(obstacle, p_obstacle)
             a = n @ J
             # plant base rates [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]
@@ -217,6 +219,37 @@ class CollisionModel:
                                     pair.distance, a, n))
         out.sort(key=lambda p: p.d)
         return out
+
+    def back_off(self, q: np.ndarray, X_WT: np.ndarray, direction: np.ndarray, travel: float,
+                 d_min: float) -> np.ndarray:
+        """The vehicle placed by ``X_WT`` (4 x 4), moved there along ``direction`` (3, unit)
+        by ``travel``, cut back against that motion by the least cut in [0, travel] that
+        leaves none of the robot's links (at ``q``) within ``d_min`` of it (to 1/1024 of the
+        travel, by bisection); the whole travel if even that does not. The state is left
+        set at ``q`` and the result."""
+        def placed(cut: float) -> tuple[np.ndarray, bool]:
+            X = X_WT.copy()
+            X[:3, 3] -= cut * direction
+            self.set_state(q, X)
+            return X, any(self._geometry[p.id_A].rank == _TARGET_RANK
+                          or self._geometry[p.id_B].rank == _TARGET_RANK
+                          for p in self._signed_distances(d_min))
+        X, too_close = placed(0.0)
+        if not too_close or not travel > 0.0:
+            return X
+        X_far, too_close = placed(travel)
+        if too_close:
+            return X_far
+        near, far = 0.0, travel
+        for _ in range(_BACK_OFF_BISECTIONS):
+            cut = 0.5 * (near + far)
+            X, too_close = placed(cut)
+            if too_close:
+                near = cut
+            else:
+                far, X_far = cut, X
+        self.set_state(q, X_far)
+        return X_far
 
     def _signed_distances(self, max_distance: float) -> list:
         """SceneGraph's pairs within ``max_distance`` at the state set. Where two boxes touch

@@ -200,8 +200,9 @@ class WholeBodyController(LeafSystem):
         X_CT = X_WT = X_WT_obstacle = goal = None
         v_WT = None if self._v_WT is None else self._v_WT.Eval(context)
         B_v_E = _ZEROS_6 if lost else self._B_v_E.Eval(context)
+        q = None if kin is None else kin.q
         if lost:
-            X_WT, v_WT = self._guarded_target(memory, t)
+            X_WT, v_WT = self._guarded_target(memory, t, q)
         elif self._measurement.is_valid(context):
             X_CT = self._measurement.X_CT.Eval(context).GetAsMatrix4()
             goal = self._measurement.goal_of(context)
@@ -209,12 +210,11 @@ class WholeBodyController(LeafSystem):
             X_WT = np.eye(4)
             X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
             if self._guard_horizon_s is not None:
-                X_WT_obstacle, v_WT = self._guarded_target(memory, t)
+                X_WT_obstacle, v_WT = self._guarded_target(memory, t, q)
         if kin is None:  # a non-finite robot state
             solution = QpSolution(np.zeros(N_X), False, STATUS_NONFINITE_INPUT, 0, 0.0)
         else:
-            solution = self._qp.step(kin.q, B_v_E, X_CT, X_WT, kin, goal, v_WT,
-                                     X_WT_obstacle)
+            solution = self._qp.step(q, B_v_E, X_CT, X_WT, kin, goal, v_WT, X_WT_obstacle)
         if lost and solution.ok and not self._qp.collision_rows_active:
             return self._stop(discrete_state)  # no damper acts: the paper's stop
         discrete_state.set_value(self._command, np.minimum(  # np.clip, without its wrapper
@@ -249,10 +249,18 @@ class WholeBodyController(LeafSystem):
         discrete_state.set_value(self._info, _STOPPED_INFO)
         return _SUCCEEDED
 
-    def _guarded_target(self, memory: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The guard's target (:func:`carried_target`) from the remembered one."""
+    def _guarded_target(self, memory: np.ndarray, t: float, q: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """The guard's target (:func:`carried_target`) from the remembered one, cut back off
+        the robot at ``q`` (:meth:`WholeBodyQp.carried_off_robot`; None: not cut)."""
         X_WT = np.eye(4)
         X_WT[:3] = memory[_TARGET_POSE].reshape(3, 4)
-        return carried_target(X_WT, memory[_TARGET_VELOCITY], t - memory[_TARGET_TIME],
-                              self._guard_horizon_s, self._guard_acceleration,
-                              self._guard_moving_speed, self._guard_top_speed)
+        v_0 = memory[_TARGET_VELOCITY]
+        X, v = carried_target(X_WT, v_0, t - memory[_TARGET_TIME], self._guard_horizon_s,
+                              self._guard_acceleration, self._guard_moving_speed,
+                              self._guard_top_speed)
+        speed_0 = math.hypot(v_0[0], v_0[1])
+        if q is not None and speed_0 > 0.0:
+            travel = math.dist(X[:3, 3], X_WT[:3, 3])
+            X = self._qp.carried_off_robot(q, X, v_0 / speed_0, travel)
+        return X, v

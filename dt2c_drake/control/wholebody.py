@@ -322,6 +322,13 @@ class WholeBodyQp:
         self.collision_steps += bool(self._collision_active)
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
+    def carried_off_robot(self, q: np.ndarray, X_WT: np.ndarray, direction: np.ndarray,
+                          travel: float) -> np.ndarray:
+        """A carried vehicle's pose ``X_WT`` (moved by ``travel`` along ``direction``, 3, unit)
+        cut back so that no robot link is within d_s of it (:meth:`CollisionModel.back_off`):
+        the guard's worst case never lies inside the robot (docs/collision.md)."""
+        return self._collision.back_off(q, X_WT, direction, travel, self._collision_params.d_s)
+
     @property
     def detectability_rows_active(self) -> int:
         """How many of the last step's detectability dampers were active (0 without the task)."""
