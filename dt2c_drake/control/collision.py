@@ -46,7 +46,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from dt2c_drake.control.detectability import velocity_damper
+from dt2c_drake.control.detectability import eased, velocity_damper
 from dt2c_drake.drake_failure import is_drake_failure
 from dt2c_drake.models import (
     BASE_FRAME,
@@ -301,8 +301,7 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
     inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's velocity in {W} (None: static).
     As vDT²C's dampers (``detectability_rows``), a bound the box [x_lower, x_upper] cannot
-    meet (inside d_s the bound asks for motion away) is eased to half the fastest reachable
-    rate along the row, so that each row alone is satisfiable. Returns the rows set."""
+    meet (inside d_s the bound asks for motion away) is ``eased``. Returns the rows set."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0
@@ -318,7 +317,7 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
         bound -= closing
         np.negative(pair.a, out=A[k])
         fastest = float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum())
-        u[k] = max(bound, 0.5 * fastest)
+        u[k] = eased(bound, fastest)
         k += 1
     return k
 

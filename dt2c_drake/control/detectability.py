@@ -130,6 +130,13 @@ def velocity_damper(rho: float, rho_i: float, rho_s: float, eta: float) -> float
     return eta * (rho - rho_s) / (rho_i - rho_s)
 
 
+def eased(bound: float, fastest: float) -> float:
+    """A damper's bound a . qdot <= ``bound``, eased where the joints' box cannot meet it:
+    to no less than half its fastest reachable rate ``fastest`` (the least a . qdot over the
+    box), so that the row alone is satisfiable with room to spare."""
+    return max(bound, 0.5 * fastest)
+
+
 def detectability_rows(det: Detectability, limits: DetectabilityLimits, rho_i: float,
                        rho_s: float, eta: float, image_rho_i: float, image_rho_s: float,
                        lower: np.ndarray, upper: np.ndarray, A: np.ndarray, b: np.ndarray
@@ -140,8 +147,7 @@ def detectability_rows(det: Detectability, limits: DetectabilityLimits, rho_i: f
     0 qdot <= 1. Returns the number of active rows.
 
     A damper that asks for more than the joints' box [``lower``, ``upper``] can deliver
-    (beyond rho_s the bound is negative) is eased to half the fastest reachable rate, the
-    smallest a . qdot over the box, so that each row alone is satisfiable."""
+    (beyond rho_s the bound is negative) is :func:`eased`."""
     sign_x = 1.0 if det.phi_x >= 0.0 else -1.0
     sign_y = 1.0 if det.phi_y >= 0.0 else -1.0
     bounds = (velocity_damper(limits.max_view_angle - det.alpha, rho_i, rho_s, eta),
@@ -161,6 +167,6 @@ def detectability_rows(det: Detectability, limits: DetectabilityLimits, rho_i: f
             A[k] = 0.0
             b[k] = _INACTIVE_BOUND
         else:
-            b[k] = max(bound, 0.5 * fastest[k])
+            b[k] = eased(bound, fastest[k])
             active += 1
     return active
