@@ -12,6 +12,7 @@ from dt2c_drake.analysis.loss import bearing_deg, board_view_angle_deg
 from dt2c_drake.analysis.metrics import pose_errors, run_summary
 from dt2c_drake.analysis.report import markdown_report
 from dt2c_drake.cli import main as dt2c
+from dt2c_drake.control.controller import WholeBodyController
 from dt2c_drake.experiment import build_experiment, configure, run, simulate
 from dt2c_drake.params import paper_params
 from dt2c_drake.sim.camera import EyeInHandCamera
@@ -322,3 +323,28 @@ def test_vdt2c_turns_an_oblique_board_toward_the_camera_and_keeps_it_detected():
     assert alpha["apvs+vdt2c"][-1] < alpha["apvs+dt2c"][-1] - 15.0
     assert np.mean(logs["apvs+vdt2c"]["detection_valid"]) > 0.9
     assert logs["apvs+vdt2c"]["qp_failures"][-1] == 0
+
+
+@pytest.mark.parametrize("message, kept", [
+    ("Failure at geometry/proximity/distance_to_shape_touching.cc:122", True),
+    ("a real exit", False)])
+def test_a_failed_drake_check_ends_the_run_keeping_its_log(monkeypatch, message, kept):
+    """pydrake raises a failed DRAKE_DEMAND as SystemExit ("Failure at ..."): the run ends
+    there with the error reported and the log kept; any other SystemExit still exits."""
+    update = WholeBodyController._update
+
+    def failing(self, context, state):
+        if context.get_time() >= 0.2:
+            raise SystemExit(message)
+        return update(self, context, state)
+
+    monkeypatch.setattr(WholeBodyController, "_update", failing)  # before its event is declared
+    experiment = build_experiment(configure(load_scenario("static_target"), "apvs+dt2c",
+                                            camera="projected", duration_s=0.5))
+    if not kept:
+        with pytest.raises(SystemExit):
+            simulate(experiment)
+        return
+    result = simulate(experiment)
+    assert result.error.startswith("simulation stopped at t = 0.2") and message in result.error
+    assert 0.15 < result.log["t"][-1] <= 0.2 + 1e-9
