@@ -319,6 +319,31 @@ def test_dampers_that_cannot_all_be_kept_keep_the_closest():
     assert solution.ok and solution.qdot[0] < 0.0
 
 
+def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
+    """Design 6 (docs/collision.md): a vehicle at the wrist closing at 1 m/s asks for more
+    retreat than the robot has. The row's bound is the least rate (1b)-(1d) allow on the
+    inset box (HiGHS's LP), well beyond the old easing's half of the box's fastest rate,
+    and the QP meets it."""
+    from scipy.optimize import linprog
+
+    qp = WholeBodyQp("dt2c", collision=C)
+    base, arm = np.zeros(3), np.array(ARM_HOME)
+    q = _q(base, arm)
+    kin = qp.kinematics.compute(q)
+    X_CT = rigid_inverse(kin.X_WC) @ _X_WT(_near_board(base, arm, 0.5))
+    solution = qp.step(q, np.zeros(6), X_CT, v_WT=np.array([-1.0, 0.0, 0.0]),
+                       X_WT_obstacle=_X_WT(_near_board(base, arm, 0.0)))
+    a, bound = qp.C[0, :N], qp.u[0]
+    lower, upper = qp.x_lower, qp.x_upper
+    inset = 0.5 * P.whole_body_qp.scale_margin * (upper - lower)
+    lp = linprog(np.r_[a, np.zeros(6)], A_eq=qp.G, b_eq=qp.b,
+                 bounds=list(zip(lower + inset, upper - inset, strict=True)))
+    assert bound == pytest.approx(lp.fun, abs=1e-6)
+    box_fastest = np.minimum(a * lower[:N], a * upper[:N]).sum()
+    assert bound < 0.7 * box_fastest  # the old easing: 0.5
+    assert solution.ok and a @ solution.qdot[:N] <= bound + 1e-6
+
+
 def test_the_carried_vehicle_rests_against_the_robot_not_inside_it():
     """Design 5 (docs/collision.md): a vehicle carried 1 m into a standing robot is cut back
     along its motion to d_s from the robot's nearest link, to within the bisection's

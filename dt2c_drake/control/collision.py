@@ -33,6 +33,7 @@ the ground, a box under the robot that moves with the base's x and y (never yawi
 import dataclasses
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.geometry import (
@@ -296,12 +297,17 @@ class CollisionModel:
 
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
                 x_upper: np.ndarray, A: np.ndarray, u: np.ndarray,
-                v_obstacle: np.ndarray | None = None) -> int:
+                v_obstacle: np.ndarray | None = None,
+                fastest_rate: Callable[[np.ndarray], float | None] | None = None) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
     inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's velocity in {W} (None: static).
-    As vDT²C's dampers (``detectability_rows``), a bound the box [x_lower, x_upper] cannot
-    meet (inside d_s the bound asks for motion away) is ``eased``. Returns the rows set."""
+    A bound that asks for motion away (negative: inside d_s, or a target closing in) is
+    eased to ``fastest_rate`` of its row (the least rate the QP's own constraints allow,
+    :class:`~dt2c_drake.control.qp.FastestRate`) where that is above it: a robot that
+    cannot give way fast enough gives way as fast as it can. Without ``fastest_rate``, or if
+    it fails, as vDT²C's dampers (``detectability_rows``): a bound the box [x_lower, x_upper]
+    cannot meet is ``eased``. Returns the rows set."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0
@@ -316,8 +322,11 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
             continue
         bound -= closing
         np.negative(pair.a, out=A[k])
-        fastest = float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum())
-        u[k] = eased(bound, fastest)
+        rate = fastest_rate(A[k]) if fastest_rate is not None and bound < 0.0 else None
+        if rate is not None:
+            u[k] = max(bound, rate)
+        else:
+            u[k] = eased(bound, float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum()))
         k += 1
     return k
 

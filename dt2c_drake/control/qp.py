@@ -237,3 +237,38 @@ class LargestFeasibleScale:
             d -= z_in @ self._C
             bound = float(z_in @ u)
         return bound + float(np.maximum(d * self._lower, d * self._upper).sum())
+
+
+class FastestRate:
+    """The least a . qdot (a, 9: a damper's row) for which (1b)-(1d) stay feasible, with the
+    reference scaling's margin: the LP min a . qdot s.t. G x = b and x in the box
+    [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range, solved by
+    ProxQP with :class:`LargestFeasibleScale`'s settings (warm-started, a tiny
+    regularisation). The rate of the solver's x is returned, a rate some x in the inset
+    box realises (to the solver's tolerance) and so one the QP can meet with room to spare;
+    None if the solver failed."""
+
+    def __init__(self, params: PaperParams) -> None:
+        p = params.whole_body_qp
+        self._solver = WarmStartedQp(N_X, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
+                                     p.scale_lp_max_iter)
+        settings = self._solver.qp.settings
+        settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
+        settings.eps_duality_gap_abs = p.scale_lp_eps_abs
+        self._H = np.eye(N_X) * p.scale_lp_regularization
+        self._g = np.zeros(N_X)
+        self._margin = p.scale_margin
+        self._lower, self._upper = np.zeros(N_X), np.zeros(N_X)
+
+    def solve(self, a: np.ndarray, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray,
+              x_upper: np.ndarray) -> float | None:
+        self._g[:N] = a
+        inset = (0.5 * self._margin) * (x_upper - x_lower)
+        np.add(x_lower, inset, out=self._lower)
+        np.subtract(x_upper, inset, out=self._upper)
+        status, _ = self._solver.solve_or_restart(
+            (self._H, self._g, G, b, self._lower, self._upper), True)
+        if status != SOLVED:
+            return None
+        rate = float(self._solver.qp.results.x[:N] @ a)
+        return rate if math.isfinite(rate) else None

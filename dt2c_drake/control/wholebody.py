@@ -89,6 +89,7 @@ from dt2c_drake.control.qp import (
     N_SLACK,
     N_X,
     SOLVED,
+    FastestRate,
     LargestFeasibleScale,
     QpSolution,
     WarmStartedQp,
@@ -175,6 +176,10 @@ class WholeBodyQp:
         n_det = N_ROWS if self.policy.detectability is not None else 0
         self._collision_params = collision
         self._collision = CollisionModel() if collision is not None else None
+        # an unreachable collision damper's easing (design 6, docs/collision.md)
+        rate = FastestRate(P) if collision is not None else None
+        self._fastest_rate = None if rate is None else (
+            lambda a: rate.solve(a, self.G, self.b, self.x_lower, self.x_upper))
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
                                       p.qp_max_iter, n_in)
@@ -318,7 +323,7 @@ class WholeBodyQp:
         self.collision_pairs = self._collision.pairs(reach)
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
-                                             self._u_collision, v_WT)
+                                             self._u_collision, v_WT, self._fastest_rate)
         self.collision_steps += bool(self._collision_active)
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
