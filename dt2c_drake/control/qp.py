@@ -156,6 +156,18 @@ class WarmStartedQp:
         return info.status, info.iter
 
 
+def _lp_solver(params: PaperParams, n: int, n_in: int = 0) -> WarmStartedQp:
+    """A warm-started ProxQP solver for an LP of ``n`` variables on (1b)'s equalities, with
+    the YAML's LP settings and its duality-gap test (an LP's residuals alone do not bound its
+    optimum)."""
+    p = params.whole_body_qp
+    solver = WarmStartedQp(n, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
+                           p.scale_lp_max_iter, n_in)
+    solver.qp.settings.check_duality_gap = True
+    solver.qp.settings.eps_duality_gap_abs = p.scale_lp_eps_abs
+    return solver
+
+
 class LargestFeasibleScale:
     """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible, with a margin:
     the largest alpha in [0, 1] for which G x = alpha b has a solution x in the box
@@ -170,12 +182,8 @@ class LargestFeasibleScale:
         """``n_in``: the number of inequality rows of the QP (0: none)."""
         p = params.whole_body_qp
         n = N_X + 1
-        self._solver = WarmStartedQp(n, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
-                                      p.scale_lp_max_iter, n_in)
+        self._solver = _lp_solver(params, n, n_in)
         self._C = np.zeros((n_in, n)) if n_in else None
-        settings = self._solver.qp.settings
-        settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
-        settings.eps_duality_gap_abs = p.scale_lp_eps_abs
         self._H = np.eye(n) * p.scale_lp_regularization
         self._g = np.zeros(n)
         self._g[N_X] = -1.0  # maximise alpha
@@ -250,11 +258,7 @@ class FastestRate:
 
     def __init__(self, params: PaperParams) -> None:
         p = params.whole_body_qp
-        self._solver = WarmStartedQp(N_X, N_SLACK, p.scale_lp_eps_abs, p.scale_lp_eps_infeasible,
-                                     p.scale_lp_max_iter)
-        settings = self._solver.qp.settings
-        settings.check_duality_gap = True  # an LP's residuals alone do not bound its optimum
-        settings.eps_duality_gap_abs = p.scale_lp_eps_abs
+        self._solver = _lp_solver(params, N_X)
         self._H = np.eye(N_X) * p.scale_lp_regularization
         self._g = np.zeros(N_X)
         self._margin = p.scale_margin
