@@ -185,10 +185,9 @@ def simulate(experiment: Experiment, duration_s: float | None = None,
     """Simulates the experiment for ``duration_s`` (default: the scenario's).
 
     A failure inside the simulation (e.g. the physics solver, or one of Drake's own checks:
-    :mod:`dt2c_drake.drake_failure`) ends the run early; the log up
-    to there is kept and the error is reported in the result, never lost. A playback that
-    cannot be written (``record``) is logged and left out of the result (``playback`` None);
-    the run is kept."""
+    :mod:`dt2c_drake.drake_failure`) ends the run early; the log up to there is kept and the
+    error is reported in the result, never lost. A playback that cannot be written
+    (``record``) is logged and left out of the result (``playback`` None); the run is kept."""
     duration_s = experiment.scenario.duration_s if duration_s is None else duration_s
     simulator = Simulator(experiment.diagram)
     simulator.set_target_realtime_rate(realtime_rate)

@@ -142,4 +142,3 @@ def on_vehicle(X_TF: np.ndarray) -> tuple[list[list[float]], list[float]]:
     takes)."""
     X_VF = np.linalg.inv(vehicle_in_board()) @ X_TF
     return X_VF[:3, :3].tolist(), X_VF[:3, 3].tolist()
-

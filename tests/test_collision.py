@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
+from scipy.optimize import linprog
 
 from dt2c_drake.control.collision import (
     ARM_LINKS,
@@ -320,12 +321,9 @@ def test_dampers_that_cannot_all_be_kept_keep_the_closest():
 
 
 def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
-    """Design 6 (docs/collision.md): a vehicle at the wrist closing at 1 m/s asks for more
-    retreat than the robot has. The row's bound is the least rate (1b)-(1d) allow on the
-    inset box (HiGHS's LP), well beyond the old easing's half of the box's fastest rate,
-    and the QP meets it."""
-    from scipy.optimize import linprog
-
+    """A vehicle at the wrist closing at 1 m/s asks for more retreat than the robot has. The
+    row's bound is the least rate (1b)-(1d) allow on the inset box (HiGHS's LP), well
+    beyond half of the box's fastest rate (vDT²C's easing), and the QP meets it."""
     qp = WholeBodyQp("dt2c", collision=C)
     base, arm = np.zeros(3), np.array(ARM_HOME)
     q = _q(base, arm)
@@ -340,15 +338,15 @@ def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
                  bounds=list(zip(lower + inset, upper - inset, strict=True)))
     assert bound == pytest.approx(lp.fun, abs=1e-6)
     box_fastest = np.minimum(a * lower[:N], a * upper[:N]).sum()
-    assert bound < 0.7 * box_fastest  # the old easing: 0.5
+    assert bound < 0.7 * box_fastest  # vDT²C's easing: 0.5
     assert solution.ok and a @ solution.qdot[:N] <= bound + 1e-6
 
 
 def test_the_carried_vehicle_rests_against_the_robot_not_inside_it():
-    """Design 5 (docs/collision.md): a vehicle carried 1 m into a standing robot is cut back
-    along its motion to d_s from the robot's nearest link, to within the bisection's
-    resolution; one clear of the robot is left where it is; and a carry that even its last
-    measured pose leaves too close is cut back to that pose."""
+    """The guard's carried vehicle never lies inside the robot: one carried 1 m into a
+    standing robot is cut back along its motion to d_s from the robot's nearest link, to
+    within the bisection's resolution; one clear of the robot is left where it is; and a
+    carry that even its last measured pose leaves too close is cut back to that pose."""
     base, arm = np.zeros(3), np.array(ARM_HOME)
     q = _q(base, arm)
     direction = np.array([-1.0, 0.0, 0.0])  # toward the robot

@@ -266,6 +266,7 @@ class FastestRate:
 
     def solve(self, a: np.ndarray, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray,
               x_upper: np.ndarray) -> float | None:
+        """The rate for the row ``a`` (9) on the QP's G, b and box (class docstring)."""
         self._g[:N] = a
         inset = (0.5 * self._margin) * (x_upper - x_lower)
         np.add(x_lower, inset, out=self._lower)

@@ -176,7 +176,8 @@ class WholeBodyQp:
         n_det = N_ROWS if self.policy.detectability is not None else 0
         self._collision_params = collision
         self._collision = CollisionModel() if collision is not None else None
-        # an unreachable collision damper's easing (design 6, docs/collision.md)
+        # eases a collision damper that asks for motion away to the fastest rate its row can
+        # have under (1b)-(1d) (damper_rows)
         rate = FastestRate(P) if collision is not None else None
         self._fastest_rate = None if rate is None else (
             lambda a: rate.solve(a, self.G, self.b, self.x_lower, self.x_upper))
