@@ -29,6 +29,7 @@ from dt2c_drake.drake_failure import is_drake_failure
 from dt2c_drake.estimation.measurement import GoalMeasurement
 from dt2c_drake.estimation.predictor import TargetPredictor
 from dt2c_drake.estimation.world_predictor import WorldTargetPredictor
+from dt2c_drake.models import Board
 from dt2c_drake.params import paper_params
 from dt2c_drake.sim.camera import CAMERA_MODES, add_target_sensing
 from dt2c_drake.sim.odometry import Odometry
@@ -97,7 +98,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
     avoid = scenario.whole_body.collision_avoidance
     pbvs = builder.AddNamedSystem("adaptive_pbvs", AdaptivePbvs(
         strategy.servo, rate, robot.C_t_E, recovery=recovery, target_motion=avoid,
-        X_TCstar=X_TCstar))
+        X_TCstar=X_TCstar, board=scenario.target.board))
     odometry, model = None, None  # the predictor's model output (logged)
     if strategy.servo == "apvs":
         predictor = builder.AddNamedSystem("target_predictor", TargetPredictor(
@@ -111,7 +112,8 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         builder.Connect(station.robot_state, odometry.robot_state)
         predictor = builder.AddNamedSystem("world_target_predictor", WorldTargetPredictor(
             scenario.camera.period_s, detector.release_offset_s,
-            scenario.detector.latency_s + scenario.faults.extra_latency_s))
+            scenario.detector.latency_s + scenario.faults.extra_latency_s,
+            board=scenario.target.board))
         _connect_measurement(builder, detector, goal, predictor)
         builder.Connect(kinematics.kinematics, predictor.kinematics)
         for consumer in (predictor, pbvs):
@@ -123,7 +125,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         reference_scaling=scenario.whole_body.reference_scaling,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
         limits=DetectabilityLimits.from_vision(scenario.vision()),
-        collision=paper_params().collision if avoid else None,
+        collision=paper_params().collision if avoid else None, board=scenario.target.board,
         stalls=scenario.faults.stall_intervals()))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
@@ -238,11 +240,12 @@ def configure(scenario: Scenario, strategy: str | None = None, seed: int | None 
     return scenario
 
 
-def clearance_summary(log: dict[str, np.ndarray]) -> dict[str, float]:
+def clearance_summary(log: dict[str, np.ndarray], board: Board = None) -> dict[str, float]:
     """``min_robot_target_distance_m`` and ``min_self_distance_m`` (the true poses' signed
     distances, :func:`~dt2c_drake.control.collision.distance_log`) and, with simulated
-    contact, ``contact_time_s`` (the logged samples with a robot-target contact)."""
-    distances = distance_log(log["q"], log["target_q"])
+    contact, ``contact_time_s`` (the logged samples with a robot-target contact); ``board``:
+    the vehicle's (:data:`~dt2c_drake.models.Board`)."""
+    distances = distance_log(log["q"], log["target_q"], board)
     summary = {"min_robot_target_distance_m": float(distances["robot_target_distance_m"].min()),
                "min_self_distance_m": float(distances["self_distance_m"].min())}
     if "robot_target_contacts" in log:
@@ -262,7 +265,7 @@ def run(scenario: Scenario, meshcat: Meshcat | None = None,
     result = simulate(experiment, record=record)
     summary = run_summary(result.log, reacquire=scenario.loss_policy == "recover")
     if scenario.robot_target_contact or scenario.whole_body.collision_avoidance:
-        summary.update(clearance_summary(result.log))
+        summary.update(clearance_summary(result.log, scenario.target.board))
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, renderer=scenario.renderer,
                    wall_s=result.wall_s, cpu_s=result.cpu_s, sim_s=result.sim_s,

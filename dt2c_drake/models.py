@@ -12,7 +12,6 @@ then the six UR5e joints; velocities likewise (world-frame rates of the base joi
 import functools
 import math
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import GeometryInstance, Mesh
@@ -47,21 +46,21 @@ BASE_YAW = BASE_JOINTS.index("base_yaw")  # index of the base's yaw in q (and qd
 # {B}, image y down, camera about 1.0 m high (found by least squares on this model).
 ARM_HOME = (-0.27, -1.356, 1.402, -0.046, 1.301, 0.0)
 
+# Where the marker board stands on the vehicle: {T}'s position [x, z] in {V} (its rear face's
+# centre; y = 0, the axes as the model's); None: the model's, on its mast.
+Board = tuple[float, float] | list[float] | None
+
 # Markers sit this far in front of the board so that their faces never z-fight with it.
 _MARKER_STANDOFF_M = 5e-4
 
 
-def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None = None,
-           visual: bool = True) -> ModelInstanceIndex:
-    """Adds the one model of ``sdf``; without its ``<collision>`` elements if not
+def _parse(plant: MultibodyPlant, root: ET.Element, collision: bool,
+           prefix: str | None = None, visual: bool = True) -> ModelInstanceIndex:
+    """Adds the one model of the SDF ``root``; without its ``<collision>`` elements if not
     ``collision``, nor its ``<visual>`` ones if not ``visual`` (the models reference no
     files, so the text parses from a string)."""
     parser = Parser(plant, prefix) if prefix else Parser(plant)
-    if collision and visual:
-        (instance,) = parser.AddModels(str(sdf))
-        return instance
     dropped = [tag for tag, kept in (("collision", collision), ("visual", visual)) if not kept]
-    root = ET.parse(sdf).getroot()
     for link in root.iter("link"):
         for element in [e for tag in dropped for e in link.findall(tag)]:
             link.remove(element)
@@ -69,19 +68,71 @@ def _parse(plant: MultibodyPlant, sdf: Path, collision: bool, prefix: str | None
     return instance
 
 
+def _pose(element: ET.Element) -> np.ndarray:
+    return np.array(element.find("pose").text.split(), dtype=float)
+
+
+def _box(link: ET.Element, tag: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, size) in the link's frame of its ``tag`` element ``name``, a box."""
+    element = next(e for e in link.findall(tag) if e.get("name") == name)
+    return _pose(element)[:3], np.array(element.find("geometry/box/size").text.split(),
+                                        dtype=float)
+
+
+def _target_root(board: Board) -> ET.Element:
+    """The target's SDF, its marker board moved so that {T} is at ``board`` in {V} (its
+    mast, which holds the board at the model's place, left out); None: the model's."""
+    root = ET.parse(TARGET_SDF).getroot()
+    if board is None:
+        return root
+    x_VT, z_VT = board
+    link = next(e for e in root.iter("link") if e.get("name") == TARGET_BODY)
+    thickness = _box(link, "collision", "board")[1][0]
+    for element in link:
+        if element.get("name") == "board":  # its visual and its collision box
+            element.find("pose").text = f"{x_VT + thickness / 2} 0 {z_VT} 0 0 0"
+    link.remove(next(e for e in link.findall("visual") if e.get("name") == "mast"))
+    frame = next(e for e in root.iter("frame") if e.get("name") == TARGET_FRAME)
+    rpy = frame.find("pose").text.split()[3:]
+    frame.find("pose").text = " ".join([str(x_VT), "0", str(z_VT), *rpy])
+    return root
+
+
+def board_mount_error(board: Board) -> str | None:
+    """Why the board cannot stand at ``board`` ({T} at [x, z] in {V}), or None: it must lie
+    above the ground and clear of the vehicle's chassis box (its collision box, which holds
+    every visual of the vehicle)."""
+    if board is None:
+        return None
+    if len(board) != 2:
+        return f"expected [x, z] of the board's centre in the vehicle's frame, got {board}"
+    link = next(e for e in _target_root(board).iter("link") if e.get("name") == TARGET_BODY)
+    board_centre, board_size = _box(link, "collision", "board")
+    chassis_centre, chassis_size = _box(link, "collision", "chassis")
+    if board_centre[2] - board_size[2] / 2 < 0.0:
+        return f"the board ({board_size[2]} m high) reaches below the ground at z = {board[1]}"
+    gap = np.abs(board_centre - chassis_centre) - (board_size + chassis_size) / 2
+    if np.all(gap < 0.0):
+        return (f"the board at {list(board)} overlaps the vehicle's chassis box "
+                f"({chassis_size.tolist()} m at {chassis_centre.tolist()})")
+    return None
+
+
 def add_robot(plant: MultibodyPlant, collision: bool = True, visual: bool = True
               ) -> ModelInstanceIndex:
     """Adds the RB-KAIROS + UR5e + camera model; its joints are in the documented order.
     ``collision`` False: no collision geometry (see :func:`dt2c_drake.sim.plant.add_station`);
     ``visual`` False: no visual geometry (a model for geometric queries only)."""
-    return _parse(plant, ROBOT_SDF, collision, visual=visual)
+    return _parse(plant, ET.parse(ROBOT_SDF).getroot(), collision, visual=visual)
 
 
 def add_target(plant: MultibodyPlant, layout: MarkerLayout | None = None,
-               collision: bool = True, visual: bool = True) -> ModelInstanceIndex:
+               collision: bool = True, visual: bool = True, board: Board = None
+               ) -> ModelInstanceIndex:
     """Adds the Husky-sized target vehicle and its textured ArUco markers from ``layout``
-    (``visual`` False: neither its visual geometry nor the markers)."""
-    target = _parse(plant, TARGET_SDF, collision, "target", visual)
+    (``visual`` False: neither its visual geometry nor the markers), its board where
+    ``board`` puts it (:data:`Board`)."""
+    target = _parse(plant, _target_root(board), collision, "target", visual)
     if not visual:
         return target
     layout = layout or marker_layout()
@@ -115,17 +166,18 @@ def make_robot_kinematics_plant() -> tuple[MultibodyPlant, ModelInstanceIndex]:
 
 
 @functools.cache
-def _X_TV() -> tuple[tuple[float, ...], ...]:
+def _X_TV(board: Board) -> tuple[tuple[float, ...], ...]:
     plant = MultibodyPlant(0.0)
-    target = _parse(plant, TARGET_SDF, collision=False, prefix="target")
+    target = _parse(plant, _target_root(board), collision=False, prefix="target")
     X_VT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
     return tuple(map(tuple, X_VT.inverse().GetAsMatrix4()))
 
 
-def vehicle_in_board() -> np.ndarray:
+def vehicle_in_board(board: Board = None) -> np.ndarray:
     """X_TV (4 x 4): the target vehicle's body frame {V} (``TARGET_BODY``) in {T}, the known
-    geometry of the target (the frame ``target_T`` of its model)."""
-    return np.array(_X_TV())
+    geometry of the target (the frame ``target_T`` of its model, with its board where
+    ``board`` puts it)."""
+    return np.array(_X_TV(None if board is None else tuple(board)))
 
 
 def vehicle_measurement(X_WT: np.ndarray, X_TV: np.ndarray) -> tuple[np.ndarray, float]:
@@ -136,9 +188,10 @@ def vehicle_measurement(X_WT: np.ndarray, X_TV: np.ndarray) -> tuple[np.ndarray,
             float(X_WV[2, 3]))
 
 
-def on_vehicle(X_TF: np.ndarray) -> tuple[list[list[float]], list[float]]:
+def on_vehicle(X_TF: np.ndarray, board: Board = None
+               ) -> tuple[list[list[float]], list[float]]:
     """(R_VF as rows, p_VF) of a frame {F} given in the board's frame {T} (4 x 4), on the
     vehicle: X_VF = X_VT X_TF (the form :func:`~dt2c_drake.estimation.imm.frame_on_vehicle`
     takes)."""
-    X_VF = np.linalg.inv(vehicle_in_board()) @ X_TF
+    X_VF = np.linalg.inv(vehicle_in_board(board)) @ X_TF
     return X_VF[:3, :3].tolist(), X_VF[:3, 3].tolist()

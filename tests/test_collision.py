@@ -31,7 +31,7 @@ from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.wholebody import WholeBodyQp
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.floatmath import rigid_inverse
-from dt2c_drake.models import ARM_HOME, BASE_FRAME, TARGET_FRAME, N
+from dt2c_drake.models import ARM_HOME, BASE_FRAME, TARGET_FRAME, N, vehicle_in_board
 from dt2c_drake.params import CollisionParams, paper_params
 from dt2c_drake.sim.plant import base_command_to_joint_rates
 from dt2c_drake.sim.scenario import load_scenario
@@ -378,6 +378,28 @@ def test_clearances_along_a_run():
     assert distances["robot_target_distance_m"][0] < 0.3
     assert distances["robot_target_distance_m"][1] > 2.5
     assert np.all(distances["self_distance_m"] > 0.1)
+
+
+def test_a_low_board_is_where_the_vehicle_hangs_it():
+    """The camera at the fold scenario's start pose (1.2 m high), the vehicle placed so that
+    the board on its mast (0.65-1.25 m) would hold the camera: the robot is clear of the
+    vehicle with the board hung low (its top 0.70 m high); the estimated board's pose
+    places the vehicle alike."""
+    scenario = load_scenario("arm_fold_static")
+    board = scenario.target.board
+    q = _q(np.zeros(3), np.array(scenario.robot.arm_q))
+    low = CollisionModel(board=board)
+    X_WC = RobotKinematics().compute(np.r_[q, np.zeros(N)]).X_WC
+    x_VT_mast = np.linalg.inv(vehicle_in_board())[0, 3]
+    vehicle = np.array([X_WC[0, 3] - x_VT_mast, 0.0, 0.0])  # the mast's board's face at {C}
+    low.set_state(q, None, vehicle)
+    hung = low.closest()["target"]
+    MODEL.set_state(q, None, vehicle)
+    assert hung > 0.0 > MODEL.closest()["target"]
+    X_WV = RigidTransform([vehicle[0], vehicle[1], 0.0])  # yaw 0
+    X_WT = X_WV.GetAsMatrix4() @ np.linalg.inv(vehicle_in_board(board))
+    low.set_state(q, X_WT)
+    assert low.closest()["target"] == pytest.approx(hung, abs=1e-12)
 
 
 # A sample of a target_reverses_curved run (IPVS + vDT²C, seed 2, projected, dampers off) with

@@ -13,6 +13,7 @@ from pydrake.systems.analysis import Simulator
 
 from dt2c_drake.analysis.prediction import error_figures, prediction_errors
 from dt2c_drake.cli import main
+from dt2c_drake.control.collision import distance_log
 from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.estimation.world_predictor import WorldTargetPredictor
 from dt2c_drake.experiment import configure, run
@@ -23,10 +24,11 @@ from dt2c_drake.sim.scenario import load_scenario
 PERIOD, OFFSET = 1.0 / 30.0, 0.01
 
 
-def _predictor_with_inputs(t_meas: float, x_OB, q_base):
-    """The predictor alone, its inputs fixed: a board 2 m ahead of the camera, the robot at
-    ``q_base`` with the arm at home, the odometry at ``x_OB``."""
-    predictor = WorldTargetPredictor(PERIOD, OFFSET, max_latency_s=0.0)
+def _predictor_with_inputs(t_meas: float, x_OB, q_base, board=None):
+    """The predictor alone, its inputs fixed: a board 2 m ahead of the camera (on the vehicle
+    where ``board`` puts it), the robot at ``q_base`` with the arm at home, the odometry at
+    ``x_OB``."""
+    predictor = WorldTargetPredictor(PERIOD, OFFSET, max_latency_s=0.0, board=board)
     simulator = Simulator(predictor)
     context = simulator.get_mutable_context()
     kinematics = RobotKinematics().compute(np.r_[q_base, ARM_HOME, np.zeros(9)])
@@ -39,13 +41,15 @@ def _predictor_with_inputs(t_meas: float, x_OB, q_base):
     return predictor, simulator, context, kinematics, X_CT
 
 
-def test_a_measurement_is_put_in_the_odometry_frame_through_its_capture_pose() -> None:
+@pytest.mark.parametrize("board", [None, (-0.53, 0.4)])
+def test_a_measurement_is_put_in_the_odometry_frame_through_its_capture_pose(board) -> None:
     x_OB, q_base = [1.2, -0.4, 0.35], [1.0, -0.5, 0.3]
-    predictor, simulator, context, kinematics, X_CT = _predictor_with_inputs(0.0, x_OB, q_base)
+    predictor, simulator, context, kinematics, X_CT = _predictor_with_inputs(
+        0.0, x_OB, q_base, board)
     simulator.AdvanceTo(OFFSET + 1e-4)  # the frame captured at 0, released at the offset
     model = predictor.vehicle.Eval(context)
     X_OV = (odometry_correction(x_OB, q_base) @ kinematics.X_WC @ X_CT.GetAsMatrix4()
-            @ vehicle_in_board())
+            @ vehicle_in_board(board))
     np.testing.assert_allclose(model[:3], [X_OV[0, 3], X_OV[1, 3],
                                            math.atan2(X_OV[1, 0], X_OV[0, 0])], atol=1e-9)
     assert model[5] == pytest.approx(X_OV[2, 3]) and model[6] == 0.0  # height, t_last
@@ -91,6 +95,29 @@ def test_the_estimate_through_the_odometry_matches_the_plants_vehicle(ipvs_run) 
         heading.append(abs(math.remainder(psi - truth[2], 2 * math.pi)))
     assert np.median(errors) < 0.05 and np.median(np.degrees(heading)) < 2.0
     assert max(errors) < 0.3
+
+
+def test_a_low_board_is_known_to_the_estimate_and_the_dampers() -> None:
+    """The fold scenario (its board hung low behind the vehicle), IPVS with the collision
+    dampers: the IMM puts the vehicle where it stands, its frame on the floor, and the run's
+    clearances are measured against the board where it hangs."""
+    scenario = configure(load_scenario("arm_fold_static"), "ipvs+dt2c", seed=1,
+                         camera="projected", duration_s=1.5)
+    scenario.whole_body.collision_avoidance = True
+    result, summary = run(scenario)
+    log = result.log
+    tracked = np.flatnonzero(log["t"] > 0.5)
+    assert np.isfinite(log["predictor_model"][tracked, 6]).all()  # measurements fused
+    height = log["predictor_model"][tracked, 5]
+    assert np.abs(height).max() < 0.02  # {V} on the floor (the model's board: -0.55 m)
+    for k in tracked:
+        q = log["q"][k]
+        x, y, _ = to_world(log["predictor_model"][k][:3].tolist(), log["x_OB"][k].tolist(),
+                           (q[0], q[1], q[2]))
+        assert math.hypot(x - 1.83, y) < 0.03
+    clearances = distance_log(log["q"], log["target_q"], scenario.target.board)
+    assert summary["min_robot_target_distance_m"] == clearances["robot_target_distance_m"].min()
+    assert summary["error"] is None
 
 
 def test_prediction_errors_are_measured_for_every_horizon(ipvs_run) -> None:

@@ -13,13 +13,16 @@ from dt2c_drake.models import (
     BASE_JOINTS,
     CAMERA_FRAME,
     FLANGE_FRAME,
+    TARGET_BODY,
     TARGET_FRAME,
     UR_BASE_FRAME,
     N,
     add_robot,
     add_target,
+    board_mount_error,
     joint_position_limits,
     make_robot_kinematics_plant,
+    vehicle_in_board,
 )
 
 # UR5e published DH parameters (Universal Robots), written here independently of the SDF.
@@ -125,6 +128,46 @@ def test_target_frame_and_markers():
     for marker_id in layout.ids:
         assert any(n.endswith(f"aruco_{marker_id}") for n in names)
     assert isinstance(X_WT, RigidTransform)
+
+
+@pytest.mark.parametrize("board", [None, (-0.53, 0.4), (0.1, 0.8)])
+def test_the_board_its_frame_and_its_markers_stand_where_asked(board):
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
+    target = add_target(plant, board=board)
+    plant.Finalize()
+    X_VT = plant.GetFrameByName(TARGET_FRAME, target).GetFixedPoseInBodyFrame()
+    x, z = (-0.455, 0.95) if board is None else board
+    np.testing.assert_allclose(X_VT.translation(), [x, 0.0, z], atol=1e-12)
+    np.testing.assert_allclose(X_VT.GetAsMatrix4(), np.linalg.inv(vehicle_in_board(board)),
+                               atol=1e-12)
+    # the board's visual and collision boxes, its rear face on {T}; the markers on {T}
+    inspector = scene_graph.model_inspector()
+    body = plant.GetBodyByName(TARGET_BODY, target)
+    frame_id = plant.GetBodyFrameIdOrThrow(body.index())
+    poses = {(inspector.GetName(g).split("::")[-1], role): inspector.GetPoseInFrame(g)
+             for role in (Role.kIllustration, Role.kProximity)
+             for g in inspector.GetGeometries(frame_id, role)}
+    for role in (Role.kIllustration, Role.kProximity):
+        np.testing.assert_allclose(poses["board", role].translation(), [x + 0.005, 0.0, z],
+                                   atol=1e-12)
+    assert (("mast", Role.kIllustration) in poses) == (board is None)
+    for marker_id in marker_layout().ids:
+        p_TM = X_VT.inverse() @ poses[f"aruco_{marker_id}", Role.kIllustration].translation()
+        assert p_TM[2] == pytest.approx(5e-4)  # on the board's face, in front of it
+
+
+@pytest.mark.parametrize("board, problem", [
+    (None, None), ((-0.455, 0.95), None), ((-0.53, 0.4), None), ((0.0, 0.76), None),
+    ((-0.455, 0.5), "overlaps the vehicle's chassis box"), ((-0.505, 0.4), "overlaps"),
+    ((-0.53, 0.29), "reaches below the ground"), ((1.0,), "expected [x, z]"),
+])
+def test_a_board_must_stand_clear_of_the_chassis_and_the_ground(board, problem):
+    error = board_mount_error(board)
+    assert error is None if problem is None else problem in error
 
 
 def test_marker_layout_is_a_rectangle_on_the_board_and_textures_exist():

@@ -21,7 +21,7 @@ import numpy as np
 from dt2c_drake.estimation.imm import frame_on_vehicle
 from dt2c_drake.estimation.kalman import predict
 from dt2c_drake.estimation.world_predictor import vehicle_in_world
-from dt2c_drake.models import on_vehicle
+from dt2c_drake.models import Board, on_vehicle
 from dt2c_drake.params import paper_params
 
 HORIZONS_S = (0.1, 0.2, 0.3, 0.4, 0.5)  # the issue's 0.1-0.5 s ahead
@@ -41,11 +41,13 @@ def _predicted_C_t_Cstar(servo: str, model: Sequence[float], t: float, log: Mapp
 
 
 def prediction_errors(log: Mapping[str, np.ndarray], servo: str, X_TCstar: np.ndarray,
-                      horizons_s: Sequence[float] = HORIZONS_S, lost_timeout_s: float | None = None
+                      horizons_s: Sequence[float] = HORIZONS_S,
+                      lost_timeout_s: float | None = None, board: Board = None
                       ) -> dict[float, np.ndarray]:
     """Per horizon tau, the errors ||C_t_C*,predicted - C_t_C*,true|| (m) at t + tau, for
     every tracked sample t with t + tau in the log (module docstring); ``servo`` ``apvs``
-    or ``ipvs`` (the log has its ``predictor_model``; IPVS's also ``x_OB``)."""
+    or ``ipvs`` (the log has its ``predictor_model``; IPVS's also ``x_OB``); ``board``: the
+    vehicle's, for IPVS's goal on it (:data:`~dt2c_drake.models.Board`)."""
     if servo not in ("apvs", "ipvs"):
         raise ValueError(f"prediction_errors: a predictive servo (apvs, ipvs), got {servo!r}")
     if "predictor_model" not in log:
@@ -54,7 +56,7 @@ def prediction_errors(log: Mapping[str, np.ndarray], servo: str, X_TCstar: np.nd
     timeout = paper_params().pbvs.lost_timeout_s if lost_timeout_s is None else lost_timeout_s
     t = log["t"]
     dt = float(np.median(np.diff(t)))
-    rows = on_vehicle(X_TCstar)
+    rows = on_vehicle(X_TCstar, board)
     # C_t_C* true, every sample: R_CW (p_WC* - p_WC)
     truth = np.einsum("kji,kj->ki", log["R_WC"], log["p_WCstar"] - log["p_WC"])
     tracked = log["detection_age_s"] <= timeout

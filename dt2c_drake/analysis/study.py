@@ -148,7 +148,8 @@ def study_record(case: StudyCase, scenario: Scenario, log: dict[str, np.ndarray]
         **{k: v for k, v in summary.items() if k.startswith("final_")},
         "qp_failures": summary["qp_failures"], "sim_s": summary["sim_s"],
         "wall_s": summary["wall_s"], "error": summary["error"],
-        "prediction": (error_figures(prediction_errors(log, case.servo, scenario.X_TCstar()))
+        "prediction": (error_figures(prediction_errors(log, case.servo, scenario.X_TCstar(),
+                                                       board=scenario.target.board))
                        if case.servo in PREDICTIVE_SERVOS else None),
     }
 

@@ -53,6 +53,7 @@ from dt2c_drake.models import (
     BASE_FRAME,
     BASE_YAW,
     TARGET_BODY,
+    Board,
     N,
     add_robot,
     add_target,
@@ -118,15 +119,17 @@ class CollisionModel:
     robot at q (9: the plant's base x, y, yaw in {W}, then the arm) and the target vehicle
     from an estimated X_WT (None: no target known); :meth:`pairs` gives the pairs within a
     distance, each with its damper's row. ``target_links``: the robot's links paired with
-    the target (default: the controller's; the run's metrics take every link)."""
+    the target (default: the controller's; the run's metrics take every link); ``board``:
+    where the vehicle's board stands (:data:`~dt2c_drake.models.Board`)."""
 
-    def __init__(self, target_links: tuple[str, ...] = TARGET_NEAR_LINKS) -> None:
+    def __init__(self, target_links: tuple[str, ...] = TARGET_NEAR_LINKS,
+                 board: Board = None) -> None:
         builder = DiagramBuilder()
         self.plant, self._scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         plant = self.plant
         # collision geometry only: every pose update costs per geometry
         self._robot = add_robot(plant, collision=True, visual=False)
-        self._target = add_target(plant, collision=True, visual=False)
+        self._target = add_target(plant, collision=True, visual=False, board=board)
         carrier = plant.GetBodyByName(GROUND_CARRIER, self._robot)
         x, y, z = _GROUND_SIZE_M
         self._ground = plant.RegisterCollisionGeometry(
@@ -166,7 +169,7 @@ class CollisionModel:
                                           _OBSTACLE_RANK.get(self._obstacle.get(g), 0))
         self._robot_v = slice(plant.GetJointByName("base_x", self._robot).velocity_start(),
                               plant.GetJointByName("base_x", self._robot).velocity_start() + N)
-        self._X_TV = vehicle_in_board()
+        self._X_TV = vehicle_in_board(board)
         self._world = plant.world_frame()
         self._query_port = plant.get_geometry_query_input_port()
         self.touching_retries = 0  # queries tried again after Drake's touching-box failure
@@ -331,12 +334,14 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
     return k
 
 
-def distance_log(q: np.ndarray, vehicle_pose: np.ndarray) -> dict[str, np.ndarray]:
+def distance_log(q: np.ndarray, vehicle_pose: np.ndarray, board: Board = None
+                 ) -> dict[str, np.ndarray]:
     """Along a run (K samples of the robot's positions ``q`` (K x 9) and the vehicle's true
     [x, y, yaw] ``vehicle_pose`` (K x 3)): ``robot_target_distance_m`` (every robot link
     against the vehicle) and ``self_distance_m`` (the arm from the forearm on against the
-    chassis), each (K,)."""
-    model = CollisionModel((BASE_FRAME, "ur_shoulder_link", "ur_upper_arm_link", *ARM_LINKS))
+    chassis), each (K,); ``board``: the vehicle's (:data:`~dt2c_drake.models.Board`)."""
+    model = CollisionModel((BASE_FRAME, "ur_shoulder_link", "ur_upper_arm_link", *ARM_LINKS),
+                           board)
     target, own = np.empty(len(q)), np.empty(len(q))
     for k, (q_k, pose_k) in enumerate(zip(q, vehicle_pose, strict=True)):
         model.set_state(q_k, None, pose_k)

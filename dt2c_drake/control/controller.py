@@ -16,7 +16,7 @@ from dt2c_drake.control.policies import ControllerName
 from dt2c_drake.control.qp import N_X, QpSolution
 from dt2c_drake.control.wholebody import STATUS_NONFINITE_INPUT, WholeBodyQp
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
-from dt2c_drake.models import N, vehicle_in_board
+from dt2c_drake.models import Board, N, vehicle_in_board
 from dt2c_drake.params import CollisionParams, PaperParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -132,10 +132,10 @@ class WholeBodyController(LeafSystem):
                  kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
                  limits: DetectabilityLimits | None = None,
-                 collision: CollisionParams | None = None,
+                 collision: CollisionParams | None = None, board: Board = None,
                  stalls: Sequence[tuple[float, float]] = ()) -> None:
-        """``kinematics``, ``X_TCstar``, ``limits`` (vDT²C's) and ``collision`` (the collision
-        dampers): see :class:`WholeBodyQp`."""
+        """``kinematics``, ``X_TCstar``, ``limits`` (vDT²C's), ``collision`` (the collision
+        dampers) and ``board``: see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
@@ -149,7 +149,7 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: stall durations must be >= 0, got {stalls}")
         self._stalls = tuple((float(start), float(start + duration)) for start, duration in stalls)
         self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
-                               limits, collision)
+                               limits, collision, board)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False

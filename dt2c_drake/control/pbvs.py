@@ -29,7 +29,7 @@ from dt2c_drake.estimation.kalman import ConstantAccelerationPredictor, predict
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
 from dt2c_drake.estimation.world_predictor import vehicle_in_world
 from dt2c_drake.floatmath import Rows3, Vec3, all_finite, axis_angle, mat_vec
-from dt2c_drake.models import on_vehicle
+from dt2c_drake.models import Board, on_vehicle
 from dt2c_drake.params import PbvsParams, RecoveryParams, paper_params
 
 _log = logging.getLogger(__name__)
@@ -185,9 +185,11 @@ class AdaptivePbvs(LeafSystem):
         recovery: RecoveryParams | None = None,
         target_motion: bool = False,
         X_TCstar: np.ndarray | None = None,
+        board: Board = None,
     ) -> None:
         """``C_t_E``: the flange's origin in {C} (``RobotKinematics.C_t_E``); ``X_TCstar``
-        (4 x 4, IPVS only): the goal {C*} in {T}; ``recovery``:
+        (4 x 4, IPVS only): the goal {C*} in {T}, on the vehicle as ``board`` puts the board
+        (:data:`~dt2c_drake.models.Board`); ``recovery``:
         the phases of a loss (None: the paper's, a loss stops the servo); ``target_motion``:
         remember the target's position and velocity in {W} at every measurement (recovery
         does) and output the velocity (``v_WT``, for the collision dampers)."""
@@ -220,8 +222,8 @@ class AdaptivePbvs(LeafSystem):
             if X_TCstar is None:
                 raise ValueError("AdaptivePbvs: IPVS needs X_TCstar")
             # (R as rows, p) of the board and the goal on the vehicle
-            self._X_VT = on_vehicle(np.eye(4))
-            self._X_VCstar = on_vehicle(np.asarray(X_TCstar, dtype=float))
+            self._X_VT = on_vehicle(np.eye(4), board)
+            self._X_VCstar = on_vehicle(np.asarray(X_TCstar, dtype=float), board)
             self._vehicle = self.DeclareVectorInputPort("vehicle", PlanarTargetImm.MODEL_SIZE)
             self._x_OB = self.DeclareVectorInputPort("x_OB", 3)
 

@@ -96,7 +96,7 @@ from dt2c_drake.control.qp import (
 )
 from dt2c_drake.estimation.measurement import Goal, measured_pose_error
 from dt2c_drake.floatmath import all_finite, mat_vec, rigid_inverse
-from dt2c_drake.models import N_BASE, N
+from dt2c_drake.models import N_BASE, Board, N
 from dt2c_drake.params import CollisionParams, PaperParams, paper_params
 from dt2c_drake.perception.config import vision_config
 
@@ -135,12 +135,13 @@ class WholeBodyQp:
                  hmc_form: str = "paper", kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
                  limits: DetectabilityLimits | None = None,
-                 collision: CollisionParams | None = None) -> None:
+                 collision: CollisionParams | None = None, board: Board = None) -> None:
         """``kinematics``: the robot's (shared with the system that evaluates it, see
         :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
         (default: ``params.frames.X_TCstar()``); ``limits``: the detector's, for vDT²C
         (default: the project's vision configuration's); ``collision``: NEO's collision
-        dampers (:mod:`dt2c_drake.control.collision`; None: none, the paper's)."""
+        dampers (:mod:`dt2c_drake.control.collision`; None: none, the paper's), against the
+        vehicle with its board where ``board`` puts it (:data:`~dt2c_drake.models.Board`)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
@@ -175,7 +176,7 @@ class WholeBodyQp:
         p = P.whole_body_qp
         n_det = N_ROWS if self.policy.detectability is not None else 0
         self._collision_params = collision
-        self._collision = CollisionModel() if collision is not None else None
+        self._collision = CollisionModel(board=board) if collision is not None else None
         # eases a collision damper that asks for motion away to the fastest rate its row can
         # have under (1b)-(1d) (damper_rows)
         rate = FastestRate(P) if collision is not None else None

@@ -14,7 +14,7 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 from dt2c_drake.control.kinematics import KinematicsResult
 from dt2c_drake.estimation.imm import PlanarTargetImm, predict_vehicle
 from dt2c_drake.estimation.measurement import TargetMeasurementInputs
-from dt2c_drake.models import vehicle_in_board, vehicle_measurement
+from dt2c_drake.models import Board, vehicle_in_board, vehicle_measurement
 from dt2c_drake.params import IpvsParams
 from dt2c_drake.sim.odometry import odometry_correction, to_world
 
@@ -65,15 +65,17 @@ class WorldTargetPredictor(LeafSystem):
       (enough for ``max_latency_s``): the pose the frame was taken from;
     - at ``frame_offset_s`` (the detector's release), a new valid measurement is put in {O},
       X_OT = X_OC(capture) X_CT, and fused as the vehicle's planar pose
-      X_OV = X_OT X_TV. A measurement whose capture pose is not in the ring (older than
-      ``max_latency_s``) is rejected and counted (``num_no_pose``), logged once.
+      X_OV = X_OT X_TV (the vehicle's known geometry, its board where ``board`` puts it:
+      :func:`~dt2c_drake.models.vehicle_in_board`). A measurement whose capture pose is not
+      in the ring (older than ``max_latency_s``) is rejected and counted (``num_no_pose``),
+      logged once.
 
     The filter lives in the context (a discrete state group of
     ``PlanarTargetImm.to_vector()``); the core object is only scratch.
     """
 
     def __init__(self, frame_period_s: float, frame_offset_s: float, max_latency_s: float,
-                 params: IpvsParams | None = None) -> None:
+                 params: IpvsParams | None = None, board: Board = None) -> None:
         super().__init__()
         if not frame_period_s > 0.0:
             raise ValueError(f"WorldTargetPredictor: frame_period_s must be > 0, got "
@@ -86,7 +88,7 @@ class WorldTargetPredictor(LeafSystem):
                              f"{max_latency_s}")
         self._params, self._frame_period_s = params, frame_period_s
         self._core = PlanarTargetImm(frame_period_s, params)
-        self._X_TV = vehicle_in_board()
+        self._X_TV = vehicle_in_board(board)
         self.ring_size = math.ceil(max_latency_s / frame_period_s) + 2
         self._measurement = TargetMeasurementInputs(self, with_X_CT=True, with_goal=False)
         self.kinematics = self.DeclareAbstractInputPort("kinematics", AbstractValue.Make(None))

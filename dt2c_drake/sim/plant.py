@@ -348,7 +348,7 @@ def add_station(builder: DiagramBuilder, scenario: Scenario,
     # with every pair filtered out.
     contact = scenario.robot_target_contact
     robot = add_robot(plant, collision=contact)
-    target = add_target(plant, collision=contact)
+    target = add_target(plant, collision=contact, board=scenario.target.board)
     for instance in (robot, target):
         plant.set_gravity_enabled(instance, False)  # robot: gravity compensation
     robot_kp, robot_kd = gains.robot()

@@ -43,7 +43,10 @@ and the key. Schema (every key optional; defaults in brackets):
 - ``target``: ``initial_pose`` [x, y, yaw] of the vehicle; ``waypoints`` [[x, y], ...]
   (empty: static target); ``hold_s``; ``duration_s`` of the cubic timing law; ``reverse``
   [false]: driven backwards; ``then`` [[]]: legs that follow, each with ``waypoints``,
-  ``hold_s`` (from the end of the leg before), ``duration_s`` and ``reverse``.
+  ``hold_s`` (from the end of the leg before), ``duration_s`` and ``reverse``; ``board``
+  [null: on its mast, {T} 0.95 m high]: where the marker board stands, {T}'s [x, z] in the
+  vehicle's frame {V} (clear of the ground and of the chassis' box; the estimators and the
+  collision dampers know it, as they know the vehicle's box).
 - ``camera_mode`` [rendered]: ``rendered`` (rendered colour images, ArUco detection)
   or ``projected`` (the marker corners projected from ground truth through the same
   intrinsics; fast, for many-run experiments).
@@ -72,7 +75,7 @@ from dt2c_drake.control.pbvs import SERVOS
 from dt2c_drake.control.policies import CONTROLLERS, HMC_FORMS
 from dt2c_drake.control.wholebody import REFERENCE_SCALINGS
 from dt2c_drake.markers import marker_layout
-from dt2c_drake.models import N_ARM
+from dt2c_drake.models import N_ARM, board_mount_error
 from dt2c_drake.params import OdometryParams, paper_params
 from dt2c_drake.perception.camera_model import CameraConfig
 from dt2c_drake.perception.config import (
@@ -154,6 +157,7 @@ class TargetConfig:
     duration_s: float = 1.0
     reverse: bool = False
     then: list[TargetLeg] = dataclasses.field(default_factory=list)
+    board: list[float] | None = None  # {T} at [x, z] in {V}; None: the model's
 
     def trajectory(self) -> TargetTrajectory:
         return TargetTrajectory(self.initial_pose, self.waypoints, self.hold_s, self.duration_s,
@@ -241,6 +245,8 @@ class Scenario:
             need(len(w) == 2, f"target.waypoints[{i}]", "expected [x, y]")
         need(self.target.hold_s >= 0, "target.hold_s", "must be >= 0")
         need(self.target.duration_s > 0, "target.duration_s", "must be > 0")
+        problem = board_mount_error(self.target.board)
+        need(problem is None, "target.board", problem or "")
         for i, leg in enumerate(self.target.then):
             key = f"target.then[{i}]"
             need(len(leg.waypoints) > 0, f"{key}.waypoints", "a leg needs waypoints")
