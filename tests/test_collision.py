@@ -38,6 +38,7 @@ from dt2c_drake.sim.scenario import load_scenario
 
 P = paper_params()
 C = P.collision
+EASING = P.whole_body_qp.damper_easing
 MODEL = CollisionModel()
 
 
@@ -111,27 +112,28 @@ def test_the_dampers_form():
     A, u = np.zeros((C.max_rows, N)), np.zeros(C.max_rows)
     lower, upper = -np.ones(N), np.ones(N)
     pairs = [_pair(0.2), _pair(C.d_i + 0.01), _pair(C.d_s)]
-    assert damper_rows(pairs, C, lower, upper, A, u) == 2  # the one beyond d_i: no row
+    assert damper_rows(pairs, C, lower, upper, A, u, EASING) == 2  # the one beyond d_i: no row
     assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s))
     assert np.array_equal(A[0], -pairs[0].a)
     assert u[1] == 0.0  # at d_s: no approach at all
     assert np.all(A[2:] == 0.0) and np.all(u[2:] == 1.0)  # inactive: 0 qdot <= 1
-    # inside d_s the row asks for motion away, eased to half the fastest the box allows
-    damper_rows([_pair(-0.5)], C, lower, upper, A, u)
-    assert u[0] == pytest.approx(-0.5)  # fastest: -1 (qdot_x = 1 away)
+    # inside d_s the row asks for motion away, eased to a fraction of the fastest the box
+    # allows
+    damper_rows([_pair(-0.5)], C, lower, upper, A, u, EASING)
+    assert u[0] == pytest.approx(-EASING)  # fastest: -1 (qdot_x = 1 away)
     # a target coming at 0.5 m/s along n: the bound is that much tighter, at the distance
     # look_ahead_s later; one beyond d_i now but not then gets a row
-    damper_rows([_pair(0.2)], C, lower, upper, A, u, np.array([0.5, 0.0, 0.0]))
+    damper_rows([_pair(0.2)], C, lower, upper, A, u, EASING, np.array([0.5, 0.0, 0.0]))
     later = 0.2 - C.look_ahead_s * 0.5
     assert u[0] == pytest.approx(C.xi * (later - C.d_s) / (C.d_i - C.d_s) - 0.5)
-    assert damper_rows([_pair(C.d_i + 0.01)], C, lower, upper, A, u,
+    assert damper_rows([_pair(C.d_i + 0.01)], C, lower, upper, A, u, EASING,
                        np.array([0.5, 0.0, 0.0])) == 1
     # one moving away is damped at its distance now
-    damper_rows([_pair(0.2)], C, lower, upper, A, u, np.array([-0.5, 0.0, 0.0]))
+    damper_rows([_pair(0.2)], C, lower, upper, A, u, EASING, np.array([-0.5, 0.0, 0.0]))
     assert u[0] == pytest.approx(C.xi * (0.2 - C.d_s) / (C.d_i - C.d_s) + 0.5)
     # only the closest max_rows pairs
     many = [_pair(0.1 + 0.01 * k) for k in range(C.max_rows + 3)]
-    assert damper_rows(many, C, lower, upper, A, u) == C.max_rows
+    assert damper_rows(many, C, lower, upper, A, u, EASING) == C.max_rows
 
 
 @settings(max_examples=25, deadline=None)
@@ -323,7 +325,8 @@ def test_dampers_that_cannot_all_be_kept_keep_the_closest():
 def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
     """A vehicle at the wrist closing at 1 m/s asks for more retreat than the robot has. The
     row's bound is the least rate (1b)-(1d) allow on the inset box (HiGHS's LP), well
-    beyond half of the box's fastest rate (vDT²C's easing), and the QP meets it."""
+    beyond the eased fraction of the box's fastest rate (vDT²C's easing), and the QP meets
+    it."""
     qp = WholeBodyQp("dt2c", collision=C)
     base, arm = np.zeros(3), np.array(ARM_HOME)
     q = _q(base, arm)
@@ -338,7 +341,7 @@ def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
                  bounds=list(zip(lower + inset, upper - inset, strict=True)))
     assert bound == pytest.approx(lp.fun, abs=1e-6)
     box_fastest = np.minimum(a * lower[:N], a * upper[:N]).sum()
-    assert bound < 0.7 * box_fastest  # vDT²C's easing: 0.5
+    assert bound < (EASING + 0.2) * box_fastest  # beyond vDT²C's easing
     assert solution.ok and a @ solution.qdot[:N] <= bound + 1e-6
 
 

@@ -22,6 +22,7 @@ from dt2c_drake.perception.config import vision_config
 
 P = paper_params()
 V = P.vdt2c
+EASING = P.whole_body_qp.damper_easing
 KIN = RobotKinematics()
 C_P_CE = tuple(KIN.compute(np.zeros(N)).X_CE[:3, 3].tolist())
 LIMITS = DetectabilityLimits.from_vision(vision_config())
@@ -149,7 +150,7 @@ def test_each_row_is_the_damper_or_satisfiable_within_the_box(configuration):
     det = angles_at(q, X_WT)
     A, b = np.full((3, N), np.nan), np.full(3, np.nan)
     active = detectability_rows(det, LIMITS, V.rho_i, V.rho_s, V.eta, V.image_rho_i,
-                                V.image_rho_s, -_BOX, _BOX, A, b)
+                                V.image_rho_s, -_BOX, _BOX, A, b, EASING)
     distances = (LIMITS.max_view_angle - det.alpha, LIMITS.half_fov_x - abs(det.phi_x),
                  LIMITS.half_fov_y - abs(det.phi_y))
     influence = (V.rho_i, V.image_rho_i, V.image_rho_i)
@@ -162,6 +163,7 @@ def test_each_row_is_the_damper_or_satisfiable_within_the_box(configuration):
         sign = 1.0 if k == 0 else math.copysign(1.0, (det.phi_x, det.phi_y)[k - 1])
         np.testing.assert_array_equal(A[k], sign * det.J[k])  # s_dot of |angle|
         fastest = np.minimum(A[k] * -_BOX, A[k] * _BOX).sum()
-        assert b[k] >= 0.5 * fastest - 1e-12  # satisfiable: half the fastest rate
+        assert b[k] >= EASING * fastest - 1e-12  # satisfiable: a fraction of the fastest
         r_s = V.rho_s if k == 0 else V.image_rho_s
-        assert b[k] == pytest.approx(max(velocity_damper(rho, rho_i, r_s, V.eta), 0.5 * fastest))
+        assert b[k] == pytest.approx(max(velocity_damper(rho, rho_i, r_s, V.eta),
+                                         EASING * fastest))

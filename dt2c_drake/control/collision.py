@@ -299,7 +299,7 @@ class CollisionModel:
 
 
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
-                x_upper: np.ndarray, A: np.ndarray, u: np.ndarray,
+                x_upper: np.ndarray, A: np.ndarray, u: np.ndarray, easing: float,
                 v_obstacle: np.ndarray | None = None,
                 fastest_rate: Callable[[np.ndarray], float | None] | None = None) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
@@ -310,7 +310,7 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
     :class:`~dt2c_drake.control.qp.FastestRate`) where that is above it: a robot that
     cannot give way fast enough gives way as fast as it can. Without ``fastest_rate``, or if
     it fails, as vDT²C's dampers (``detectability_rows``): a bound the box [x_lower, x_upper]
-    cannot meet is ``eased``. Returns the rows set."""
+    cannot meet is ``eased`` by ``easing``. Returns the rows set."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0
@@ -329,7 +329,8 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
         if rate is not None:
             u[k] = max(bound, rate)
         else:
-            u[k] = eased(bound, float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum()))
+            u[k] = eased(bound, float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum()),
+                         easing)
         k += 1
     return k
 

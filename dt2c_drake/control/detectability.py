@@ -130,24 +130,25 @@ def velocity_damper(rho: float, rho_i: float, rho_s: float, eta: float) -> float
     return eta * (rho - rho_s) / (rho_i - rho_s)
 
 
-def eased(bound: float, fastest: float) -> float:
+def eased(bound: float, fastest: float, easing: float) -> float:
     """A damper's bound a . qdot <= ``bound``, eased where the joints' box cannot meet it:
-    to no less than half its fastest reachable rate ``fastest`` (the least a . qdot over the
-    box), so that the row alone is satisfiable with room to spare."""
-    return max(bound, 0.5 * fastest)
+    to no less than the fraction ``easing`` (``whole_body_qp.damper_easing``) of its fastest
+    reachable rate ``fastest`` (the least a . qdot over the box), so that the row alone is
+    satisfiable with room to spare."""
+    return max(bound, easing * fastest)
 
 
 def detectability_rows(det: Detectability, limits: DetectabilityLimits, rho_i: float,
                        rho_s: float, eta: float, image_rho_i: float, image_rho_s: float,
-                       lower: np.ndarray, upper: np.ndarray, A: np.ndarray, b: np.ndarray
-                       ) -> int:
+                       lower: np.ndarray, upper: np.ndarray, A: np.ndarray, b: np.ndarray,
+                       easing: float) -> int:
     """Fills ``A`` (3 x 9) and ``b`` (3) with the dampers (V3) A qdot <= b of the viewing angle
     (``rho_i``, ``rho_s``) and of the image angles on the side {T} is toward
     (``image_rho_i``, ``image_rho_s``), all with gain ``eta``; an inactive row is
     0 qdot <= 1. Returns the number of active rows.
 
     A damper that asks for more than the joints' box [``lower``, ``upper``] can deliver
-    (beyond rho_s the bound is negative) is :func:`eased`."""
+    (beyond rho_s the bound is negative) is :func:`eased` by ``easing``."""
     sign_x = 1.0 if det.phi_x >= 0.0 else -1.0
     sign_y = 1.0 if det.phi_y >= 0.0 else -1.0
     bounds = (velocity_damper(limits.max_view_angle - det.alpha, rho_i, rho_s, eta),
@@ -167,6 +168,6 @@ def detectability_rows(det: Detectability, limits: DetectabilityLimits, rho_i: f
             A[k] = 0.0
             b[k] = _INACTIVE_BOUND
         else:
-            b[k] = eased(bound, fastest[k])
+            b[k] = eased(bound, fastest[k], easing)
             active += 1
     return active

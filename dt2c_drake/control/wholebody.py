@@ -194,6 +194,7 @@ class WholeBodyQp:
         self._A_det, self._u_det = self.C[:n_det, :N], self.u[:n_det]
         self._A_collision, self._u_collision = self.C[n_det:, :N], self.u[n_det:]
         self._n_det = n_det
+        self._easing = p.damper_easing
         self._rows_active = 0
         self._collision_active = 0
         self.collision_pairs: list[DistancePair] = []
@@ -309,7 +310,8 @@ class WholeBodyQp:
             v = self.policy.detectability
             self._rows_active = detectability_rows(
                 det, self.policy.limits, v.rho_i, v.rho_s, v.eta, v.image_rho_i,
-                v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self._u_det)
+                v.image_rho_s, self.x_lower[:N], self.x_upper[:N], self._A_det, self._u_det,
+                self._easing)
         self._rows_changed = self._rows_changed or bool(was_active or self._rows_active)
 
     def _collision_rows(self, q: np.ndarray, X_WT: np.ndarray | None,
@@ -325,7 +327,8 @@ class WholeBodyQp:
         self.collision_pairs = self._collision.pairs(reach)
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
-                                             self._u_collision, v_WT, self._fastest_rate)
+                                             self._u_collision, self._easing, v_WT,
+                                             self._fastest_rate)
         self.collision_steps += bool(self._collision_active)
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 

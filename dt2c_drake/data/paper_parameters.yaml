@@ -80,6 +80,11 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   # (measured: 1e-6 fails on two of three references at 4.5 m; 1e-4 never converges with
   # every arm joint near a limit, 1e-3 in 16 iterations).
   scale_margin: 1.0e-2
+  # Ours: a velocity damper the joints' box cannot meet (vDT²C's, or a collision damper whose
+  # fastest rate under (1b)-(1d) was not found) is eased to this fraction of the fastest
+  # rate the box allows along its row, so that the row alone is satisfiable with room to
+  # spare (control/detectability.py, eased).
+  damper_easing: 0.5
 
 hmc:                          # the baseline as its public implementation has it
   w_arm: 0.01                 # arm weight
