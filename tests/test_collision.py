@@ -322,6 +322,27 @@ def test_dampers_that_cannot_all_be_kept_keep_the_closest():
     assert solution.ok and solution.qdot[0] < 0.0
 
 
+@pytest.mark.parametrize("yaw", [0.0, 0.5, 1.0])
+@pytest.mark.parametrize("gap", [-0.8, -1.0])
+def test_a_vehicle_deep_in_the_chassis_leaves_no_row_the_joints_cannot_move(gap, yaw):
+    """The board 0.8-1.0 m past the camera toward the robot: the chassis lies 0.32 m deep in
+    the vehicle's box, their normal vertical, so no joint moves that distance (its row would
+    be 0 qdot <= a negative bound). It gets no row, and the step solves."""
+    qp = WholeBodyQp("dt2c", collision=C)
+    base, arm = np.zeros(3), np.array(ARM_HOME)
+    q = _q(base, arm)
+    kin = qp.kinematics.compute(q)
+    X_CT = rigid_inverse(kin.X_WC) @ _X_WT(_near_board(base, arm, 0.5))
+    vehicle = _near_board(base, arm, gap) + np.array([0.0, 0.0, yaw])
+    solution = qp.step(q, np.zeros(6), X_CT, v_WT=np.array([-1.0, 0.0, 0.0]),
+                       X_WT_obstacle=_X_WT(vehicle))
+    deep = [p for p in qp.collision_pairs if p.link == BASE_FRAME and p.d < -0.3]
+    assert deep and all(np.abs(p.a).max() < 1e-9 for p in deep)
+    active = qp.C[qp._n_det:qp._n_det + qp.collision_rows_active, :N]
+    assert np.all(np.abs(active).max(axis=1) > 1e-9)  # every row moves with some joint
+    assert solution.ok
+
+
 def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
     """A vehicle at the wrist closing at 1 m/s asks for more retreat than the robot has. The
     row's bound is the least rate (1b)-(1d) allow on the inset box (HiGHS's LP), well
