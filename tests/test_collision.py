@@ -28,6 +28,7 @@ from dt2c_drake.control.controller import (
     carried_target,
 )
 from dt2c_drake.control.kinematics import RobotKinematics
+from dt2c_drake.control.qp import FastestRate
 from dt2c_drake.control.wholebody import WholeBodyQp
 from dt2c_drake.experiment import configure, run
 from dt2c_drake.floatmath import rigid_inverse
@@ -364,6 +365,30 @@ def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
     box_fastest = np.minimum(a * lower[:N], a * upper[:N]).sum()
     assert bound < (EASING + 0.2) * box_fastest  # beyond vDT²C's easing
     assert solution.ok and a @ solution.qdot[:N] <= bound + 1e-6
+
+
+def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp():
+    """Two rows (two pairs) in alternation, the robot moving a little between steps: each
+    rate is HiGHS's optimum, and a pair's LP, warm-started from its own last one, takes a few
+    iterations (2-4 here; from the other pair's optimum, 12-15 here and up to hundreds in a
+    run: docs/collision.md)."""
+    qp = WholeBodyQp("dt2c")
+    rate = FastestRate(P)
+    rng = np.random.default_rng(4)
+    rows = {"wrist": rng.normal(size=N), "chassis": np.r_[rng.normal(size=3), np.zeros(6)]}
+    iterations = []
+    for k in range(6):
+        q = _q(np.zeros(3), np.array(ARM_HOME) + 0.01 * k)
+        qp.step(q, np.zeros(6), None)
+        lower, upper = qp.x_lower, qp.x_upper
+        inset = 0.5 * P.whole_body_qp.scale_margin * (upper - lower)
+        for key, a in rows.items():
+            lp = linprog(np.r_[a, np.zeros(6)], A_eq=qp.G, b_eq=qp.b,
+                         bounds=list(zip(lower + inset, upper - inset, strict=True)))
+            assert rate.solve(a, qp.G, qp.b, lower, upper, key) == pytest.approx(lp.fun, abs=1e-6)
+            if k:
+                iterations.append(rate._solvers[key].qp.results.info.iter)
+    assert max(iterations) <= 5
 
 
 def test_the_carried_vehicle_rests_against_the_robot_not_inside_it():

@@ -305,14 +305,16 @@ class CollisionModel:
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
                 x_upper: np.ndarray, A: np.ndarray, u: np.ndarray, easing: float,
                 v_obstacle: np.ndarray | None = None,
-                fastest_rate: Callable[[np.ndarray], float | None] | None = None) -> int:
+                fastest_rate: Callable[[np.ndarray, tuple[str, str]], float | None] | None = None
+                ) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
     inactive (0 qdot <= 1); a pair no joint moves at first order gets none.
     ``v_obstacle`` (3): the target's velocity in {W} (None: static).
     A bound that asks for motion away (negative: inside d_s, or a target closing in) is
     eased to ``fastest_rate`` of its row (the least rate the QP's own constraints allow,
-    :class:`~dt2c_drake.control.qp.FastestRate`) where that is above it: a robot that
+    :class:`~dt2c_drake.control.qp.FastestRate`, given the row and its pair's (link, part))
+    where that is above it: a robot that
     cannot give way fast enough gives way as fast as it can. Without ``fastest_rate``, or if
     it fails, as vDT²C's dampers (``detectability_rows``): a bound the box [x_lower, x_upper]
     cannot meet is ``eased`` by ``easing``. Returns the rows set."""
@@ -330,7 +332,8 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
             continue
         bound -= closing
         np.negative(pair.a, out=A[k])
-        rate = fastest_rate(A[k]) if fastest_rate is not None and bound < 0.0 else None
+        rate = (fastest_rate(A[k], (pair.link, pair.part))
+                if fastest_rate is not None and bound < 0.0 else None)
         if rate is not None:
             u[k] = max(bound, rate)
         else:

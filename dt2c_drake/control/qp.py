@@ -12,6 +12,7 @@ import math
 import sys
 import types
 import weakref
+from collections.abc import Hashable
 from pathlib import Path
 
 import numpy as np
@@ -254,26 +255,34 @@ class FastestRate:
     ProxQP with :class:`LargestFeasibleScale`'s settings (warm-started, a tiny
     regularisation). The rate of the solver's x is returned, a rate some x in the inset
     box realises (to the solver's tolerance) and so one the QP can meet with room to spare;
-    None if the solver failed."""
+    None if the solver failed. Each row's ``key`` (a collision pair) has its own solver,
+    warm-started from that row's last LP: the LPs of different rows have their optima at
+    different vertices, and a proximal solver started at another's takes hundreds of
+    iterations to move there (measured: docs/collision.md)."""
 
     def __init__(self, params: PaperParams) -> None:
         p = params.whole_body_qp
-        self._solver = _lp_solver(params, N_X)
+        self._params = params
+        self._solvers: dict[Hashable, WarmStartedQp] = {}
         self._H = np.eye(N_X) * p.scale_lp_regularization
         self._g = np.zeros(N_X)
         self._margin = p.scale_margin
         self._lower, self._upper = np.zeros(N_X), np.zeros(N_X)
 
     def solve(self, a: np.ndarray, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray,
-              x_upper: np.ndarray) -> float | None:
-        """The rate for the row ``a`` (9) on the QP's G, b and box (class docstring)."""
+              x_upper: np.ndarray, key: Hashable = None) -> float | None:
+        """The rate for the row ``a`` (9) of ``key`` on the QP's G, b and box (class
+        docstring)."""
+        solver = self._solvers.get(key)
+        if solver is None:
+            solver = self._solvers[key] = _lp_solver(self._params, N_X)
         self._g[:N] = a
         inset = (0.5 * self._margin) * (x_upper - x_lower)
         np.add(x_lower, inset, out=self._lower)
         np.subtract(x_upper, inset, out=self._upper)
-        status, _ = self._solver.solve_or_restart(
+        status, _ = solver.solve_or_restart(
             (self._H, self._g, G, b, self._lower, self._upper), True)
         if status != SOLVED:
             return None
-        rate = float(self._solver.qp.results.x[:N] @ a)
+        rate = float(solver.qp.results.x[:N] @ a)
         return rate if math.isfinite(rate) else None

@@ -181,7 +181,7 @@ class WholeBodyQp:
         # have under (1b)-(1d) (damper_rows)
         rate = FastestRate(P) if collision is not None else None
         self._fastest_rate = None if rate is None else (
-            lambda a: rate.solve(a, self.G, self.b, self.x_lower, self.x_upper))
+            lambda a, key: rate.solve(a, self.G, self.b, self.x_lower, self.x_upper, key))
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
                                       p.qp_max_iter, n_in)
