@@ -268,6 +268,7 @@ def run(scenario: Scenario, meshcat: Meshcat | None = None,
         summary.update(clearance_summary(result.log, scenario.target.board))
     summary.update(scenario=scenario.name, strategy=scenario.strategy.name, seed=scenario.seed,
                    camera=scenario.camera_mode, renderer=scenario.renderer,
+                   target_board=scenario.target.board,
                    wall_s=result.wall_s, cpu_s=result.cpu_s, sim_s=result.sim_s,
                    error=result.error)
     if result.error:

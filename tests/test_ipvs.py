@@ -115,9 +115,14 @@ def test_a_low_board_is_known_to_the_estimate_and_the_dampers() -> None:
         x, y, _ = to_world(log["predictor_model"][k][:3].tolist(), log["x_OB"][k].tolist(),
                            (q[0], q[1], q[2]))
         assert math.hypot(x - 1.83, y) < 0.03
-    clearances = distance_log(log["q"], log["target_q"], scenario.target.board)
+    board = scenario.target.board
+    clearances = distance_log(log["q"], log["target_q"], board)
     assert summary["min_robot_target_distance_m"] == clearances["robot_target_distance_m"].min()
-    assert summary["error"] is None
+    assert summary["error"] is None and summary["target_board"] == board
+    # the goal's prediction on the vehicle as the board hangs, against the mast's
+    right, wrong = (error_figures(prediction_errors(log, "ipvs", scenario.X_TCstar(),
+                                                    board=b))["0.1"] for b in (board, None))
+    assert right["median_m"] < 0.05 and wrong["median_m"] > 0.5
 
 
 def test_prediction_errors_are_measured_for_every_horizon(ipvs_run) -> None:

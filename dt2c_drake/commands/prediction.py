@@ -32,7 +32,8 @@ _CELL = ("controller", "turn_deg", "radius_m", "side", "peak_speed", "seed")
 def benchmark_figures(folder: Path) -> dict[str, dict[str, Any]]:
     """Per predictive strategy of a benchmark folder: ``runs``, ``successes``,
     ``settling_rmse_position_m`` (its results.json's) and ``prediction`` (error_figures of
-    the pooled samples)."""
+    the pooled samples), each run's goal on the vehicle as its board stood (its summary's
+    ``target_board``)."""
     results = json.loads((folder / "results.json").read_text())
     X_TCstar = paper_params().frames.X_TCstar()
     pooled: dict[str, dict[float, list]] = defaultdict(lambda: defaultdict(list))
@@ -43,7 +44,10 @@ def benchmark_figures(folder: Path) -> dict[str, dict[str, Any]]:
             continue
         with np.load(path) as data:
             log = dict(data)
-        for tau, errors in prediction_errors(log, servo, X_TCstar).items():
+        summary = path.with_suffix(".json")
+        board = (json.loads(summary.read_text()).get("target_board") if summary.exists()
+                 else None)
+        for tau, errors in prediction_errors(log, servo, X_TCstar, board=board).items():
             pooled[strategy][tau].append(errors)
     figures = {}
     for strategy, by_tau in pooled.items():
