@@ -126,7 +126,7 @@ def build_experiment(scenario: Scenario, meshcat: Meshcat | None = None,
         hmc_form=scenario.whole_body.hmc_form, kinematics=robot, X_TCstar=X_TCstar,
         limits=DetectabilityLimits.from_vision(scenario.vision()),
         collision=paper_params().collision if avoid else None, board=scenario.target.board,
-        stalls=scenario.faults.stall_intervals()))
+        move_base=scenario.whole_body.move_base, stalls=scenario.faults.stall_intervals()))
     _connect_measurement(builder, detector, goal, pbvs)
     _connect_measurement(builder, detector, goal, controller)
     builder.Connect(kinematics.kinematics, pbvs.GetInputPort("kinematics"))

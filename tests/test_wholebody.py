@@ -203,6 +203,21 @@ def test_lambda_q_favours_the_base_when_far_and_the_arm_when_near():
     assert far > 0.6 and near < 0.45
 
 
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_a_parked_base_leaves_the_approach_to_the_arm(controller):
+    """``move_base`` False: the base's rates stay zero and the arm alone makes a 0.2 m/s
+    approach along z_C, which the whole-body QP shares with the base far from the target."""
+    solver = WholeBodyQp(controller, move_base=False)
+    kin = solver.kinematics.compute(Q_HOME)
+    B_v_E = np.concatenate([kin.X_BC[:3, :3] @ [0.0, 0.0, 0.2], np.zeros(3)])
+    s = solver.step(Q_HOME, B_v_E, target_in_camera(3.0))
+    assert s.ok and np.abs(s.qdot[:N_BASE]).max() <= TOL  # to ProxQP's tolerance
+    along = realised(Q_HOME, s.qdot)[:3] @ B_v_E[:3] / (B_v_E[:3] @ B_v_E[:3])
+    assert 0.9 < along < 1.1  # the approach, by the arm (HMC's slack takes a little)
+    moving = WholeBodyQp(controller).step(Q_HOME, B_v_E, target_in_camera(3.0))
+    assert np.abs(moving.qdot[:N_BASE]).max() > 0.01
+
+
 def test_with_no_reference_the_arm_climbs_the_manipulability_gradient():
     for controller in CONTROLLERS:
         kin = qp(controller).kinematics.compute(Q_HOME)

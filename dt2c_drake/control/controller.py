@@ -133,9 +133,9 @@ class WholeBodyController(LeafSystem):
                  X_TCstar: np.ndarray | None = None,
                  limits: DetectabilityLimits | None = None,
                  collision: CollisionParams | None = None, board: Board = None,
-                 stalls: Sequence[tuple[float, float]] = ()) -> None:
+                 move_base: bool = True, stalls: Sequence[tuple[float, float]] = ()) -> None:
         """``kinematics``, ``X_TCstar``, ``limits`` (vDT²C's), ``collision`` (the collision
-        dampers) and ``board``: see :class:`WholeBodyQp`."""
+        dampers), ``board`` and ``move_base``: see :class:`WholeBodyQp`."""
         super().__init__()
         P = params or paper_params()
         rate_hz = P.experiments.qp_rate_hz if rate_hz is None else rate_hz
@@ -149,7 +149,7 @@ class WholeBodyController(LeafSystem):
             raise ValueError(f"WholeBodyController: stall durations must be >= 0, got {stalls}")
         self._stalls = tuple((float(start), float(start + duration)) for start, duration in stalls)
         self._qp = WholeBodyQp(controller, P, reference_scaling, hmc_form, kinematics, X_TCstar,
-                               limits, collision, board)
+                               limits, collision, board, move_base)
         self._command_lower = self._qp.policy.x_lower[:N]
         self._command_upper = self._qp.policy.x_upper[:N]
         self._logged = False

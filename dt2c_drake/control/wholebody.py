@@ -135,13 +135,16 @@ class WholeBodyQp:
                  hmc_form: str = "paper", kinematics: RobotKinematics | None = None,
                  X_TCstar: np.ndarray | None = None,
                  limits: DetectabilityLimits | None = None,
-                 collision: CollisionParams | None = None, board: Board = None) -> None:
+                 collision: CollisionParams | None = None, board: Board = None,
+                 move_base: bool = True) -> None:
         """``kinematics``: the robot's (shared with the system that evaluates it, see
         :meth:`step`; default: a new one); ``X_TCstar`` (4 x 4): the goal {C*} in {T}
         (default: ``params.frames.X_TCstar()``); ``limits``: the detector's, for vDT²C
         (default: the project's vision configuration's); ``collision``: NEO's collision
         dampers (:mod:`dt2c_drake.control.collision`; None: none, the paper's), against the
-        vehicle with its board where ``board`` puts it (:data:`~dt2c_drake.models.Board`)."""
+        vehicle with its board where ``board`` puts it (:data:`~dt2c_drake.models.Board`);
+        ``move_base`` False: the base's three rates are bounded to zero in (1d), an arm-only
+        controller (a base parked)."""
         P = params or paper_params()
         if reference_scaling not in REFERENCE_SCALINGS:
             raise ValueError(f"reference_scaling must be one of {REFERENCE_SCALINGS}, got "
@@ -150,6 +153,8 @@ class WholeBodyQp:
         if controller == "vdt2c" and limits is None:
             limits = DetectabilityLimits.from_vision(vision_config())
         self.policy = make_policy(controller, P, hmc_form, limits)
+        if not move_base:
+            self.policy.x_lower[:N_BASE] = self.policy.x_upper[:N_BASE] = 0.0
         self.kinematics = kinematics or RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]

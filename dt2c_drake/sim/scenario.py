@@ -28,8 +28,9 @@ and the key. Schema (every key optional; defaults in brackets):
   scaled, its direction kept, only as far as the bounds need; ``slack_box``: until the slack
   alone could realise it), ``hmc_form`` [paper] (``paper`` | ``public_code``: HMC as its
   public example code forms it) and ``collision_avoidance`` [false] (ours: NEO's collision
-  dampers in the QP of every controller, :mod:`dt2c_drake.control.collision`). See
-  :mod:`dt2c_drake.control.wholebody`.
+  dampers in the QP of every controller, :mod:`dt2c_drake.control.collision`) and
+  ``move_base`` [true] (false, ours: the QP holds the base's rates at zero, an arm-only
+  controller for a base parked). See :mod:`dt2c_drake.control.wholebody`.
 - ``robot``: ``base_pose`` [x, y, yaw] in {W}; ``arm_q`` (six UR5e joint angles, rad);
   ``initial_perturbation`` [dx, dy, dyaw] standard deviations applied per seed;
   ``base_acceleration_limits`` [true]: the base controller limits the command's
@@ -125,6 +126,7 @@ class WholeBodyConfig:
                                                metadata={"choices": REFERENCE_SCALINGS})
     hmc_form: str = dataclasses.field(default="paper", metadata={"choices": HMC_FORMS})
     collision_avoidance: bool = False
+    move_base: bool = True
 
 
 @dataclasses.dataclass
