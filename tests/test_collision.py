@@ -339,8 +339,9 @@ def test_a_vehicle_deep_in_the_chassis_leaves_no_row_the_joints_cannot_move(gap,
                        X_WT_obstacle=_X_WT(vehicle))
     deep = [p for p in qp.collision_pairs if p.link == BASE_FRAME and p.d < -0.3]
     assert deep and all(np.abs(p.a).max() < 1e-9 for p in deep)
-    active = qp.C[qp._n_det:qp._n_det + qp.collision_rows_active, :N]
-    assert np.all(np.abs(active).max(axis=1) > 1e-9)  # every row moves with some joint
+    rows = slice(qp._n_det, qp._n_det + qp.collision_rows_active)
+    moved = np.abs(qp.C[rows, :N]).max(axis=1) > 1e-9
+    assert np.all(moved | (qp.u[rows] >= 0.0))  # no row 0 qdot <= a negative bound
     assert solution.ok
 
 

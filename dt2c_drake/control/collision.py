@@ -75,7 +75,7 @@ _FAR_M = 1.0e3  # where an unknown target is put: beyond every query
 _INACTIVE_BOUND = 1.0  # an inactive row: 0 qdot <= 1
 # A pair whose row has no entry above this (m/s per joint rate) is one no joint moves at
 # first order (boxes overlapping deep, their normal vertical: the base moves in the plane).
-# It gets no row: 0 qdot <= bound < 0 would make the QP infeasible.
+# If it asks for motion away it gets no row: 0 qdot <= bound < 0 would make the QP infeasible.
 _NULL_ROW = 1e-9
 # A pair's obstacle is its geometry of higher rank: the target before the ground before the
 # chassis (the chassis is also a link, against the target); 0: a robot link only.
@@ -309,7 +309,8 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
                 ) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
-    inactive (0 qdot <= 1); a pair no joint moves at first order gets none.
+    inactive (0 qdot <= 1); a pair no joint moves at first order gets none if it asks for
+    motion away.
     ``v_obstacle`` (3): the target's velocity in {W} (None: static).
     A bound that asks for motion away (negative: inside d_s, or a target closing in) is
     eased to ``fastest_rate`` of its row (the least rate the QP's own constraints allow,
@@ -328,9 +329,11 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
                    if v_obstacle is not None and pair.obstacle == "target" else 0.0)
         bound = velocity_damper(pair.d - params.look_ahead_s * max(closing, 0.0), params.d_i,
                                 params.d_s, params.xi)
-        if bound is None or not np.any(np.abs(pair.a) > _NULL_ROW):
+        if bound is None:
             continue
         bound -= closing
+        if bound < 0.0 and not np.any(np.abs(pair.a) > _NULL_ROW):
+            continue  # no joint moves this distance
         np.negative(pair.a, out=A[k])
         rate = (fastest_rate(A[k], (pair.link, pair.part))
                 if fastest_rate is not None and bound < 0.0 else None)
