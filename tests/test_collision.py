@@ -371,8 +371,8 @@ def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
 def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp():
     """Two rows (two pairs) in alternation, the robot moving a little between steps: each
     rate is HiGHS's optimum, and a pair's LP, warm-started from its own last one, takes a few
-    iterations (2-4 here; from the other pair's optimum, 12-15 here and up to hundreds in a
-    run: docs/collision.md)."""
+    iterations (started from the other pair's optimum it takes several times more:
+    docs/collision.md)."""
     qp = WholeBodyQp("dt2c")
     rate = FastestRate(P)
     rng = np.random.default_rng(4)

@@ -114,7 +114,8 @@ def test_a_low_board_is_known_to_the_estimate_and_the_dampers() -> None:
         q = log["q"][k]
         x, y, _ = to_world(log["predictor_model"][k][:3].tolist(), log["x_OB"][k].tolist(),
                            (q[0], q[1], q[2]))
-        assert math.hypot(x - 1.83, y) < 0.03
+        x_V, y_V, _ = scenario.target.initial_pose
+        assert math.hypot(x - x_V, y - y_V) < 0.03
     board = scenario.target.board
     clearances = distance_log(log["q"], log["target_q"], board)
     assert summary["min_robot_target_distance_m"] == clearances["robot_target_distance_m"].min()

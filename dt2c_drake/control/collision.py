@@ -309,16 +309,16 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
                 ) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
-    inactive (0 qdot <= 1); a pair no joint moves at first order gets none if it asks for
-    motion away.
-    ``v_obstacle`` (3): the target's velocity in {W} (None: static).
+    inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's velocity in {W} (None: static).
+
     A bound that asks for motion away (negative: inside d_s, or a target closing in) is
-    eased to ``fastest_rate`` of its row (the least rate the QP's own constraints allow,
-    :class:`~dt2c_drake.control.qp.FastestRate`, given the row and its pair's (link, part))
-    where that is above it: a robot that
-    cannot give way fast enough gives way as fast as it can. Without ``fastest_rate``, or if
-    it fails, as vDT²C's dampers (``detectability_rows``): a bound the box [x_lower, x_upper]
-    cannot meet is ``eased`` by ``easing``. Returns the rows set."""
+    eased to ``fastest_rate`` of its row where that is above it (the least rate the QP's own
+    constraints allow, :class:`~dt2c_drake.control.qp.FastestRate`, given the row and its
+    pair's (link, part)): a robot that cannot give way fast enough gives way as fast as it
+    can. Without ``fastest_rate``, or if it fails, as vDT²C's dampers
+    (``detectability_rows``): a bound the box [x_lower, x_upper] cannot meet is ``eased`` by
+    ``easing``. Such a pair that no joint moves at first order gets no row. Returns the
+    rows set."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0

@@ -169,6 +169,16 @@ def _lp_solver(params: PaperParams, n: int, n_in: int = 0) -> WarmStartedQp:
     return solver
 
 
+def _inset_box(x_lower: np.ndarray, x_upper: np.ndarray, margin: float, lower: np.ndarray,
+               upper: np.ndarray, inset: np.ndarray) -> None:
+    """The box [x_lower, x_upper] inset on each side by ``margin`` / 2 of its range, into
+    ``lower`` and ``upper`` (``inset``: scratch of the box's size): the LPs' margin."""
+    np.subtract(x_upper, x_lower, out=inset)
+    inset *= 0.5 * margin
+    np.add(x_lower, inset, out=lower)
+    np.subtract(x_upper, inset, out=upper)
+
+
 class LargestFeasibleScale:
     """The largest factor in (0, 1] of b for which (1b)-(1d) stay feasible, with a margin:
     the largest alpha in [0, 1] for which G x = alpha b has a solution x in the box
@@ -194,6 +204,7 @@ class LargestFeasibleScale:
         self._rhs = np.zeros(N_SLACK)
         self._margin = p.scale_margin
         self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
+        self._inset = np.zeros(N_X)
 
     def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray,
               C: np.ndarray | None = None, u: np.ndarray | None = None) -> float | None:
@@ -211,9 +222,8 @@ class LargestFeasibleScale:
         solver was made with them."""
         self._A[:, :N_X] = G
         self._A[:, N_X] = -b
-        inset = (0.5 * self._margin) * (x_upper - x_lower)
-        self._lower[:N_X] = x_lower + inset
-        self._upper[:N_X] = x_upper - inset
+        _inset_box(x_lower, x_upper, self._margin, self._lower[:N_X], self._upper[:N_X],
+                   self._inset)
         problem: tuple = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
         if self._C is not None:
             self._C[:, :N_X] = C
@@ -267,7 +277,7 @@ class FastestRate:
         self._H = np.eye(N_X) * p.scale_lp_regularization
         self._g = np.zeros(N_X)
         self._margin = p.scale_margin
-        self._lower, self._upper = np.zeros(N_X), np.zeros(N_X)
+        self._lower, self._upper, self._inset = np.zeros(N_X), np.zeros(N_X), np.zeros(N_X)
 
     def solve(self, a: np.ndarray, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray,
               x_upper: np.ndarray, key: Hashable = None) -> float | None:
@@ -277,9 +287,7 @@ class FastestRate:
         if solver is None:
             solver = self._solvers[key] = _lp_solver(self._params, N_X)
         self._g[:N] = a
-        inset = (0.5 * self._margin) * (x_upper - x_lower)
-        np.add(x_lower, inset, out=self._lower)
-        np.subtract(x_upper, inset, out=self._upper)
+        _inset_box(x_lower, x_upper, self._margin, self._lower, self._upper, self._inset)
         status, _ = solver.solve_or_restart(
             (self._H, self._g, G, b, self._lower, self._upper), True)
         if status != SOLVED:

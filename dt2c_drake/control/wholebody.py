@@ -64,6 +64,7 @@ LeafSystem: :class:`WholeBodyController`.
 """
 
 
+import dataclasses
 import math
 import time
 
@@ -153,8 +154,10 @@ class WholeBodyQp:
         if controller == "vdt2c" and limits is None:
             limits = DetectabilityLimits.from_vision(vision_config())
         self.policy = make_policy(controller, P, hmc_form, limits)
-        if not move_base:
-            self.policy.x_lower[:N_BASE] = self.policy.x_upper[:N_BASE] = 0.0
+        if not move_base:  # (1d) with the base's three rates bounded to zero
+            lower, upper = self.policy.x_lower.copy(), self.policy.x_upper.copy()
+            lower[:N_BASE] = upper[:N_BASE] = 0.0
+            self.policy = dataclasses.replace(self.policy, x_lower=lower, x_upper=upper)
         self.kinematics = kinematics or RobotKinematics()
         self._q_lower = self.kinematics.q_lower[N_BASE:]
         self._q_upper = self.kinematics.q_upper[N_BASE:]
