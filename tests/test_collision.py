@@ -368,11 +368,13 @@ def test_an_unreachable_damper_asks_for_the_fastest_rate_the_qp_allows():
     assert solution.ok and a @ solution.qdot[:N] <= bound + 1e-6
 
 
-def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp():
+@pytest.mark.parametrize("keep_active_sets", [True, False])
+def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp(keep_active_sets):
     """Two rows (two pairs) in alternation, the robot moving a little between steps: each
-    rate is HiGHS's optimum, and a pair's LP, warm-started from its own last one, takes a few
-    iterations (started from the other pair's optimum it takes several times more:
-    docs/collision.md)."""
+    rate is HiGHS's optimum, and each pair's LP starts from its own last one: answered at
+    its last optimum's vertex; with those forgotten, by ProxQP warm-started from its own
+    last solution in a few iterations (started from the other pair's optimum it takes
+    several times more: docs/collision.md)."""
     qp = WholeBodyQp("dt2c")
     rate = FastestRate(P)
     rng = np.random.default_rng(4)
@@ -386,10 +388,15 @@ def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp():
         for key, a in rows.items():
             lp = linprog(np.r_[a, np.zeros(6)], A_eq=qp.G, b_eq=qp.b,
                          bounds=list(zip(lower + inset, upper - inset, strict=True)))
-            assert rate.solve(a, qp.G, qp.b, lower, upper, key) == pytest.approx(lp.fun, abs=1e-6)
-            if k:
-                iterations.append(rate._solvers[key].qp.results.info.iter)
-    assert max(iterations) <= 5
+            if k and not keep_active_sets:
+                rate._solvers[key][1].reset()
+            assert rate.solve(a, qp.G, qp.b, lower, upper, key) == pytest.approx(lp.fun, abs=1e-9)
+            if k and not keep_active_sets:
+                iterations.append(rate._solvers[key][0].qp.results.info.iter)
+    if keep_active_sets:
+        assert [rate._solvers[key][1].hits for key in rows] == [5, 5]
+    else:
+        assert max(iterations) <= 5
 
 
 def test_the_carried_vehicle_rests_against_the_robot_not_inside_it():

@@ -329,7 +329,7 @@ def test_an_unreachable_reference_is_scaled_and_met_as_far_as_the_bounds_allow()
         if scaling == "exact":  # as far as (1b)-(1d) allow, to the margin
             assert s.reference_scale == pytest.approx(
                 largest_feasible_factor(solver, B_v_E, margin), rel=1e-7)
-            assert alpha * (1.0 - margin) < s.reference_scale < alpha
+            assert alpha * (1.0 - margin) - 1e-12 <= s.reference_scale < alpha
         else:  # until the slack alone could realise it: more than the bounds need
             assert s.reference_scale == pytest.approx(pol.x_upper[N] / 3.0)
             assert s.reference_scale < 0.5 * alpha

@@ -1,6 +1,9 @@
 """ProxQP for the whole-body controller: one dense solver set up once and warm-started every
-step (:class:`WarmStartedQp`), and the linear program of the largest feasible reference
-factor (:class:`LargestFeasibleScale`, ``reference_scaling: exact``).
+step (:class:`WarmStartedQp`), and the linear programs of the largest feasible reference
+factor (:class:`LargestFeasibleScale`, ``reference_scaling: exact``) and of a collision
+damper's fastest rate (:class:`FastestRate`), each first solved at its last optimum's active
+set (:class:`~dt2c_drake.control.active_set_lp.ActiveSetLp`), by ProxQP where that set's
+vertex is not optimal.
 """
 
 import atexit
@@ -17,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dt2c_drake.control.active_set_lp import ActiveSetLp
 from dt2c_drake.models import N
 from dt2c_drake.params import PaperParams
 
@@ -185,9 +189,10 @@ class LargestFeasibleScale:
     [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range (and, if any,
     the inequality rows C x <= u: vDT²C's dampers). The linear program
     max alpha s.t. [G  -b] [x; alpha] = 0, the inset box, the rows and 0 <= alpha <= 1,
-    solved by ProxQP (warm-started, with a tiny regularisation of every variable and strict
-    infeasibility tolerances, from the YAML); the same alpha as HiGHS's simplex to 1e-9
-    (tests)."""
+    solved at the vertex of its last optimum's active set where that is optimal (exact), else
+    by ProxQP (warm-started, with a tiny regularisation of every variable and strict
+    infeasibility tolerances, from the YAML), whose solution's active set is then kept if its
+    vertex is optimal; the same alpha as HiGHS's simplex to 1e-9 (tests)."""
 
     def __init__(self, params: PaperParams, n_in: int = 0) -> None:
         """``n_in``: the number of inequality rows of the QP (0: none)."""
@@ -205,6 +210,7 @@ class LargestFeasibleScale:
         self._margin = p.scale_margin
         self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
         self._inset = np.zeros(N_X)
+        self._vertex = ActiveSetLp(n, N_SLACK, n_in, p.scale_lp_vertex_tolerance)
 
     def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray,
               C: np.ndarray | None = None, u: np.ndarray | None = None) -> float | None:
@@ -224,9 +230,28 @@ class LargestFeasibleScale:
         self._A[:, N_X] = -b
         _inset_box(x_lower, x_upper, self._margin, self._lower[:N_X], self._upper[:N_X],
                    self._inset)
-        problem: tuple = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        rows = () if self._C is None else (self._C, u)
         if self._C is not None:
             self._C[:, :N_X] = C
+        lp = (self._g, self._A, self._rhs, self._lower, self._upper, *rows)
+        z = self._vertex.solve(*lp)
+        if z is None:
+            x = self._solve_proxqp(u)
+            if x is None:
+                return None
+            results = self._solver.qp.results
+            n_in = 0 if self._C is None else self._C.shape[0]
+            z = self._vertex.adopt(x, *lp, multipliers=np.concatenate(
+                (results.z[n_in:], results.z[:n_in])))
+            if z is None:
+                z = x
+        return min(max(float(z[N_X]), 0.0), 1.0)
+
+    def _solve_proxqp(self, u: np.ndarray | None) -> np.ndarray | None:
+        """ProxQP's solution [x; alpha] of the LP set up by :meth:`solve` (certified, see
+        there), or None if it failed."""
+        problem: tuple = (self._H, self._g, self._A, self._rhs, self._lower, self._upper)
+        if self._C is not None:
             problem = (*problem, self._C, u)
         for _ in range(2):
             status, _ = self._solver.solve_or_restart(problem, True, cost_changed=False)
@@ -241,7 +266,7 @@ class LargestFeasibleScale:
                    for sign in (1.0, -1.0)):
                 break
             self._solver.needs_init = True
-        return min(max(alpha, 0.0), 1.0)
+        return results.x
 
     def _dual_bound(self, y: np.ndarray, z: np.ndarray, u: np.ndarray | None, sign: float
                     ) -> float:
@@ -261,19 +286,20 @@ class LargestFeasibleScale:
 class FastestRate:
     """The least a . qdot (a, 9: a damper's row) for which (1b)-(1d) stay feasible, with the
     reference scaling's margin: the LP min a . qdot s.t. G x = b and x in the box
-    [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range, solved by
-    ProxQP with :class:`LargestFeasibleScale`'s settings (warm-started, a tiny
-    regularisation). The rate of the solver's x is returned, a rate some x in the inset
-    box realises (to the solver's tolerance) and so one the QP can meet with room to spare;
-    None if the solver failed. Each row's ``key`` (a collision pair) has its own solver,
-    warm-started from that row's last LP: the LPs of different rows have their optima at
-    different vertices, and a proximal solver started at another's takes hundreds of
-    iterations to move there (measured: docs/collision.md)."""
+    [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range, solved as
+    :class:`LargestFeasibleScale`'s: at the vertex of the last optimum's active set where
+    that is optimal, else by ProxQP with its settings (warm-started, a tiny
+    regularisation). The rate of that x is returned, a rate some x in the inset box
+    realises (to the solver's tolerance) and so one the QP can meet with room to spare;
+    None if the solver failed. Each row's ``key`` (a collision pair) has its own active set
+    and solver, warm-started from that row's last LP: the LPs of different rows have their
+    optima at different vertices, and a proximal solver started at another's takes hundreds
+    of iterations to move there (measured: docs/collision.md)."""
 
     def __init__(self, params: PaperParams) -> None:
         p = params.whole_body_qp
         self._params = params
-        self._solvers: dict[Hashable, WarmStartedQp] = {}
+        self._solvers: dict[Hashable, tuple[WarmStartedQp, ActiveSetLp]] = {}
         self._H = np.eye(N_X) * p.scale_lp_regularization
         self._g = np.zeros(N_X)
         self._margin = p.scale_margin
@@ -283,14 +309,23 @@ class FastestRate:
               x_upper: np.ndarray, key: Hashable = None) -> float | None:
         """The rate for the row ``a`` (9) of ``key`` on the QP's G, b and box (class
         docstring)."""
-        solver = self._solvers.get(key)
-        if solver is None:
-            solver = self._solvers[key] = _lp_solver(self._params, N_X)
+        solvers = self._solvers.get(key)
+        if solvers is None:
+            solvers = self._solvers[key] = (
+                _lp_solver(self._params, N_X),
+                ActiveSetLp(N_X, N_SLACK, 0, self._params.whole_body_qp.scale_lp_vertex_tolerance))
+        solver, vertex = solvers
         self._g[:N] = a
         _inset_box(x_lower, x_upper, self._margin, self._lower, self._upper, self._inset)
-        status, _ = solver.solve_or_restart(
-            (self._H, self._g, G, b, self._lower, self._upper), True)
-        if status != SOLVED:
-            return None
-        rate = float(solver.qp.results.x[:N] @ a)
+        lp = (self._g, G, b, self._lower, self._upper)
+        x = vertex.solve(*lp)
+        if x is None:
+            status, _ = solver.solve_or_restart((self._H, *lp), True)
+            if status != SOLVED:
+                return None
+            results = solver.qp.results
+            x = vertex.adopt(results.x, *lp, multipliers=results.z)
+            if x is None:
+                x = results.x
+        rate = float(x[:N] @ a)
         return rate if math.isfinite(rate) else None
