@@ -29,3 +29,18 @@ def test_the_collision_benchmark_brings_the_camera_within_the_dampers_reach():
     assert r["failures"] == 0.0
     assert r["collision_steps"] > 0.0
     assert r["final_distance_C_Cstar_m"] < 0.1
+
+
+def test_a_target_closing_in_makes_the_dampers_ask_for_motion_away():
+    """``--collision``'s closing case: after standing still the target drives at the robot,
+    so that its dampers ask for motion away and each such row's fastest rate is an LP; every
+    LP is answered (at its last optimum's vertex, after pivots, or by ProxQP) and no step
+    fails."""
+    r = run("dt2c", 5400, collision=True, closing=True)
+    assert r["failures"] == 0.0
+    assert r["guard_steps"] > 100.0
+    assert r["fastest_rate_lps"] >= r["guard_steps"]
+    answered = r["rate_lps_kept"] + r["rate_lps_pivoted"] + r["rate_lps_missed"]
+    assert answered == r["fastest_rate_lps"]
+    assert r["rate_lps_kept"] > r["rate_lps_missed"]
+    assert r["guard_median_us"] > 0.0 and r["rows_active_p99_us"] > 0.0

@@ -16,7 +16,11 @@ build), counted in the output; ``--reference-scaling`` picks the scaling.
 ``--collision``: each controller also with the collision dampers
 (:mod:`dt2c_drake.control.collision`), its goal {C*} brought to ``_NEAR_STANDOFF_M`` from the
 board, which stands still, so that the camera's links settle within the dampers' influence
-distance: the steps with a damper active are counted.
+distance: the steps with a damper active are counted. Then once more with the target
+closing in: after ``_CLOSING_AFTER_S`` still, it drives straight at the robot at
+``_CLOSING_SPEED`` (its velocity handed to the dampers), so that the dampers ask for motion
+away and each such row's fastest rate is an LP (the guard's steps of a run,
+docs/collision.md): those steps are counted and timed apart.
 """
 
 import argparse
@@ -45,6 +49,8 @@ _TARGET_TURN_RATE = 0.05  # rad/s
 _NOISE_M, _NOISE_RAD = 2e-3, 5e-3  # on the measured X_CT
 _WARMUP_STEPS = 200
 _NEAR_STANDOFF_M = 0.25  # --collision: {C*} this far from the board (the paper's: 0.7 m)
+_CLOSING_AFTER_S = 10.0  # --collision, closing in: the target stands still this long,
+_CLOSING_SPEED = 0.5  # m/s, then drives at the robot (its base backs at up to 1 m/s)
 
 
 def _resident_mb() -> float:
@@ -67,10 +73,22 @@ def _target_path(X_WT0: np.ndarray, t: float, hold_s: float = _HOLD_S) -> np.nda
     return X
 
 
+def _closing_path(X_WT0: np.ndarray, t: float, direction: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """X_WT and v_WT (3) at time t: still for ``_CLOSING_AFTER_S``, then driving along
+    ``direction`` (3, unit, horizontal) at ``_CLOSING_SPEED``."""
+    X = X_WT0.copy()
+    if t <= _CLOSING_AFTER_S:
+        return X, np.zeros(3)
+    X[:3, 3] += (t - _CLOSING_AFTER_S) * _CLOSING_SPEED * direction
+    return X, _CLOSING_SPEED * direction
+
+
 def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "exact",
-        collision: bool = False) -> dict[str, float]:
+        collision: bool = False, closing: bool = False) -> dict[str, float]:
     """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop;
-    ``collision``: with the collision dampers and the near goal (module docstring)."""
+    ``collision``: with the collision dampers and the near goal; ``closing`` (with
+    ``collision``): the target then drives at the robot (module docstring)."""
     P = paper_params()
     X_TCstar = P.frames.X_TCstar()
     if collision:
@@ -91,17 +109,29 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     X_CT0[:3, 3] = [0.2, 0.1, _TARGET_AHEAD_M]
     X_WT0 = kin.X_WC @ X_CT0
     X_WC = kin.X_WC
+    toward_robot = X_WC[:3, 3] - X_WT0[:3, 3]
+    toward_robot[2] = 0.0
+    toward_robot /= np.linalg.norm(toward_robot)
+    v_WT = None
     # Filled now, so that their pages are resident before the memory is first read.
     total, cpu, qp_us, kin_us, build_us, iterations = (np.full(steps, np.nan) for _ in range(6))
     failures = scaled = damped = 0
+    guard = np.zeros(steps, dtype=bool)  # closing: the steps with a fastest-rate LP
+    rows = np.zeros(steps, dtype=bool)  # the steps with a collision damper's row active
     rss_start = rss_half = 0.0
     for k in range(-_WARMUP_STEPS, steps):
         if k == 0:
             rss_start = _resident_mb()
             qp.collision_steps = 0  # counted over the timed steps
+            qp.fastest_rate_lps = 0
         elif k == steps // 2:
             rss_half = _resident_mb()
-        X_CT = rigid_inverse(X_WC) @ _target_path(X_WT0, (k + _WARMUP_STEPS) * dt, hold_s)
+        t = (k + _WARMUP_STEPS) * dt
+        if closing:
+            X_WT, v_WT = _closing_path(X_WT0, t, toward_robot)
+        else:
+            X_WT = _target_path(X_WT0, t, hold_s)
+        X_CT = rigid_inverse(X_WC) @ X_WT
         X_CT[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, _NOISE_RAD, 3)).as_matrix() @ X_CT[
             :3, :3]
         X_CT[:3, 3] += rng.normal(0.0, _NOISE_M, 3)
@@ -109,10 +139,13 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         command = pbvs_law(C_t_Cstar, *axis_angle(Cstar_R_C))
         B_v_E = camera_to_flange_in_base(
             command.C_v_C, command.C_omega_C, kin.X_BC[:3, :3], C_t_E)
+        lps = qp.fastest_rate_lps
         c0, t0 = time.thread_time(), time.perf_counter()
-        solution = qp.step(q, B_v_E, X_CT)
+        solution = qp.step(q, B_v_E, X_CT, v_WT=v_WT)
         t1, c1 = time.perf_counter(), time.thread_time()
         if k >= 0:
+            guard[k] = qp.fastest_rate_lps > lps
+            rows[k] = qp.collision_rows_active > 0
             total[k] = (t1 - t0) * 1e6
             cpu[k] = (c1 - c0) * 1e6
             qp_us[k], kin_us[k], build_us[k] = (
@@ -130,6 +163,9 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         kin = qp.kinematics.compute(q)
         X_WC = kin.X_WC
     rss_end = _resident_mb()  # before the statistics below allocate
+    lps = qp.lp_counts()
+    guard_us = total[guard] if guard.any() else np.full(1, np.nan)
+    rows_us = total[rows] if rows.any() else np.full(1, np.nan)
     return {
         "median_us": float(np.median(total)),
         "p99_us": float(np.percentile(total, 99)),
@@ -146,6 +182,16 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         "backoff_steps": float(qp.backoff_steps),
         "collision_steps": float(qp.collision_steps),  # steps with a collision damper active
         "collision_relaxed_steps": float(qp.collision_relaxed_steps),  # the closest alone
+        "rows_active_median_us": float(np.median(rows_us)),  # over the steps with a row
+        "rows_active_p99_us": float(np.percentile(rows_us, 99)),
+        "guard_steps": float(guard.sum()),  # steps with a fastest-rate LP (closing in)
+        "guard_median_us": float(np.median(guard_us)),
+        "guard_p99_us": float(np.percentile(guard_us, 99)),
+        "other_steps_p99_us": float(np.percentile(total[~guard], 99)),
+        "fastest_rate_lps": float(qp.fastest_rate_lps),
+        # how the LPs were answered: at the last optimum's vertex, after pivots, by ProxQP
+        **{f"{lp}_lps_{how}": float(n) for lp, counts in lps.items()
+           for how, n in counts.items()},
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
@@ -193,11 +239,29 @@ def main(argv: list[str] | None = None) -> int:
                 controller, args.steps, reference_scaling=args.reference_scaling,
                 collision=True)
             print(f"      with the collision dampers, {_NEAR_STANDOFF_M} m from the board: "
-                  f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}  (steps with "
-                  f"a damper active {near['collision_steps']:.0f} of {args.steps}, solved with "
+                  f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}; over the "
+                  f"steps with a damper's row active: median_us "
+                  f"{near['rows_active_median_us']:.1f}  p99_us {near['rows_active_p99_us']:.1f}"
+                  f"  (steps with a damper active {near['collision_steps']:.0f} of {args.steps}, "
+                  "solved with "
                   f"the closest alone {near['collision_relaxed_steps']:.0f}, failures "
                   f"{near['failures']:.0f}, final ||C_t_C*|| "
                   f"{near['final_distance_C_Cstar_m']:.3f} m)")
+            closing = results[f"{controller}+closing"] = run(
+                controller, args.steps, reference_scaling=args.reference_scaling,
+                collision=True, closing=True)
+            print(f"      the target then closing in at {_CLOSING_SPEED} m/s: median_us "
+                  f"{closing['median_us']:.1f}  p99_us {closing['p99_us']:.1f}; steps with a "
+                  f"fastest-rate LP {closing['guard_steps']:.0f} ({closing['fastest_rate_lps']:.0f}"
+                  f" LPs): median_us {closing['guard_median_us']:.1f}  p99_us "
+                  f"{closing['guard_p99_us']:.1f}; the other steps' p99_us "
+                  f"{closing['other_steps_p99_us']:.1f}; the LPs answered at the last "
+                  f"optimum's vertex / after pivots / by ProxQP: "
+                  f"{closing['rate_lps_kept']:.0f} / {closing['rate_lps_pivoted']:.0f} / "
+                  f"{closing['rate_lps_missed']:.0f} (failures {closing['failures']:.0f})")
+        print(f"      reference-factor LPs answered at the last optimum's vertex / after pivots"
+              f" / by ProxQP: {r['scale_lps_kept']:.0f} / {r['scale_lps_pivoted']:.0f} / "
+              f"{r['scale_lps_missed']:.0f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

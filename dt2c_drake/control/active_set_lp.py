@@ -58,6 +58,11 @@ class ActiveSetLp:
         self._minus_g = np.zeros(n)
         self._active: list[int] | None = None
 
+    def counts(self) -> dict[str, int]:
+        """The solves answered at the kept vertex (``kept``), after pivots (``pivoted``) and
+        not (``missed``: left to the caller)."""
+        return {"kept": self.hits, "pivoted": self.pivoted, "missed": self.misses}
+
     def reset(self) -> None:
         """Forgets the active set (the next :meth:`solve` misses)."""
         self._active = None

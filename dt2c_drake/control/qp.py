@@ -247,6 +247,10 @@ class LargestFeasibleScale:
                 z = x
         return min(max(float(z[N_X]), 0.0), 1.0)
 
+    def counts(self) -> dict[str, int]:
+        """How its LPs were answered (:meth:`ActiveSetLp.counts`)."""
+        return self._vertex.counts()
+
     def _solve_proxqp(self, u: np.ndarray | None) -> np.ndarray | None:
         """ProxQP's solution [x; alpha] of the LP set up by :meth:`solve` (certified, see
         there), or None if it failed."""
@@ -304,6 +308,14 @@ class FastestRate:
         self._g = np.zeros(N_X)
         self._margin = p.scale_margin
         self._lower, self._upper, self._inset = np.zeros(N_X), np.zeros(N_X), np.zeros(N_X)
+
+    def counts(self) -> dict[str, int]:
+        """How its LPs were answered, over every pair (:meth:`ActiveSetLp.counts`)."""
+        total = dict.fromkeys(("kept", "pivoted", "missed"), 0)
+        for _, vertex in self._solvers.values():
+            for name, count in vertex.counts().items():
+                total[name] += count
+        return total
 
     def solve(self, a: np.ndarray, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray,
               x_upper: np.ndarray, key: Hashable = None) -> float | None:

@@ -187,9 +187,10 @@ class WholeBodyQp:
         self._collision = CollisionModel(board=board) if collision is not None else None
         # eases a collision damper that asks for motion away to the fastest rate its row can
         # have under (1b)-(1d) (damper_rows)
-        rate = FastestRate(P) if collision is not None else None
-        self._fastest_rate = None if rate is None else (
-            lambda a, key: rate.solve(a, self.G, self.b, self.x_lower, self.x_upper, key))
+        self._rate = FastestRate(P) if collision is not None else None
+        self._fastest_rate = None if collision is None else self._fastest
+        self.fastest_rate_lps = 0  # FastestRate's LPs solved
+        self.guard_steps = 0  # steps with a collision damper asking for motion away (an LP)
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
                                       p.qp_max_iter, n_in)
@@ -333,12 +334,20 @@ class WholeBodyQp:
         if v_WT is not None:
             reach += params.look_ahead_s * math.sqrt(float(v_WT @ v_WT))
         self.collision_pairs = self._collision.pairs(reach)
+        lps = self.fastest_rate_lps
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
                                              self._u_collision, self._easing, v_WT,
                                              self._fastest_rate)
         self.collision_steps += bool(self._collision_active)
+        self.guard_steps += self.fastest_rate_lps > lps
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
+
+    def _fastest(self, a: np.ndarray, key: tuple[str, str]) -> float | None:
+        """The fastest rate of a collision damper's row ``a`` of pair ``key`` under this
+        step's (1b)-(1d) (:class:`~dt2c_drake.control.qp.FastestRate`), counted."""
+        self.fastest_rate_lps += 1
+        return self._rate.solve(a, self.G, self.b, self.x_lower, self.x_upper, key)
 
     def carried_off_robot(self, q: np.ndarray, X_WT: np.ndarray, direction: np.ndarray,
                           travel: float) -> np.ndarray:
@@ -346,6 +355,14 @@ class WholeBodyQp:
         cut back so that no robot link is within d_s of it (:meth:`CollisionModel.back_off`):
         the guard's worst case never lies inside the robot (docs/collision.md)."""
         return self._collision.back_off(q, X_WT, direction, travel, self._collision_params.d_s)
+
+    def lp_counts(self) -> dict[str, dict[str, int]]:
+        """How the LPs of the reference factor (``scale``) and of the collision dampers'
+        fastest rates (``rate``) were answered: at their last optimum's vertex, after
+        pivots, or by ProxQP (``missed``) (:mod:`dt2c_drake.control.active_set_lp`)."""
+        none = dict.fromkeys(("kept", "pivoted", "missed"), 0)
+        return {"scale": none if self._largest_scale is None else self._largest_scale.counts(),
+                "rate": none if self._rate is None else self._rate.counts()}
 
     @property
     def detectability_rows_active(self) -> int:
