@@ -72,6 +72,7 @@ class WholeBodyQpParams:
     scale_lp_regularization: float = _NAN
     scale_lp_certificate: float = _NAN
     scale_lp_vertex_tolerance: float = _NAN
+    scale_lp_vertex_max_pivots: int = 0
     scale_margin: float = _NAN
     # Ours: the fraction of the box's fastest rate an unreachable damper is eased to.
     damper_easing: float = _NAN

@@ -9,8 +9,15 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from dt2c_drake.control.active_set_lp import ActiveSetLp
+from dt2c_drake.params import paper_params
 
 N_VARS, N_EQ, N_ROWS = 8, 3, 2
+_QP = paper_params().whole_body_qp
+TOLERANCE, MAX_PIVOTS = _QP.scale_lp_vertex_tolerance, _QP.scale_lp_vertex_max_pivots
+
+
+def lp_solver(rows: bool, max_pivots: int = MAX_PIVOTS) -> ActiveSetLp:
+    return ActiveSetLp(N_VARS, N_EQ, N_ROWS if rows else 0, TOLERANCE, max_pivots)
 
 
 def random_lp(seed: int, rows: bool, zero_costs: int = 0) -> tuple:
@@ -52,7 +59,7 @@ def test_a_kept_active_set_gives_the_optimum_or_none(seed, rows, step):
     datum, the solve from the kept set (its vertex, or a few pivots on) is HiGHS's optimum
     of the new program, or None: never a vertex that is not optimal."""
     lp = random_lp(seed, rows)
-    solver = ActiveSetLp(N_VARS, N_EQ, N_ROWS if rows else 0)
+    solver = lp_solver(rows)
     vertex = solver.adopt(highs(*lp).x, *lp)
     assert vertex is not None
     assert_optimal(vertex, lp, highs(*lp).fun)
@@ -72,7 +79,7 @@ def test_a_kept_active_set_gives_the_optimum_or_none(seed, rows, step):
 def test_small_changes_keep_the_vertex():
     """A program moving little between solves is answered from its kept set."""
     g, E, f, lo, hi, R, r = random_lp(3, True)
-    solver = ActiveSetLp(N_VARS, N_EQ, N_ROWS)
+    solver = lp_solver(True)
     assert solver.adopt(highs(g, E, f, lo, hi, R, r).x, g, E, f, lo, hi, R, r) is not None
     for k in range(1, 6):
         lp = (g, E, f * (1.0 + 1e-4 * k), lo, hi, R, r)
@@ -97,7 +104,7 @@ def test_a_point_inside_the_optimal_face_is_crossed_over_to_an_optimal_vertex(se
     ends = [highs(g + sign * 1e-5 * split, E, f, lo, hi, R, r).x for sign in (1.0, -1.0)]
     inside = 0.5 * (ends[0] + ends[1])
     assert abs(ends[0][0] - ends[1][0]) > 1e-3  # the face is more than a vertex
-    solver = ActiveSetLp(N_VARS, N_EQ, N_ROWS if R is not None else 0)
+    solver = lp_solver(R is not None)
     vertex = solver.adopt(inside, *lp)
     assert vertex is not None
     assert_optimal(vertex, lp, optimum)
@@ -105,13 +112,14 @@ def test_a_point_inside_the_optimal_face_is_crossed_over_to_an_optimal_vertex(se
 
 @pytest.mark.parametrize("rows", [False, True])
 def test_a_set_no_longer_optimal_is_pivoted_to_the_new_optimum(rows):
-    """Where the cost turns (the multipliers change sign: primal pivots) or the box shrinks
-    past the vertex's basic variables (it is infeasible: dual pivots), the solve pivots from
-    the kept set to HiGHS's optimum of the new program (however many pivots that takes);
-    past ``max_pivots`` it gives None and forgets the set."""
+    """Where the cost turns (the multipliers change sign: primal pivots), the box shrinks
+    past the vertex's basic variables (it is infeasible: dual pivots), or both (composite
+    pivots), the solve pivots from the kept set to HiGHS's optimum of the new program
+    (however many pivots that takes); past ``max_pivots`` it gives None and forgets the
+    set."""
     lp = random_lp(5, rows)
     g, E, f, lo, hi, R, r = lp
-    solver = ActiveSetLp(N_VARS, N_EQ, N_ROWS if rows else 0, max_pivots=4 * N_VARS)
+    solver = lp_solver(rows, max_pivots=4 * N_VARS)
     vertex = solver.adopt(highs(*lp).x, *lp).copy()
     turned = (-g, E, f, lo, hi, R, r)
     assert_optimal(solver.solve(*turned), turned, highs(*turned).fun)
@@ -122,7 +130,11 @@ def test_a_set_no_longer_optimal_is_pivoted_to_the_new_optimum(rows):
     below[inside] = np.maximum(vertex[inside] - 1e-2, 0.5 * (lo[inside] + vertex[inside]))
     shrunk = (g, E, f, lo, below, R, r)
     assert_optimal(solver.solve(*shrunk), shrunk, highs(*shrunk).fun)
-    assert solver.pivoted == 2 and solver.hits == solver.misses == 0
+    solver.adopt(highs(*lp).x, *lp)
+    both = (-g, E, f, lo, below, R, r)  # neither feasible: the composite pivots
+    assert_optimal(solver.solve(*both), both, highs(*both).fun)
+    assert solver.pivoted == 3 and solver.hits == solver.misses == 0
+    solver.adopt(highs(*lp).x, *lp)
     solver.max_pivots = 0
     assert solver.solve(*turned) is None and solver.misses == 1
     assert solver.solve(*lp) is None and solver.misses == 2  # forgotten
@@ -139,7 +151,7 @@ def test_a_fixed_variable_takes_either_multiplier():
     if result.status != 0:
         pytest.skip("the fixed value made this program infeasible")
     for sign in (1.0, -1.0):
-        solver = ActiveSetLp(N_VARS, N_EQ)
+        solver = lp_solver(False)
         cost = g.copy()
         cost[0] = sign * 10.0
         optimum = highs(cost, E, f, lo, hi)

@@ -25,7 +25,9 @@ The pivots (the active-set form of the simplex method):
 - infeasible, lambda >= 0 (dual): the most violated constraint j enters, and the member k
   whose multiplier first reaches zero as j's grows (M^T u = a_j, min lambda_k / u_k over
   u_k > 0) leaves;
-- neither: no pivot (None).
+- neither (the composite simplex): the cost is shifted by sum_k (max(lambda_k, 0) -
+  lambda_k) a_k, for which this vertex's multipliers are max(lambda, 0), dual pivots on it
+  reach a feasible vertex, and primal pivots on the true cost go on from there.
 """
 
 import math
@@ -42,8 +44,8 @@ class ActiveSetLp:
     variables, ``n_eq`` equality rows, ``n_rows`` inequality rows R z <= r (0: none);
     ``tolerance``: of the feasibility and optimality tests; ``max_pivots``: per solve."""
 
-    def __init__(self, n: int, n_eq: int, n_rows: int = 0, tolerance: float = 1e-9,
-                 max_pivots: int = 8) -> None:
+    def __init__(self, n: int, n_eq: int, n_rows: int, tolerance: float,
+                 max_pivots: int) -> None:
         self.n, self.n_eq, self.n_rows = n, n_eq, n_rows
         self.tolerance = tolerance
         self.max_pivots = max_pivots
@@ -56,7 +58,7 @@ class ActiveSetLp:
         self._rhs = np.zeros(n)
         self._M = np.zeros((n, n))
         self._minus_g = np.zeros(n)
-        self._active: list[int] | None = None
+        self._active: np.ndarray | None = None  # the held constraints' indices
 
     def counts(self) -> dict[str, int]:
         """The solves answered at the kept vertex (``kept``), after pivots (``pivoted``) and
@@ -132,7 +134,7 @@ class ActiveSetLp:
                 basis[held] = residual / norm
                 held += 1
                 active.append(k)
-        self._active = active if len(active) == need else None
+        self._active = np.array(active, dtype=np.intp) if len(active) == need else None
         if self._active is None:
             return None
         vertex, pivots = self._iterate(g, E, f, fixed)
@@ -164,6 +166,7 @@ class ActiveSetLp:
         # a fixed variable's bound (either side) holds a multiplier of either sign
         free_sign = (np.concatenate((fixed, fixed, np.zeros(self.n_rows, dtype=bool)))
                      if fixed.any() else None)
+        cost, shifted = minus_g, False
         for pivots in range(self.max_pivots + 1):
             M[n_eq:] = normals[active]
             lu, pivot_order, info = _getrf(M)
@@ -174,14 +177,16 @@ class ActiveSetLp:
             # equations to rounding however the set is conditioned, so the tests below
             # certify them (a NaN fails them).
             z, _ = _getrs(lu, pivot_order, rhs)
-            multipliers, _ = _getrs(lu, pivot_order, minus_g, trans=1)
+            slack = bounds - normals @ z
+            violated = int(slack.argmin())
+            feasible = slack[violated] >= -tol
+            if feasible and shifted:  # feasible again: back to the true cost
+                cost, shifted = minus_g, False
+            multipliers, _ = _getrs(lu, pivot_order, cost, trans=1)
             lam = multipliers[n_eq:]
             if free_sign is not None:
                 lam[free_sign[active]] = 0.0
-            slack = bounds - normals @ z
-            violated = int(np.argmin(slack))
-            feasible = slack[violated] >= -tol
-            leaving = int(np.argmin(lam))
+            leaving = int(lam.argmin())
             if feasible and lam[leaving] >= -tol:
                 return z, pivots
             if pivots == self.max_pivots:
@@ -192,21 +197,27 @@ class ActiveSetLp:
                 p, _ = _getrs(lu, pivot_order, unit)
                 rate = normals @ p
                 rate[active] = 0.0
-                blocking = np.flatnonzero(rate > tol)
+                blocking = (rate > tol).nonzero()[0]
                 if not blocking.size:
                     return None, pivots  # unbounded: not one of ours
                 steps = np.maximum(slack[blocking], 0.0) / rate[blocking]
-                active[leaving] = int(blocking[np.argmin(steps)])
-            elif np.all(lam >= -tol):  # dual: the most violated constraint enters
-                u, _ = _getrs(lu, pivot_order, normals[violated], trans=1)
-                u_W = u[n_eq:]
-                if free_sign is not None:
-                    u_W[free_sign[active]] = 0.0
-                candidates = np.flatnonzero(u_W > tol)
-                if not candidates.size:
-                    return None, pivots  # infeasible: not one of ours
-                ratios = lam[candidates] / u_W[candidates]
-                active[int(candidates[np.argmin(ratios)])] = violated
-            else:
-                return None, pivots
+                active[leaving] = blocking[steps.argmin()]
+                continue
+            if lam[leaving] < -tol:  # neither feasible: the cost shifted so that this
+                # vertex is dual feasible (the composite simplex: dual pivots on the shifted
+                # cost to a feasible vertex, then primal ones on the true cost)
+                shift = np.maximum(lam, 0.0) - lam
+                cost = cost + normals[active].T @ shift
+                shifted = True
+                lam = lam + shift
+            # dual: the most violated constraint enters
+            u, _ = _getrs(lu, pivot_order, normals[violated], trans=1)
+            u_W = u[n_eq:]
+            if free_sign is not None:
+                u_W[free_sign[active]] = 0.0
+            candidates = (u_W > tol).nonzero()[0]
+            if not candidates.size:
+                return None, pivots  # infeasible: not one of ours
+            ratios = lam[candidates] / u_W[candidates]
+            active[candidates[ratios.argmin()]] = violated
         return None, self.max_pivots

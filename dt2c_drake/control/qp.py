@@ -173,6 +173,14 @@ def _lp_solver(params: PaperParams, n: int, n_in: int = 0) -> WarmStartedQp:
     return solver
 
 
+def _active_set_lp(params: PaperParams, n: int, n_in: int = 0) -> ActiveSetLp:
+    """The active set of an LP of ``n`` variables on (1b)'s equalities (and ``n_in`` rows),
+    with the YAML's tolerance and pivot cap."""
+    p = params.whole_body_qp
+    return ActiveSetLp(n, N_SLACK, n_in, p.scale_lp_vertex_tolerance,
+                       p.scale_lp_vertex_max_pivots)
+
+
 def _inset_box(x_lower: np.ndarray, x_upper: np.ndarray, margin: float, lower: np.ndarray,
                upper: np.ndarray, inset: np.ndarray) -> None:
     """The box [x_lower, x_upper] inset on each side by ``margin`` / 2 of its range, into
@@ -210,7 +218,7 @@ class LargestFeasibleScale:
         self._margin = p.scale_margin
         self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
         self._inset = np.zeros(N_X)
-        self._vertex = ActiveSetLp(n, N_SLACK, n_in, p.scale_lp_vertex_tolerance)
+        self._vertex = _active_set_lp(params, n, n_in)
 
     def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray,
               C: np.ndarray | None = None, u: np.ndarray | None = None) -> float | None:
@@ -323,9 +331,8 @@ class FastestRate:
         docstring)."""
         solvers = self._solvers.get(key)
         if solvers is None:
-            solvers = self._solvers[key] = (
-                _lp_solver(self._params, N_X),
-                ActiveSetLp(N_X, N_SLACK, 0, self._params.whole_body_qp.scale_lp_vertex_tolerance))
+            solvers = self._solvers[key] = (_lp_solver(self._params, N_X),
+                                            _active_set_lp(self._params, N_X))
         solver, vertex = solvers
         self._g[:N] = a
         _inset_box(x_lower, x_upper, self._margin, self._lower, self._upper, self._inset)
