@@ -37,6 +37,7 @@ from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetrs as _getrs
 
 _INDEPENDENT = 1e-9  # a normal whose part outside the rows' span is below this: dependent
+_MET = 1e-6  # adopt: a constraint this close to the point found otherwise is met there
 
 
 class ActiveSetLp:
@@ -93,7 +94,7 @@ class ActiveSetLp:
     def adopt(self, z: np.ndarray, g: np.ndarray, E: np.ndarray, f: np.ndarray,
               lo: np.ndarray, hi: np.ndarray, R: np.ndarray | None = None,
               r: np.ndarray | None = None, multipliers: np.ndarray | None = None,
-              within: float = 1e-6) -> np.ndarray | None:
+              within: float = _MET) -> np.ndarray | None:
         """Takes the active set of ``z``, an (approximate) optimum found otherwise (ProxQP's,
         regularised: a point inside its optimal face where that face is more than a vertex),
         with its ``multipliers`` if known (n of the bounds, then one per row; either sign):
