@@ -1,9 +1,9 @@
 """ProxQP for the whole-body controller: one dense solver set up once and warm-started every
 step (:class:`WarmStartedQp`), and the linear programs of the largest feasible reference
 factor (:class:`LargestFeasibleScale`, ``reference_scaling: exact``) and of a collision
-damper's fastest rate (:class:`FastestRate`), each first solved at its last optimum's active
-set (:class:`~dt2c_drake.control.active_set_lp.ActiveSetLp`), by ProxQP where that set's
-vertex is not optimal.
+damper's fastest rate (:class:`FastestRate`), each first solved from its last optimum's
+active set (:class:`~dt2c_drake.control.active_set_lp.ActiveSetLp`: its vertex, or a few
+simplex pivots on), by ProxQP where that reaches no certified optimum.
 """
 
 import atexit
@@ -197,10 +197,11 @@ class LargestFeasibleScale:
     [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range (and, if any,
     the inequality rows C x <= u: vDT²C's dampers). The linear program
     max alpha s.t. [G  -b] [x; alpha] = 0, the inset box, the rows and 0 <= alpha <= 1,
-    solved at the vertex of its last optimum's active set where that is optimal (exact), else
-    by ProxQP (warm-started, with a tiny regularisation of every variable and strict
-    infeasibility tolerances, from the YAML), whose solution's active set is then kept if its
-    vertex is optimal; the same alpha as HiGHS's simplex to 1e-9 (tests)."""
+    solved from the vertex of its last optimum's active set (exact: certified by the KKT
+    conditions, after at most a few pivots), else by ProxQP (warm-started, with a tiny
+    regularisation of every variable and strict infeasibility tolerances, from the YAML),
+    whose solution's active set is then kept; the same alpha as HiGHS's simplex to 1e-9
+    (tests)."""
 
     def __init__(self, params: PaperParams, n_in: int = 0) -> None:
         """``n_in``: the number of inequality rows of the QP (0: none)."""
@@ -299,10 +300,10 @@ class FastestRate:
     """The least a . qdot (a, 9: a damper's row) for which (1b)-(1d) stay feasible, with the
     reference scaling's margin: the LP min a . qdot s.t. G x = b and x in the box
     [x_lower, x_upper] inset on each side by ``scale_margin`` / 2 of its range, solved as
-    :class:`LargestFeasibleScale`'s: at the vertex of the last optimum's active set where
-    that is optimal, else by ProxQP with its settings (warm-started, a tiny
-    regularisation). The rate of that x is returned, a rate some x in the inset box
-    realises (to the solver's tolerance) and so one the QP can meet with room to spare;
+    :class:`LargestFeasibleScale`'s: from the vertex of the last optimum's active set, else
+    by ProxQP with its settings (warm-started, a tiny regularisation). The rate of that x
+    is returned, a rate some x in the inset box realises (to the solver's tolerance) and so
+    one the QP can meet with room to spare;
     None if the solver failed. Each row's ``key`` (a collision pair) has its own active set
     and solver, warm-started from that row's last LP: the LPs of different rows have their
     optima at different vertices, and a proximal solver started at another's takes hundreds
