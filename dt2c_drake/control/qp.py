@@ -303,11 +303,11 @@ class FastestRate:
     :class:`LargestFeasibleScale`'s: from the vertex of the last optimum's active set, else
     by ProxQP with its settings (warm-started, a tiny regularisation). The rate of that x
     is returned, a rate some x in the inset box realises (to the solver's tolerance) and so
-    one the QP can meet with room to spare;
-    None if the solver failed. Each row's ``key`` (a collision pair) has its own active set
-    and solver, warm-started from that row's last LP: the LPs of different rows have their
-    optima at different vertices, and a proximal solver started at another's takes hundreds
-    of iterations to move there (measured: docs/collision.md)."""
+    one the QP can meet with room to spare; None if the solver failed. Each row's ``key`` (a
+    collision pair) has its own active set and solver, started from that row's last LP: the
+    LPs of different rows have their optima at different vertices, and a proximal solver
+    started at another's takes hundreds of iterations to move there (measured:
+    docs/collision.md)."""
 
     def __init__(self, params: PaperParams) -> None:
         p = params.whole_body_qp
