@@ -73,7 +73,7 @@ def test_a_kept_active_set_gives_the_optimum_or_none(seed, rows, step):
     z = solver.solve(*moved)
     if z is not None:
         assert_optimal(z, moved, highs(*moved).fun)
-    assert solver.hits + solver.pivoted + solver.misses == 1
+    assert solver.kept + solver.pivoted + solver.missed == 1
 
 
 def test_small_changes_keep_the_vertex():
@@ -86,7 +86,7 @@ def test_small_changes_keep_the_vertex():
         z = solver.solve(*lp)
         assert z is not None
         assert_optimal(z, lp, highs(*lp).fun)
-    assert (solver.hits, solver.misses) == (5, 0)
+    assert (solver.kept, solver.missed) == (5, 0)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5, 7, 8])  # 6: both copies at bounds
@@ -133,11 +133,11 @@ def test_a_set_no_longer_optimal_is_pivoted_to_the_new_optimum(rows):
     solver.adopt(highs(*lp).x, *lp)
     both = (-g, E, f, lo, below, R, r)  # neither feasible: the composite pivots
     assert_optimal(solver.solve(*both), both, highs(*both).fun)
-    assert solver.pivoted == 3 and solver.hits == solver.misses == 0
+    assert solver.pivoted == 3 and solver.kept == solver.missed == 0
     solver.adopt(highs(*lp).x, *lp)
     solver.max_pivots = 0
-    assert solver.solve(*turned) is None and solver.misses == 1
-    assert solver.solve(*lp) is None and solver.misses == 2  # forgotten
+    assert solver.solve(*turned) is None and solver.missed == 1
+    assert solver.solve(*lp) is None and solver.missed == 2  # forgotten
 
 
 def test_a_fixed_variable_takes_either_multiplier():

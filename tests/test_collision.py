@@ -394,7 +394,7 @@ def test_each_pair_s_fastest_rate_is_warm_started_from_its_own_last_lp(keep_acti
             if k and not keep_active_sets:
                 iterations.append(rate._solvers[key][0].qp.results.info.iter)
     if keep_active_sets:
-        assert [rate._solvers[key][1].hits for key in rows] == [5, 5]
+        assert [rate._solvers[key][1].kept for key in rows] == [5, 5]
     else:
         assert max(iterations) <= 5
 

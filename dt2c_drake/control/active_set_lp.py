@@ -50,9 +50,9 @@ class ActiveSetLp:
         self.n, self.n_eq, self.n_rows = n, n_eq, n_rows
         self.tolerance = tolerance
         self.max_pivots = max_pivots
-        self.hits = 0  # solves answered from the kept active set, no pivot
+        self.kept = 0  # solves answered from the kept active set, no pivot
         self.pivoted = 0  # solves answered after pivots from it
-        self.misses = 0  # solves not answered (no set kept, or the pivots did not reach one)
+        self.missed = 0  # solves not answered (no set kept, or the pivots did not reach one)
         self.pivots = 0  # pivots made, in all
         self._normals = np.vstack((np.eye(n), -np.eye(n), np.zeros((n_rows, n))))
         self._bounds = np.zeros(2 * n + n_rows)
@@ -64,7 +64,7 @@ class ActiveSetLp:
     def counts(self) -> dict[str, int]:
         """The solves answered at the kept vertex (``kept``), after pivots (``pivoted``) and
         not (``missed``: left to the caller)."""
-        return {"kept": self.hits, "pivoted": self.pivoted, "missed": self.misses}
+        return {"kept": self.kept, "pivoted": self.pivoted, "missed": self.missed}
 
     def reset(self) -> None:
         """Forgets the active set (the next :meth:`solve` misses)."""
@@ -77,18 +77,18 @@ class ActiveSetLp:
         pivots, or None (no set kept, or no certified optimum reached; the set is then
         forgotten)."""
         if self._active is None:
-            self.misses += 1
+            self.missed += 1
             return None
         self._set(lo, hi, R, r)
         z, pivots = self._iterate(g, E, f, lo == hi)
         self.pivots += pivots
         if z is None:
-            self.misses += 1
+            self.missed += 1
             self._active = None
         elif pivots:
             self.pivoted += 1
         else:
-            self.hits += 1
+            self.kept += 1
         return z
 
     def adopt(self, z: np.ndarray, g: np.ndarray, E: np.ndarray, f: np.ndarray,
