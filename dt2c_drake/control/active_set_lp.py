@@ -38,6 +38,7 @@ from scipy.linalg.lapack import dgetrs as _getrs
 
 _INDEPENDENT = 1e-9  # a normal whose part outside the rows' span is below this: dependent
 _MET = 1e-6  # adopt: a constraint this close to the point found otherwise is met there
+COUNTS = ("kept", "pivoted", "missed")  # the names of ActiveSetLp.counts
 
 
 class ActiveSetLp:
@@ -53,18 +54,18 @@ class ActiveSetLp:
         self.kept = 0  # solves answered from the kept active set, no pivot
         self.pivoted = 0  # solves answered after pivots from it
         self.missed = 0  # solves not answered (no set kept, or the pivots did not reach one)
-        self.pivots = 0  # pivots made, in all
         self._normals = np.vstack((np.eye(n), -np.eye(n), np.zeros((n_rows, n))))
         self._bounds = np.zeros(2 * n + n_rows)
         self._rhs = np.zeros(n)
         self._M = np.zeros((n, n))
         self._minus_g = np.zeros(n)
+        self._unit = np.zeros(n)  # a primal pivot's right-hand side -e_k
         self._active: np.ndarray | None = None  # the held constraints' indices
 
     def counts(self) -> dict[str, int]:
         """The solves answered at the kept vertex (``kept``), after pivots (``pivoted``) and
         not (``missed``: left to the caller)."""
-        return {"kept": self.kept, "pivoted": self.pivoted, "missed": self.missed}
+        return dict(zip(COUNTS, (self.kept, self.pivoted, self.missed), strict=True))
 
     def reset(self) -> None:
         """Forgets the active set (the next :meth:`solve` misses)."""
@@ -81,7 +82,6 @@ class ActiveSetLp:
             return None
         self._set(lo, hi, R, r)
         z, pivots = self._iterate(g, E, f, lo == hi)
-        self.pivots += pivots
         if z is None:
             self.missed += 1
             self._active = None
@@ -138,8 +138,7 @@ class ActiveSetLp:
         self._active = np.array(active, dtype=np.intp) if len(active) == need else None
         if self._active is None:
             return None
-        vertex, pivots = self._iterate(g, E, f, fixed)
-        self.pivots += pivots
+        vertex, _ = self._iterate(g, E, f, fixed)
         if vertex is None:
             self._active = None
         return vertex
@@ -158,7 +157,7 @@ class ActiveSetLp:
                  ) -> tuple[np.ndarray | None, int]:
         """From the kept set's vertex: the certified optimum (or None) and the pivots made
         (module docstring); the kept set is updated with each pivot."""
-        n, n_eq, tol = self.n, self.n_eq, self.tolerance
+        n_eq, tol = self.n_eq, self.tolerance
         normals, bounds, rhs = self._normals, self._bounds, self._rhs
         rhs[:n_eq] = f
         active, M, minus_g = self._active, self._M, self._minus_g
@@ -193,7 +192,8 @@ class ActiveSetLp:
             if pivots == self.max_pivots:
                 return None, pivots
             if feasible:  # primal: leave constraint `leaving`
-                unit = np.zeros(n)
+                unit = self._unit
+                unit.fill(0.0)
                 unit[n_eq + leaving] = -1.0
                 p, _ = _getrs(lu, pivot_order, unit)
                 rate = normals @ p

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dt2c_drake.control.active_set_lp import ActiveSetLp
+from dt2c_drake.control.active_set_lp import COUNTS, ActiveSetLp
 from dt2c_drake.models import N
 from dt2c_drake.params import PaperParams
 
@@ -220,6 +220,7 @@ class LargestFeasibleScale:
         self._lower, self._upper = np.zeros(n), np.ones(n)  # alpha in [0, 1]
         self._inset = np.zeros(N_X)
         self._vertex = _active_set_lp(params, n, n_in)
+        self._n_in = n_in
 
     def solve(self, G: np.ndarray, b: np.ndarray, x_lower: np.ndarray, x_upper: np.ndarray,
               C: np.ndarray | None = None, u: np.ndarray | None = None) -> float | None:
@@ -248,10 +249,9 @@ class LargestFeasibleScale:
             x = self._solve_proxqp(u)
             if x is None:
                 return None
-            results = self._solver.qp.results
-            n_in = 0 if self._C is None else self._C.shape[0]
+            z_rows_box = self._solver.qp.results.z  # ProxQP's: the rows', then the box's
             z = self._vertex.adopt(x, *lp, multipliers=np.concatenate(
-                (results.z[n_in:], results.z[:n_in])))
+                (z_rows_box[self._n_in:], z_rows_box[:self._n_in])))
             if z is None:
                 z = x
         return min(max(float(z[N_X]), 0.0), 1.0)
@@ -320,7 +320,7 @@ class FastestRate:
 
     def counts(self) -> dict[str, int]:
         """How its LPs were answered, over every pair (:meth:`ActiveSetLp.counts`)."""
-        total = dict.fromkeys(("kept", "pivoted", "missed"), 0)
+        total = dict.fromkeys(COUNTS, 0)
         for _, vertex in self._solvers.values():
             for name, count in vertex.counts().items():
                 total[name] += count

@@ -70,6 +70,7 @@ import time
 
 import numpy as np
 
+from dt2c_drake.control.active_set_lp import COUNTS
 from dt2c_drake.control.collision import CollisionModel, DistancePair, damper_rows
 from dt2c_drake.control.detectability import (
     N_ROWS,
@@ -190,7 +191,6 @@ class WholeBodyQp:
         self._rate = FastestRate(P) if collision is not None else None
         self._fastest_rate = None if collision is None else self._fastest
         self.fastest_rate_lps = 0  # FastestRate's LPs solved
-        self.guard_steps = 0  # steps with a collision damper asking for motion away (an LP)
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
                                       p.qp_max_iter, n_in)
@@ -334,13 +334,11 @@ class WholeBodyQp:
         if v_WT is not None:
             reach += params.look_ahead_s * math.sqrt(float(v_WT @ v_WT))
         self.collision_pairs = self._collision.pairs(reach)
-        lps = self.fastest_rate_lps
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
                                              self._u_collision, self._easing, v_WT,
                                              self._fastest_rate)
         self.collision_steps += bool(self._collision_active)
-        self.guard_steps += self.fastest_rate_lps > lps
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
     def _fastest(self, a: np.ndarray, key: tuple[str, str]) -> float | None:
@@ -360,7 +358,7 @@ class WholeBodyQp:
         """How the LPs of the reference factor (``scale``) and of the collision dampers'
         fastest rates (``rate``) were answered: at their last optimum's vertex, after
         pivots, or by ProxQP (``missed``) (:mod:`dt2c_drake.control.active_set_lp`)."""
-        none = dict.fromkeys(("kept", "pivoted", "missed"), 0)
+        none = dict.fromkeys(COUNTS, 0)
         return {"scale": none if self._largest_scale is None else self._largest_scale.counts(),
                 "rate": none if self._rate is None else self._rate.counts()}
 

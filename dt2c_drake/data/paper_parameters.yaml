@@ -77,8 +77,8 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   scale_lp_certificate: 1.0e-7    # a duality gap above this: solved again from a cold start
   # Each LP is first solved from the vertex of its last optimum's active set, taken where
   # its optimality conditions hold to this tolerance, after at most this many simplex
-  # pivots (control/active_set_lp.py); else by ProxQP. (A target closing in on DT²C moves
-  # some rows' optima 9-15 pivots in a step, measured: docs/performance.md.)
+  # pivots (control/active_set_lp.py); else by ProxQP. The cap covers the fastest-rate
+  # LPs of a target closing in (docs/performance.md, "The LPs from their last optimum").
   scale_lp_vertex_tolerance: 1.0e-9
   scale_lp_vertex_max_pivots: 16
   # The largest factor is backed off by this fraction of it: at the factor itself the QP's
