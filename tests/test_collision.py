@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from helpers import fix_target, rot_z
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -68,39 +68,126 @@ def _near_board(base, arm, gap_m) -> np.ndarray:
     return np.array([centre[0], centre[1], yaw])
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), gap=st.floats(0.02, 0.25))
-def test_the_rows_are_the_distances_rates(seed, gap):
-    """a qdot = d_dot for qdot in the base-frame convention, against central differences of
-    the signed distance along each joint. The configurations are generic (every joint off
-    the start pose). Where the closest points switch features along a joint (the one-sided
-    differences disagree: the distance has a kink there, e.g. two flat faces turning
-    parallel), the row is the rate of one side, or their mean where the curvature is high."""
+def _near_board_state(seed: int, gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q, X_WT): a generic configuration (every joint off the start pose) drawn from
+    ``seed``, the vehicle's board about ``gap`` beyond the wrist."""
     rng = np.random.default_rng(seed)
     arm = np.array(ARM_HOME) + rng.uniform(-0.3, 0.3, 6)
-    yaw = float(rng.uniform(-math.pi, math.pi))
-    base = np.array([0.4, -0.3, yaw])
-    X_WT = _X_WT(_near_board(base, arm, gap))
-    q = _q(base, arm)
+    base = np.array([0.4, -0.3, float(rng.uniform(-math.pi, math.pi))])
+    return _q(base, arm), _X_WT(_near_board(base, arm, gap))
+
+
+def _joint_direction(q: np.ndarray, i: int) -> np.ndarray:
+    """The plant's joint rates (9) of a unit rate of qdot's i-th entry (base-frame
+    convention) at ``q``."""
+    qdot = np.zeros(N)
+    qdot[i] = 1.0
+    return np.array(base_command_to_joint_rates(qdot, float(q[2])))
+
+
+def _witness(pair: DistancePair) -> tuple[np.ndarray, np.ndarray]:
+    """The pair's closest points (p_WCa on the link, p_WCb on the obstacle) at the state set,
+    from SceneGraph's query."""
+    query = MODEL._query_port.Eval(MODEL._plant_context)
+    for raw in MODEL._signed_distances(1.0):
+        A, B = MODEL._geometry[raw.id_A], MODEL._geometry[raw.id_B]
+        p_WCa = query.GetPoseInWorld(raw.id_A).multiply(raw.p_ACa)
+        p_WCb = query.GetPoseInWorld(raw.id_B).multiply(raw.p_BCb)
+        if (A.link, B.name) == (pair.link, pair.part):
+            return p_WCa, p_WCb
+        if (B.link, A.name) == (pair.link, pair.part):
+            return p_WCb, p_WCa
+    raise AssertionError(f"pair {pair.link}-{pair.part} not found")
+
+
+def _in_frame(p_W: np.ndarray, frame, to_world: bool = False) -> np.ndarray:
+    """A point (3) of {W} in ``frame`` at the state set (``to_world``: from ``frame``)."""
+    plant, world = MODEL.plant, MODEL.plant.world_frame()
+    source, target = (frame, world) if to_world else (world, frame)
+    return plant.CalcPointsPositions(MODEL._plant_context, source, p_W, target)[:, 0]
+
+
+def _carried_gap(q: np.ndarray, X_WT: np.ndarray, pair: DistancePair, p_LCa: np.ndarray,
+                 p_OCb: np.ndarray | None, p_WCb: np.ndarray) -> float:
+    """n^T (p_Ca - p_Cb) at ``q``, the points carried by their bodies from where they were:
+    ``p_LCa`` in the link's frame, ``p_OCb`` in the obstacle's carrier (None: the vehicle,
+    static: ``p_WCb``)."""
     MODEL.set_state(q, X_WT)
-    pairs = MODEL.pairs(0.5)
-    h = 1e-5
-    for pair in pairs[:2]:
+    p_WCa = _in_frame(p_LCa, _frame(pair.link), to_world=True)
+    if p_OCb is not None:
+        p_WCb = _in_frame(p_OCb, _frame(_CARRIERS[pair.obstacle]), to_world=True)
+    return float(pair.n @ (p_WCa - p_WCb))
+
+
+_CARRIERS = {"base": BASE_FRAME, "ground": "base_y_link"}  # the robot's obstacles' bodies
+
+
+def _frame(body: str):
+    return MODEL.plant.GetBodyByName(body).body_frame()
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), gap=st.floats(0.02, 0.25))
+def test_the_rows_are_the_closest_points_rates(seed, gap):
+    """a qdot = n^T (v_Ca - v_Cb) exactly: against central differences of n^T (p_Ca - p_Cb)
+    with the closest points carried by their bodies (the obstacle's too where it is on the
+    robot), n held: the rows' kinematics, the base-frame convention included, to 1e-6."""
+    q, X_WT = _near_board_state(seed, gap)
+    MODEL.set_state(q, X_WT)
+    h = 1e-6
+    for pair in MODEL.pairs(0.5)[:3]:
+        p_WCa, p_WCb = _witness(pair)
+        p_LCa = _in_frame(p_WCa, _frame(pair.link))
+        carrier = _CARRIERS.get(pair.obstacle)
+        p_OCb = None if carrier is None else _in_frame(p_WCb, _frame(carrier))
         for i in range(N):
-            qdot = np.zeros(N)
-            qdot[i] = 1.0
-            v = np.array(base_command_to_joint_rates(qdot, yaw))
-            d = []
-            for sign in (1.0, -1.0):
-                MODEL.set_state(q + sign * h * v, X_WT)
-                [same] = [p for p in MODEL.pairs(1.0)
-                          if (p.link, p.part) == (pair.link, pair.part)]
-                d.append(same.d)
-            central = (d[0] - d[1]) / (2 * h)
-            forward, backward = (d[0] - pair.d) / h, (pair.d - d[1]) / h
-            rates = [central] if abs(forward - backward) <= 5e-3 else [central, forward,
-                                                                       backward]
-            assert min(abs(rate - pair.a[i]) for rate in rates) <= 5e-3, (pair.link, i, rates)
+            v = _joint_direction(q, i)
+            rate = (_carried_gap(q + h * v, X_WT, pair, p_LCa, p_OCb, p_WCb)
+                    - _carried_gap(q - h * v, X_WT, pair, p_LCa, p_OCb, p_WCb)) / (2 * h)
+            assert rate == pytest.approx(pair.a[i], abs=1e-6), (pair.link, pair.part, i)
+        MODEL.set_state(q, X_WT)
+
+
+def _moved_pair(q: np.ndarray, X_WT: np.ndarray, pair: DistancePair) -> tuple[float, np.ndarray]:
+    """The distance of ``pair``'s link and part at ``q`` and the closest point on the link, in
+    the link's frame."""
+    MODEL.set_state(q, X_WT)
+    [same] = [p for p in MODEL.pairs(1.0) if (p.link, p.part) == (pair.link, pair.part)]
+    return same.d, _in_frame(_witness(same)[0], _frame(pair.link))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), gap=st.floats(0.02, 0.25))
+# a cylinder nearly along the board (its closest point ill-conditioned), and two whose
+# distances' noise broke differences at h = 1e-5
+@example(seed=3608497591, gap=0.159)
+@example(seed=2672239441, gap=0.070)
+@example(seed=157224, gap=0.125)
+def test_the_rows_are_the_distances_rates(seed, gap):
+    """a qdot = d_dot, against central differences of the signed distance along each joint
+    (h = 1e-4: the query's distances carry about 1e-7 m of noise), where the closest points
+    are well defined: along a joint that moves the link's closest point over its surface
+    faster than the joint itself (near-parallel faces: the point is ill-conditioned, e.g. a
+    cylinder lying along the board), the row is the rate of the points the query gave,
+    tested above. Where the closest points switch features (the one-sided differences
+    disagree: a kink), the row lies between the one-sided rates."""
+    q, X_WT = _near_board_state(seed, gap)
+    MODEL.set_state(q, X_WT)
+    h, tol = 1e-4, 5e-3
+    for pair in MODEL.pairs(0.5)[:2]:
+        _, p_LCa = _moved_pair(q, X_WT, pair)
+        for i in range(N):
+            v = _joint_direction(q, i)
+            (d_plus, p_plus), (d_minus, p_minus) = (_moved_pair(q + h * v, X_WT, pair),
+                                                    _moved_pair(q - h * v, X_WT, pair))
+            if max(np.linalg.norm(p_plus - p_LCa), np.linalg.norm(p_minus - p_LCa)) > h:
+                continue  # the closest point is ill-conditioned along this joint
+            central = (d_plus - d_minus) / (2 * h)
+            forward, backward = (d_plus - pair.d) / h, (pair.d - d_minus) / h
+            if abs(forward - backward) <= tol:
+                assert pair.a[i] == pytest.approx(central, abs=tol), (pair.link, i)
+            else:
+                assert min(forward, backward) - tol <= pair.a[i] <= max(forward, backward) + tol
         MODEL.set_state(q, X_WT)
 
 
