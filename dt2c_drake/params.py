@@ -59,11 +59,12 @@ class WholeBodyQpParams:
     kappa_plus: list[float] = dataclasses.field(default_factory=_nan_list)
     kappa_minus: list[float] = dataclasses.field(default_factory=_nan_list)
     g_floor: float = _NAN
-    # Ours, not the paper's: ProxQP's absolute tolerance, primal-infeasibility tolerance and
-    # iteration cap (both controllers).
+    # Ours, not the paper's: ProxQP's absolute tolerance, primal-infeasibility tolerance,
+    # iteration cap and cap on the inner iterations of each outer one (every controller).
     qp_eps_abs: float = _NAN
     qp_eps_primal_inf: float = _NAN
     qp_max_iter: int = 0
+    qp_max_iter_in: int = 0
     # Ours: the linear program of the largest feasible reference factor (reference_scaling
     # "exact"): ProxQP's tolerances, iteration cap and the regularisation of its variables.
     scale_lp_eps_abs: float = _NAN

@@ -631,7 +631,7 @@ def test_proxqp_can_report_a_feasible_scaled_reference_infeasible():
     p = P.whole_body_qp
     for factor in (1.0, 1.0 - p.scale_margin):
         solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf, p.qp_max_iter,
-                               len(u))
+                               len(u), p.qp_max_iter_in)
         status, _ = solver.solve((W, c, G, factor * b, lower, upper, C, u), True)
         assert (status == SOLVED) == (factor < 1.0)
 

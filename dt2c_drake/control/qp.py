@@ -106,16 +106,19 @@ def _release_solvers() -> None:
 class WarmStartedQp:
     """One ProxQP dense solver of ``n`` variables (``n_eq`` equalities, ``n_in`` inequality
     rows C x <= u and a box): ``init`` at the first solve (and after a failed one), then
-    ``update`` + a solve warm-started from its previous result."""
+    ``update`` + a solve warm-started from its previous result. ``max_iter_in``: ProxQP's cap
+    on the inner iterations of each outer one (None: its default)."""
 
     def __init__(self, n: int, n_eq: int, eps_abs: float, eps_infeasible: float,
-                 max_iter: int, n_in: int = 0) -> None:
+                 max_iter: int, n_in: int = 0, max_iter_in: int | None = None) -> None:
         self.qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in, True)
         _LIVE_SOLVERS.add(self)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_primal_inf = eps_infeasible
         self.qp.settings.eps_dual_inf = eps_infeasible
         self.qp.settings.max_iter = max_iter
+        if max_iter_in is not None:  # None: ProxQP's default
+            self.qp.settings.max_iter_in = max_iter_in
         self.needs_init = True
         self._l = np.full(n_in, -np.inf) if n_in else None
 

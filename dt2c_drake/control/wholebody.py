@@ -193,7 +193,7 @@ class WholeBodyQp:
         self.fastest_rate_lps = 0  # FastestRate's LPs solved
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
-                                      p.qp_max_iter, n_in)
+                                      p.qp_max_iter, n_in, p.qp_max_iter_in)
         self._largest_scale = (LargestFeasibleScale(P, n_in) if reference_scaling == "exact"
                                else None)
         # The rows C x <= u (on qdot only): the detectability dampers, then the collision
