@@ -656,3 +656,14 @@ def test_a_failed_solve_is_tried_once_more_with_the_reference_backed_off(monkeyp
     assert s.reference_scale == pytest.approx(backoff)
     np.testing.assert_allclose(solver.G @ s.x, backoff * B_v_E, atol=TOL)
     assert s.iterations >= 7
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_the_solvers_settings_come_from_the_yaml(controller):
+    """ProxQP's tolerance, iteration cap and inner iterations' cap (a warm start after the
+    collision rows change can otherwise spend ProxQP's default 1500 in one outer iteration,
+    docs/performance.md) are the YAML's."""
+    p = P.whole_body_qp
+    settings = WholeBodyQp(controller, collision=P.collision)._solver.qp.settings
+    assert (settings.eps_abs, settings.max_iter, settings.max_iter_in) == (
+        p.qp_eps_abs, p.qp_max_iter, p.qp_max_iter_in)

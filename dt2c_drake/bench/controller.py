@@ -165,7 +165,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
     rss_end = _resident_mb()  # before the statistics below allocate
     lps = qp.lp_counts()
     guard_us = total[guard] if guard.any() else np.full(1, np.nan)
-    rows_us = total[rows] if rows.any() else np.full(1, np.nan)
+    rows_us, rows_cpu = (x[rows] if rows.any() else np.full(1, np.nan) for x in (total, cpu))
     return {
         "median_us": float(np.median(total)),
         "p99_us": float(np.percentile(total, 99)),
@@ -184,6 +184,7 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         "collision_relaxed_steps": float(qp.collision_relaxed_steps),  # the closest alone
         "rows_active_median_us": float(np.median(rows_us)),  # over the steps with a row
         "rows_active_p99_us": float(np.percentile(rows_us, 99)),
+        "rows_active_p99_cpu_us": float(np.percentile(rows_cpu, 99)),
         "guard_steps": float(guard.sum()),  # steps with a fastest-rate LP (closing in)
         "guard_median_us": float(np.median(guard_us)),
         "guard_p99_us": float(np.percentile(guard_us, 99)),
@@ -242,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}; over the "
                   f"steps with a damper's row active: median_us "
                   f"{near['rows_active_median_us']:.1f}  p99_us {near['rows_active_p99_us']:.1f}"
+                  f" (of the thread's CPU time {near['rows_active_p99_cpu_us']:.1f})"
                   f"  (steps with a damper active {near['collision_steps']:.0f} of {args.steps}, "
                   "solved with "
                   f"the closest alone {near['collision_relaxed_steps']:.0f}, failures "
@@ -258,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{closing['other_steps_p99_us']:.1f}; the LPs answered at the last "
                   f"optimum's vertex / after pivots / by ProxQP: "
                   f"{closing['rate_lps_kept']:.0f} / {closing['rate_lps_pivoted']:.0f} / "
-                  f"{closing['rate_lps_missed']:.0f} (failures {closing['failures']:.0f})")
+                  f"{closing['rate_lps_missed']:.0f} (failures {closing['failures']:.0f}, max "
+                  f"ProxQP iterations {closing['iterations_max']:.0f})")
         print(f"      reference-factor LPs answered at the last optimum's vertex / after pivots"
               f" / by ProxQP: {r['scale_lps_kept']:.0f} / {r['scale_lps_pivoted']:.0f} / "
               f"{r['scale_lps_missed']:.0f}")
