@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"median_us {near['median_us']:.1f}  p99_us {near['p99_us']:.1f}; over the "
                   f"steps with a damper's row active: median_us "
                   f"{near['rows_active_median_us']:.1f}  p99_us {near['rows_active_p99_us']:.1f}"
-                  f" (of the thread's CPU time {near['rows_active_p99_cpu_us']:.1f})"
+                  f" (the thread's CPU time: {near['rows_active_p99_cpu_us']:.1f})"
                   f"  (steps with a damper active {near['collision_steps']:.0f} of {args.steps}, "
                   "solved with "
                   f"the closest alone {near['collision_relaxed_steps']:.0f}, failures "
