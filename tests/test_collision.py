@@ -16,6 +16,7 @@ from scipy.optimize import linprog
 
 from dt2c_drake.control.collision import (
     ARM_LINKS,
+    GROUND_CARRIER,
     CollisionModel,
     DistancePair,
     damper_rows,
@@ -91,6 +92,8 @@ def _witness(pair: DistancePair) -> tuple[np.ndarray, np.ndarray]:
     query = MODEL._query_port.Eval(MODEL._plant_context)
     for raw in MODEL._signed_distances(1.0):
         A, B = MODEL._geometry[raw.id_A], MODEL._geometry[raw.id_B]
+        if pair.part not in (A.name, B.name) or pair.link not in (A.link, B.link):
+            continue
         p_WCa = query.GetPoseInWorld(raw.id_A).multiply(raw.p_ACa)
         p_WCb = query.GetPoseInWorld(raw.id_B).multiply(raw.p_BCb)
         if (A.link, B.name) == (pair.link, pair.part):
@@ -119,7 +122,7 @@ def _carried_gap(q: np.ndarray, X_WT: np.ndarray, pair: DistancePair, p_LCa: np.
     return float(pair.n @ (p_WCa - p_WCb))
 
 
-_CARRIERS = {"base": BASE_FRAME, "ground": "base_y_link"}  # the robot's obstacles' bodies
+_CARRIERS = {"base": BASE_FRAME, "ground": GROUND_CARRIER}  # the robot's obstacles' bodies
 
 
 def _frame(body: str):
@@ -158,8 +161,8 @@ def _moved_pair(q: np.ndarray, X_WT: np.ndarray, pair: DistancePair) -> tuple[fl
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), gap=st.floats(0.02, 0.25))
-# a cylinder nearly along the board (its closest point ill-conditioned), and two whose
-# distances' noise broke differences at h = 1e-5
+# a cylinder nearly along the board (its closest point ill-conditioned), and two where the
+# distances' noise dominates differences at h = 1e-5
 @example(seed=3608497591, gap=0.159)
 @example(seed=2672239441, gap=0.070)
 @example(seed=157224, gap=0.125)

@@ -58,6 +58,11 @@ def _resident_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+def _over(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``values`` at the steps of ``mask``; [nan] if there are none (the statistics: nan)."""
+    return values[mask] if mask.any() else np.full(1, np.nan)
+
+
 def _target_path(X_WT0: np.ndarray, t: float, hold_s: float = _HOLD_S) -> np.ndarray:
     """X_WT at time t: still for ``hold_s``, then driving a circle with its board facing back
     at the robot."""
@@ -164,8 +169,8 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         X_WC = kin.X_WC
     rss_end = _resident_mb()  # before the statistics below allocate
     lps = qp.lp_counts()
-    guard_us = total[guard] if guard.any() else np.full(1, np.nan)
-    rows_us, rows_cpu = (x[rows] if rows.any() else np.full(1, np.nan) for x in (total, cpu))
+    guard_us, rows_us, rows_cpu = (_over(x, mask) for x, mask in (
+        (total, guard), (total, rows), (cpu, rows)))
     return {
         "median_us": float(np.median(total)),
         "p99_us": float(np.percentile(total, 99)),

@@ -189,7 +189,6 @@ class WholeBodyQp:
         # eases a collision damper that asks for motion away to the fastest rate its row can
         # have under (1b)-(1d) (damper_rows)
         self._rate = FastestRate(P) if collision is not None else None
-        self._fastest_rate = None if collision is None else self._fastest
         self.fastest_rate_lps = 0  # FastestRate's LPs solved
         n_in = n_det + (collision.max_rows if collision is not None else 0)
         self._solver = WarmStartedQp(N_X, N_SLACK, p.qp_eps_abs, p.qp_eps_primal_inf,
@@ -337,7 +336,7 @@ class WholeBodyQp:
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
                                              self._u_collision, self._easing, v_WT,
-                                             self._fastest_rate)
+                                             self._fastest)
         self.collision_steps += bool(self._collision_active)
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
@@ -358,9 +357,8 @@ class WholeBodyQp:
         """How the LPs of the reference factor (``scale``) and of the collision dampers'
         fastest rates (``rate``) were answered: at their last optimum's vertex, after
         pivots, or by ProxQP (``missed``) (:mod:`dt2c_drake.control.active_set_lp`)."""
-        none = dict.fromkeys(COUNTS, 0)
-        return {"scale": none if self._largest_scale is None else self._largest_scale.counts(),
-                "rate": none if self._rate is None else self._rate.counts()}
+        return {lp: dict.fromkeys(COUNTS, 0) if solver is None else solver.counts()
+                for lp, solver in (("scale", self._largest_scale), ("rate", self._rate))}
 
     @property
     def detectability_rows_active(self) -> int:

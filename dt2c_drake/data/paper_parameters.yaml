@@ -66,9 +66,9 @@ whole_body_qp:                # Table III, eqs. (1)-(7)
   qp_eps_primal_inf: 1.0e-10
   qp_max_iter: 200
   # Ours: ProxQP's cap on the inner (semi-smooth Newton) iterations of each outer iteration
-  # (its default: 1500). Solves take at most a few per outer iteration; a warm start after
-  # the collision dampers' rows changed ran into the default cap in a single outer one
-  # (docs/performance.md, "ProxQP's inner iterations").
+  # (its default: 1500). Solves take a few per outer iteration; the cap keeps a warm start
+  # far from its optimum (after the collision dampers' rows change) from spending the
+  # default in one (docs/performance.md, "ProxQP's inner iterations").
   qp_max_iter_in: 50
   # Ours: the linear program that finds the largest factor of an unreachable reference the
   # bounds allow (reference_scaling "exact", dt2c_drake.control.wholebody). It is feasible whenever
