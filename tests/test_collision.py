@@ -11,10 +11,12 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from scipy.optimize import linprog
 
 from dt2c_drake.control.collision import (
+    _NULL_ROW,
     ARM_LINKS,
     GROUND_CARRIER,
     CollisionModel,
@@ -28,6 +30,7 @@ from dt2c_drake.control.controller import (
     along_heading,
     carried_target,
 )
+from dt2c_drake.control.detectability import velocity_damper
 from dt2c_drake.control.kinematics import RobotKinematics
 from dt2c_drake.control.qp import FastestRate
 from dt2c_drake.control.wholebody import WholeBodyQp
@@ -151,6 +154,55 @@ def test_the_rows_are_the_closest_points_rates(seed, gap):
         MODEL.set_state(q, X_WT)
 
 
+def _drake_row(q: np.ndarray, pair: DistancePair) -> np.ndarray:
+    """n^T (J_Ca - J_Cb) from Drake's translational Jacobians of the pair's closest points (the
+    obstacle's only where it is on the robot), its base columns turned into the base-frame
+    convention: the rows' reference, independent of (C3)."""
+    plant, context, world = MODEL.plant, MODEL._plant_context, MODEL.plant.world_frame()
+    robot = plant.GetModelInstanceByName("rb_kairos_ur5e")
+    columns = slice(plant.GetJointByName("base_x", robot).velocity_start(),
+                    plant.GetJointByName("base_x", robot).velocity_start() + N)
+
+    def jacobian(body: str, p_W: np.ndarray) -> np.ndarray:
+        return plant.CalcJacobianTranslationalVelocity(
+            context, JacobianWrtVariable.kV, _frame(body), _in_frame(p_W, _frame(body)), world,
+            world)[:, columns]
+
+    p_WCa, p_WCb = _witness(pair)
+    J = jacobian(pair.link, p_WCa)
+    if pair.obstacle in _CARRIERS:
+        J = J - jacobian(_CARRIERS[pair.obstacle], p_WCb)
+    row = pair.n @ J
+    c, s = math.cos(q[2]), math.sin(q[2])
+    row[0], row[1] = c * row[0] + s * row[1], -s * row[0] + c * row[1]
+    return row
+
+
+def _any_state(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(q, vehicle [x, y, yaw]): any arm configuration and heading, the vehicle anywhere
+    within 1.5 m of the base in x and y and at any yaw (overlaps included)."""
+    rng = np.random.default_rng(seed)
+    q = np.r_[rng.uniform(-3.0, 3.0, 2), rng.uniform(-math.pi, math.pi, 7)]
+    return q, np.r_[q[:2] + rng.uniform(-1.5, 1.5, 2), rng.uniform(-math.pi, math.pi)]
+
+
+def test_the_rows_are_drakes_point_jacobians_for_every_kind_of_pair():
+    """(C3) from the kinematics' B_J_E equals n^T (J_Ca - J_Cb) from Drake's Jacobians of the
+    points, to rounding, for each of the 18 (link, part) kinds (the chassis against the
+    vehicle, the arm's links against the vehicle, the chassis and the ground), over random
+    states and the model's own kinematics or the controller's."""
+    kinematics = RobotKinematics()
+    kinds = set()
+    for seed in range(40):
+        q, vehicle = _any_state(seed)
+        MODEL.set_state(q, None, vehicle, kin=kinematics.compute(q) if seed % 2 else None)
+        for pair in MODEL.pairs(1.0):  # _witness looks as far
+            kinds.add((pair.link, pair.part))
+            np.testing.assert_allclose(pair.a, _drake_row(q, pair), rtol=0.0, atol=1e-12,
+                                       err_msg=f"{pair.link}-{pair.part}, seed {seed}")
+    assert len(kinds) == 18
+
+
 def _moved_pair(q: np.ndarray, X_WT: np.ndarray, pair: DistancePair) -> tuple[float, np.ndarray]:
     """The distance of ``pair``'s link and part at ``q`` and the closest point on the link, in
     the link's frame."""
@@ -225,6 +277,39 @@ def test_the_dampers_form():
     # only the closest max_rows pairs
     many = [_pair(0.1 + 0.01 * k) for k in range(C.max_rows + 3)]
     assert damper_rows(many, C, lower, upper, A, u, EASING) == C.max_rows
+
+
+@settings(max_examples=50, deadline=None)
+@given(d=st.lists(st.floats(-0.1, 0.35), min_size=1, max_size=8),
+       a=st.lists(st.floats(-1.0, 1.0), min_size=N, max_size=N),
+       lower=st.lists(st.floats(-1.0, 0.0), min_size=N, max_size=N),
+       upper=st.lists(st.floats(0.0, 1.0), min_size=N, max_size=N),
+       excluded=st.sampled_from([None, *range(N)]))
+# a box above zero along the row's only joint: its fastest rate is above a small bound
+@example(d=[0.06], a=[-1.0] + [0.0] * (N - 1), lower=[-1.0] * N, upper=[1.0] * N, excluded=0)
+def test_the_zero_in_box_shortcut_changes_no_row(d, a, lower, upper, excluded):
+    """With ``zero_in_box`` (qdot = 0 in the box: a bound >= 0 is kept as it is) and
+    without it, each row's bound is max(bound, easing x the box's fastest rate), for any
+    box, zero in it or not (``excluded``: a joint whose range is moved above zero, as a
+    joint-limit damper beyond rho_s moves it)."""
+    lower, upper = np.array(lower), np.array(upper)
+    if excluded is not None:
+        lower[excluded], upper[excluded] = 0.5, 1.0
+    pairs = [_pair(d_k, a) for d_k in d]
+    expected = []
+    for pair in pairs:
+        bound = velocity_damper(pair.d, C.d_i, C.d_s, C.xi)
+        if bound is None or (bound < 0.0 and not np.any(np.abs(pair.a) > _NULL_ROW)):
+            continue
+        fastest = np.minimum(-pair.a * lower, -pair.a * upper).sum()
+        expected.append(max(bound, EASING * fastest))
+    expected = expected[:C.max_rows]
+    zero_in_box = bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
+    for shortcut in {False, zero_in_box}:
+        A, u = np.zeros((C.max_rows, N)), np.zeros(C.max_rows)
+        k = damper_rows(pairs, C, lower, upper, A, u, EASING, zero_in_box=shortcut)
+        assert k == len(expected)
+        np.testing.assert_allclose(u[:k], expected, rtol=0.0, atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)

@@ -20,6 +20,18 @@ the distance ``look_ahead_s`` later, d - look_ahead_s n^T v_Cb,ext (ours): the r
 follow a command with a first-order lag (sim/plant.py), so a damper that starts asking for
 motion only at the distance where an instantaneous response would suffice starts too late.
 
+The rows come from the controller's own kinematics (:mod:`dt2c_drake.control.kinematics`),
+not from a Jacobian per point: a joint's column of the point P's Jacobian is its column of
+the flange origin E's, J_v,j + J_w,j x (p_P - p_E), for the joints that move P's link (zero
+for the others), so with B_J_E = [J_v; J_w] (in {B}, the base-frame convention of qdot)
+
+    n^T J_P = [n; (p_P - p_E) x n]^T B_J_E over the columns of the joints moving P    (C3)
+
+As p_Ca - p_Cb = d n, the 6-vector is the same at Ca and at Cb, so a pair's row is (C3) at
+Cb over the columns that move the link and not the obstacle (for the chassis and the
+ground's carrier, the base's motion common to both points cancels). Cb is placed in {B}
+from the obstacle's planar pose (the base's x, y, yaw; the carrier's x, y; the vehicle's).
+
 The distances and the closest points come from Drake's SceneGraph (signed-distance queries,
 ``ComputeSignedDistancePairwiseClosestPoints`` within d_i, collision filters allowing only
 the pairs below) on the controller's own model (:class:`CollisionModel`): the robot's
@@ -44,10 +56,10 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
-from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from dt2c_drake.control.detectability import eased, velocity_damper
+from dt2c_drake.control.kinematics import KinematicsResult, RobotKinematics
 from dt2c_drake.drake_failure import is_drake_failure
 from dt2c_drake.models import (
     BASE_FRAME,
@@ -107,15 +119,19 @@ class DistancePair:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class _Geometry:
-    """A geometry of the model: its body's frame F, its pose there (R_FG, p_FG), its body's
-    name, its own, and its obstacle's rank in ``_OBSTACLE_RANK`` (0: none)."""
+    """A geometry of the model: its body's name, its own, its obstacle's rank in
+    ``_OBSTACLE_RANK`` (0: none), the robot's velocity columns that move its body (9: 1.0
+    or 0.0; none for the vehicle) and, for an obstacle, which planar pose places its body
+    (``base``: the base's x, y, yaw; ``carrier``: its x and y only; ``vehicle``; else
+    None) and the geometry's pose X_PG in that pose's frame {P} (X_WP = the planar pose's
+    yaw and x, y; X_PG = X_WG at zero positions)."""
 
-    frame: object
-    R_FG: np.ndarray
-    p_FG: np.ndarray
     link: str
     name: str
     rank: int
+    columns: np.ndarray
+    planar: str | None
+    X_PG: tuple[tuple[float, ...], ...]  # its top three rows
 
 
 class CollisionModel:
@@ -164,35 +180,68 @@ class CollisionModel:
                       .AllowBetween(GeometrySet(arm), GeometrySet([*base, self._ground])))
         self._obstacle = {**dict.fromkeys(target, "target"), **dict.fromkeys(base, "base"),
                           self._ground: "ground"}
+        zero = plant.CreateDefaultContext()
+        plant.SetPositions(zero, np.zeros(plant.num_positions()))
+        robot_v = plant.GetJointByName("base_x", self._robot).velocity_start()
+        # the robot's and the vehicle's positions within the plant's, set in one call (each
+        # call notifies every cache entry that depends on q)
+        self._positions = np.zeros(plant.num_positions())
+        self._robot_q, self._target_q = (
+            _contiguous(plant.GetPositionsFromArray(m, np.arange(plant.num_positions())))
+            for m in (self._robot, self._target))
+        columns = {}  # body index -> the robot's velocity columns that move it
+        for joint in plant.GetJointIndices(self._robot):
+            if plant.get_joint(joint).num_velocities():
+                for body in plant.GetBodiesKinematicallyAffectedBy([joint]):
+                    columns.setdefault(body, np.zeros(N))[
+                        plant.get_joint(joint).velocity_start() - robot_v] = 1.0
         self._geometry = {}
         for g in [*near, *arm, *base, *target, self._ground]:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
-            X_FG = inspector.GetPoseInFrame(g)
-            self._geometry[g] = _Geometry(body.body_frame(), X_FG.rotation().matrix(),
-                                          X_FG.translation(), body.name(), inspector.GetName(g),
-                                          _OBSTACLE_RANK.get(self._obstacle.get(g), 0))
-        self._robot_v = slice(plant.GetJointByName("base_x", self._robot).velocity_start(),
-                              plant.GetJointByName("base_x", self._robot).velocity_start() + N)
+            moved_by = columns.get(body.index(), np.zeros(N))
+            planar = (None if g not in self._obstacle else "vehicle" if g in target
+                      else "base" if moved_by[BASE_YAW] else "carrier")
+            X_PG = plant.EvalBodyPoseInWorld(zero, body).GetAsMatrix4() @ (
+                inspector.GetPoseInFrame(g).GetAsMatrix4())
+            self._geometry[g] = _Geometry(body.name(), inspector.GetName(g),
+                                          _OBSTACLE_RANK.get(self._obstacle.get(g), 0),
+                                          moved_by, planar, tuple(map(tuple, X_PG[:3].tolist())))
+        X_WB0 = plant.GetFrameByName(BASE_FRAME, self._robot).CalcPoseInWorld(zero)
+        if not X_WB0.IsNearlyIdentity(1e-12):  # (C3) takes {B} as the base's planar frame
+            raise RuntimeError(f"CollisionModel: {BASE_FRAME} is not at the origin at zero "
+                               f"positions: {X_WB0.GetAsMatrix4().tolist()}")
         self._X_TV = vehicle_in_board(board)
-        self._world = plant.world_frame()
         self._query_port = plant.get_geometry_query_input_port()
+        self._kinematics: RobotKinematics | None = None  # for a state set without one
         self.touching_retries = 0  # queries tried again after Drake's touching-box failure
 
     def set_state(self, q: np.ndarray, X_WT: np.ndarray | None,
-                  vehicle_pose: np.ndarray | None = None) -> None:
+                  vehicle_pose: np.ndarray | None = None,
+                  kin: KinematicsResult | None = None) -> None:
         """The robot at ``q`` (9; plant convention) and the target vehicle where the pose
         estimate ``X_WT`` (4 x 4) puts it (its planar pose: x, y and the yaw of its body), or
-        at ``vehicle_pose`` (its joints' [x, y, yaw]); neither: none."""
-        self.plant.SetPositions(self._plant_context, self._robot, q)
-        yaw = float(q[BASE_YAW])
-        self._cos_sin_yaw = math.cos(yaw), math.sin(yaw)
+        at ``vehicle_pose`` (its joints' [x, y, yaw]); neither: none. ``kin``: the
+        controller's kinematics at ``q`` (its B_J_E gives the rows; None: evaluated when
+        the rows are asked for)."""
         if vehicle_pose is not None:
             target = vehicle_pose
         elif X_WT is None:
             target = [_FAR_M, _FAR_M, 0.0]
         else:
             target = vehicle_measurement(X_WT, self._X_TV)[0]
-        self.plant.SetPositions(self._plant_context, self._target, target)
+        positions = self._positions
+        positions[self._robot_q] = q
+        positions[self._target_q] = target
+        self.plant.SetPositions(self._plant_context, positions)
+        x, y, yaw = q[:3].tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        x_v, y_v, yaw_v = (float(v) for v in target)
+        dx, dy = x_v - x, y_v - y
+        self._kin, self._cos_sin_yaw = kin, (c, s)
+        # each planar frame {P} in {B}: (cos, sin) of its yaw there and its origin's x, y
+        self._planar_in_B = {"base": (1.0, 0.0, 0.0, 0.0), "carrier": (c, -s, 0.0, 0.0),
+                             "vehicle": (math.cos(yaw_v - yaw), math.sin(yaw_v - yaw),
+                                         c * dx + s * dy, c * dy - s * dx)}
 
     def closest(self) -> dict[str, float]:
         """The least signed distance to each obstacle (``target``, ``base``, ``ground``) over
@@ -207,22 +256,37 @@ class CollisionModel:
     def pairs(self, max_distance: float) -> list[DistancePair]:
         """The allowed pairs closer than ``max_distance`` at the state set, each with n, d and
         its row a (d_dot = a qdot for a static obstacle; qdot in the base-frame convention
-        of :mod:`dt2c_drake.control.kinematics`), closest first."""
+        of :mod:`dt2c_drake.control.kinematics`: (C3)), closest first."""
+        found = self._signed_distances(max_distance)
+        if not found:
+            return []
+        kin = self._kin
+        if kin is None:
+            if self._kinematics is None:
+                self._kinematics = RobotKinematics()
+            kin = self._kin = self._kinematics.compute(
+                self.plant.GetPositions(self._plant_context, self._robot))
+        B_J_E = kin.B_J_E
+        ex, ey, ez = kin.X_BE[:3, 3].tolist()
         c, s = self._cos_sin_yaw
         out = []
-        for pair in self._signed_distances(max_distance):
+        for pair in found:
             link, obstacle = self._geometry[pair.id_A], self._geometry[pair.id_B]
             if link.rank > obstacle.rank:  # A is the obstacle
-                link, obstacle, p_link, p_obstacle, n = (
-                    obstacle, link, pair.p_BCb, pair.p_ACa, -pair.nhat_BA_W)
+                link, obstacle, p_GCb, n = obstacle, link, pair.p_ACa, -pair.nhat_BA_W
             else:
-                p_link, p_obstacle, n = pair.p_ACa, pair.p_BCb, pair.nhat_BA_W
-            J = self._point_jacobian(link, p_link)
-            if obstacle.rank != _TARGET_RANK:  # on the robot: it moves with qdot
-                J = J - self._point_jacobian(obstacle, p_obstacle)
-            a = n @ J
-            # plant base rates [xdot, ydot] = R_z(yaw) [v_x^B, v_y^B]
-            a[0], a[1] = c * a[0] + s * a[1], -s * a[0] + c * a[1]
+                p_GCb, n = pair.p_BCb, pair.nhat_BA_W
+            (g00, g01, g02, g03), (g10, g11, g12, g13), (g20, g21, g22, g23) = obstacle.X_PG
+            gx, gy, gz = p_GCb.tolist()
+            px, py = g00 * gx + g01 * gy + g02 * gz + g03, g10 * gx + g11 * gy + g12 * gz + g13
+            cp, sp, tx, ty = self._planar_in_B[obstacle.planar]
+            rx, ry = cp * px - sp * py + tx - ex, sp * px + cp * py + ty - ey
+            rz = g20 * gx + g21 * gy + g22 * gz + g23 - ez  # (C3): p_Cb - p_E, in {B}
+            nx, ny, nz = n.tolist()
+            nx, ny = c * nx + s * ny, c * ny - s * nx
+            a = np.array([nx, ny, nz, ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx]
+                         ) @ B_J_E
+            a *= link.columns - obstacle.columns  # the vehicle moves with none
             out.append(DistancePair(link.link, _OBSTACLES[obstacle.rank], obstacle.name,
                                     pair.distance, a, n))
         out.sort(key=lambda p: p.d)
@@ -293,20 +357,20 @@ class CollisionModel:
                 raise
             return [], exc
 
-    def _point_jacobian(self, geometry: "_Geometry", p_GP: np.ndarray) -> np.ndarray:
-        """The translational Jacobian (3 x 9, plant velocities of the robot) of the point
-        ``p_GP`` of ``geometry``, in {W}."""
-        J = self.plant.CalcJacobianTranslationalVelocity(
-            self._plant_context, JacobianWrtVariable.kV, geometry.frame,
-            geometry.R_FG @ p_GP + geometry.p_FG, self._world, self._world)
-        return J[:, self._robot_v]
+
+def _contiguous(indices: np.ndarray) -> slice:
+    """``indices`` (ascending, consecutive) as a slice."""
+    start = int(indices[0])
+    if not np.array_equal(indices, np.arange(start, start + len(indices))):
+        raise RuntimeError(f"CollisionModel: a model's positions are not contiguous: {indices}")
+    return slice(start, start + len(indices))
 
 
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
                 x_upper: np.ndarray, A: np.ndarray, u: np.ndarray, easing: float,
                 v_obstacle: np.ndarray | None = None,
-                fastest_rate: Callable[[np.ndarray, tuple[str, str]], float | None] | None = None
-                ) -> int:
+                fastest_rate: Callable[[np.ndarray, tuple[str, str]], float | None] | None = None,
+                zero_in_box: bool = False) -> int:
     """(C2) for the ``params.max_rows`` closest ``pairs`` within d_i (a target closing in:
     within d_i ``look_ahead_s`` later) into ``A`` (max_rows x 9) and ``u``; the other rows
     inactive (0 qdot <= 1). ``v_obstacle`` (3): the target's velocity in {W} (None: static).
@@ -318,7 +382,7 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
     can. Without ``fastest_rate``, or if it fails, as vDT²C's dampers
     (``detectability_rows``): a bound the box [x_lower, x_upper] cannot meet is ``eased`` by
     ``easing``. Such a pair that no joint moves at first order gets no row. Returns the
-    rows set."""
+    rows set. ``zero_in_box``: qdot = 0 is in the box (a bound >= 0 then needs no easing)."""
     A.fill(0.0)
     u.fill(_INACTIVE_BOUND)
     k = 0
@@ -339,6 +403,8 @@ def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.
                 if fastest_rate is not None and bound < 0.0 else None)
         if rate is not None:
             u[k] = max(bound, rate)
+        elif bound >= 0.0 and zero_in_box:  # the box's fastest rate is <= 0 <= bound
+            u[k] = bound
         else:
             u[k] = eased(bound, float(np.minimum(A[k] * x_lower, A[k] * x_upper).sum()),
                          easing)

@@ -300,7 +300,7 @@ class WholeBodyQp:
         if self._collision is not None:
             if X_WT_obstacle is None and seen:
                 X_WT_obstacle = kin.X_WC @ X_CT
-            self._collision_rows(q, X_WT_obstacle, v_WT)
+            self._collision_rows(q, X_WT_obstacle, v_WT, kin)
         self.detectability = det
         self._errors = errors
         return weights
@@ -323,12 +323,12 @@ class WholeBodyQp:
         self._rows_changed = self._rows_changed or bool(was_active or self._rows_active)
 
     def _collision_rows(self, q: np.ndarray, X_WT: np.ndarray | None,
-                        v_WT: np.ndarray | None) -> None:
+                        v_WT: np.ndarray | None, kin: KinematicsResult) -> None:
         """(C2): the collision dampers of the pairs within d_i, as rows C x <= u, within the
         box of this step; the target placed from its estimate X_WT (None: none known),
-        moving at ``v_WT`` (None: static)."""
+        moving at ``v_WT`` (None: static); ``kin``: the kinematics at ``q``."""
         params, was_active = self._collision_params, self._collision_active
-        self._collision.set_state(q, X_WT)
+        self._collision.set_state(q, X_WT, kin=kin)
         reach = params.d_i  # a target closing in counts look_ahead_s later (damper_rows)
         if v_WT is not None:
             reach += params.look_ahead_s * math.sqrt(float(v_WT @ v_WT))
@@ -336,7 +336,7 @@ class WholeBodyQp:
         self._collision_active = damper_rows(self.collision_pairs, params, self.x_lower[:N],
                                              self.x_upper[:N], self._A_collision,
                                              self._u_collision, self._easing, v_WT,
-                                             self._fastest)
+                                             self._fastest, self._zero_in_box)
         self.collision_steps += bool(self._collision_active)
         self._rows_changed = self._rows_changed or bool(was_active or self._collision_active)
 
