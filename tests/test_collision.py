@@ -156,12 +156,11 @@ def test_the_rows_are_the_closest_points_rates(seed, gap):
 
 def _drake_row(q: np.ndarray, pair: DistancePair) -> np.ndarray:
     """n^T (J_Ca - J_Cb) from Drake's translational Jacobians of the pair's closest points (the
-    obstacle's only where it is on the robot), its base columns turned into the base-frame
-    convention: the rows' reference, independent of (C3)."""
+    obstacle's only where it is on the robot), along each entry of qdot (base-frame
+    convention, :func:`_joint_direction`): the rows' reference, independent of (C3)."""
     plant, context, world = MODEL.plant, MODEL._plant_context, MODEL.plant.world_frame()
-    robot = plant.GetModelInstanceByName("rb_kairos_ur5e")
-    columns = slice(plant.GetJointByName("base_x", robot).velocity_start(),
-                    plant.GetJointByName("base_x", robot).velocity_start() + N)
+    start = plant.GetJointByName("base_x", MODEL._robot).velocity_start()
+    columns = slice(start, start + N)
 
     def jacobian(body: str, p_W: np.ndarray) -> np.ndarray:
         return plant.CalcJacobianTranslationalVelocity(
@@ -172,10 +171,7 @@ def _drake_row(q: np.ndarray, pair: DistancePair) -> np.ndarray:
     J = jacobian(pair.link, p_WCa)
     if pair.obstacle in _CARRIERS:
         J = J - jacobian(_CARRIERS[pair.obstacle], p_WCb)
-    row = pair.n @ J
-    c, s = math.cos(q[2]), math.sin(q[2])
-    row[0], row[1] = c * row[0] + s * row[1], -s * row[0] + c * row[1]
-    return row
+    return np.array([pair.n @ J @ _joint_direction(q, i) for i in range(N)])
 
 
 def _any_state(seed: int) -> tuple[np.ndarray, np.ndarray]:

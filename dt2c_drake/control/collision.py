@@ -187,7 +187,7 @@ class CollisionModel:
         # call notifies every cache entry that depends on q)
         self._positions = np.zeros(plant.num_positions())
         self._robot_q, self._target_q = (
-            _contiguous(plant.GetPositionsFromArray(m, np.arange(plant.num_positions())))
+            plant.GetPositionsFromArray(m, np.arange(plant.num_positions())).astype(np.intp)
             for m in (self._robot, self._target))
         columns = {}  # body index -> the robot's velocity columns that move it
         for joint in plant.GetJointIndices(self._robot):
@@ -206,6 +206,12 @@ class CollisionModel:
             self._geometry[g] = _Geometry(body.name(), inspector.GetName(g),
                                           _OBSTACLE_RANK.get(self._obstacle.get(g), 0),
                                           moved_by, planar, tuple(map(tuple, X_PG[:3].tolist())))
+        # each allowed pair's row columns: those that move the link and not the obstacle
+        self._row_columns = {
+            (link.name, link.link, obstacle.name): link.columns - obstacle.columns
+            for link, obstacle in ((self._geometry[a], self._geometry[b]) for a, b in (
+                *((a, b) for a in near for b in target),
+                *((a, b) for a in arm for b in [*base, self._ground])))}
         X_WB0 = plant.GetFrameByName(BASE_FRAME, self._robot).CalcPoseInWorld(zero)
         if not X_WB0.IsNearlyIdentity(1e-12):  # (C3) takes {B} as the base's planar frame
             raise RuntimeError(f"CollisionModel: {BASE_FRAME} is not at the origin at zero "
@@ -286,7 +292,7 @@ class CollisionModel:
             nx, ny = c * nx + s * ny, c * ny - s * nx
             a = np.array([nx, ny, nz, ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx]
                          ) @ B_J_E
-            a *= link.columns - obstacle.columns  # the vehicle moves with none
+            a *= self._row_columns[link.name, link.link, obstacle.name]
             out.append(DistancePair(link.link, _OBSTACLES[obstacle.rank], obstacle.name,
                                     pair.distance, a, n))
         out.sort(key=lambda p: p.d)
@@ -356,14 +362,6 @@ class CollisionModel:
             if not is_drake_failure(exc):
                 raise
             return [], exc
-
-
-def _contiguous(indices: np.ndarray) -> slice:
-    """``indices`` (ascending, consecutive) as a slice."""
-    start = int(indices[0])
-    if not np.array_equal(indices, np.arange(start, start + len(indices))):
-        raise RuntimeError(f"CollisionModel: a model's positions are not contiguous: {indices}")
-    return slice(start, start + len(indices))
 
 
 def damper_rows(pairs: list[DistancePair], params: CollisionParams, x_lower: np.ndarray,
