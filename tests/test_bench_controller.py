@@ -2,6 +2,9 @@
 
 import json
 
+import pytest
+
+from dt2c_drake.bench import controller as bench_controller
 from dt2c_drake.bench.controller import run
 from dt2c_drake.cli import main as dt2c
 from dt2c_drake.control.policies import CONTROLLERS
@@ -44,3 +47,32 @@ def test_a_target_closing_in_makes_the_dampers_ask_for_motion_away():
     assert answered == r["fastest_rate_lps"]
     assert r["rate_lps_kept"] > r["rate_lps_missed"]
     assert r["guard_median_us"] > 0.0 and r["rows_active_p99_us"] > 0.0
+
+
+def test_the_repeats_alternate_the_controllers_and_keep_every_run(tmp_path, monkeypatch,
+                                                                  capsys):
+    """``--collision --repeats K``: the near-board case K times per controller, one
+    controller after another in each round (the host's drift spread over all), each run's
+    figures kept with their median printed."""
+    calls = []
+
+    def recorded(controller, steps, **kwargs):
+        calls.append((controller, kwargs.get("collision", False),
+                      kwargs.get("closing", False)))
+        return run(controller, steps, **kwargs)
+
+    monkeypatch.setattr(bench_controller, "run", recorded)
+    out = tmp_path / "controller.json"
+    assert dt2c(["bench", "controller", "--steps", "50", "--collision", "--repeats", "3",
+                 "--json", str(out)]) == 0
+    near_board = [c for c, collision, closing in calls if collision and not closing]
+    assert near_board == [*CONTROLLERS, *CONTROLLERS, *CONTROLLERS]
+    results = json.loads(out.read_text())
+    for controller in CONTROLLERS:
+        repeats = results[f"{controller}+collision"]["repeats"]
+        assert set(repeats) == {"rows_active_median_us", "rows_active_p99_us",
+                                "rows_active_p99_cpu_us"}
+        assert all(len(v) == 3 for v in repeats.values())
+    assert "3 runs per controller (alternated)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        dt2c(["bench", "controller", "--repeats", "0"])

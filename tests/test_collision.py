@@ -92,7 +92,7 @@ def _joint_direction(q: np.ndarray, i: int) -> np.ndarray:
 def _witness(pair: DistancePair) -> tuple[np.ndarray, np.ndarray]:
     """The pair's closest points (p_WCa on the link, p_WCb on the obstacle) at the state set,
     from SceneGraph's query."""
-    query = MODEL._query_port.Eval(MODEL._plant_context)
+    query = MODEL.plant.get_geometry_query_input_port().Eval(MODEL._plant_context)
     for raw in MODEL._signed_distances(1.0):
         A, B = MODEL._geometry[raw.id_A], MODEL._geometry[raw.id_B]
         if pair.part not in (A.name, B.name) or pair.link not in (A.link, B.link):

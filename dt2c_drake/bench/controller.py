@@ -20,7 +20,10 @@ distance: the steps with a damper active are counted. Then once more with the ta
 closing in: after ``_CLOSING_AFTER_S`` still, it drives straight at the robot at
 ``_CLOSING_SPEED`` (its velocity handed to the dampers), so that the dampers ask for motion
 away and each such row's fastest rate is an LP (the guard's steps of a run,
-docs/collision.md): those steps are counted and timed apart.
+docs/collision.md): those steps are counted and timed apart. ``--repeats K`` runs the
+near-board case K times per controller, the controllers alternated, and prints the median
+and range of its figures over the steps with a row active: a shared host's speed drifts
+from one run to the next by more than the changes these figures are meant to show.
 """
 
 import argparse
@@ -212,10 +215,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="how an unreachable reference is scaled (WholeBodyQp)")
     parser.add_argument("--collision", action="store_true",
                         help="each controller also with the collision dampers, near the board")
+    parser.add_argument("--repeats", type=int, default=1, metavar="K",
+                        help="with --collision: the near-board case K times per controller, "
+                             "the controllers alternated, and the median and range of its "
+                             "figures over the steps with a damper's row active (a shared "
+                             "host's state drifts between runs)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error("--steps must be >= 1")
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
     results = {}
     print(f"{args.steps} steps per controller, load average {os.getloadavg()[0]:.2f} "
           f"on {os.cpu_count()} cores (the machine is shared: figures include that load)")
@@ -270,7 +280,34 @@ def main(argv: list[str] | None = None) -> int:
         print(f"      reference-factor LPs answered at the last optimum's vertex / after pivots"
               f" / by ProxQP: {r['scale_lps_kept']:.0f} / {r['scale_lps_pivoted']:.0f} / "
               f"{r['scale_lps_missed']:.0f}")
+    if args.collision and args.repeats > 1:
+        _repeat_near_board(results, args.steps, args.repeats, args.reference_scaling)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
     return 0
+
+
+_REPEATED = ("rows_active_median_us", "rows_active_p99_us", "rows_active_p99_cpu_us")
+
+
+def _repeat_near_board(results: dict, steps: int, repeats: int, reference_scaling: str
+                       ) -> None:
+    """The near-board collision case ``repeats`` times per controller (its first run is the
+    one already in ``results``), the controllers alternated so that the host's drift falls
+    on all alike; prints and stores (``results[...]["repeats"]``) each figure of
+    :data:`_REPEATED` per run, with the median and range."""
+    runs = {c: [results[f"{c}+collision"]] for c in CONTROLLERS}
+    for _ in range(repeats - 1):
+        for controller in CONTROLLERS:
+            runs[controller].append(run(controller, steps, reference_scaling=reference_scaling,
+                                        collision=True))
+    print(f"the collision dampers, {_NEAR_STANDOFF_M} m from the board, {repeats} runs per "
+          "controller (alternated), over the steps with a damper's row active: median "
+          "(range) of the runs")
+    for controller, rs in runs.items():
+        figures = {key: [r[key] for r in rs] for key in _REPEATED}
+        results[f"{controller}+collision"]["repeats"] = figures
+        print(f"{controller:5s} " + "  ".join(
+            f"{key.removeprefix('rows_active_')} {np.median(v):.1f} ({min(v):.1f}-{max(v):.1f})"
+            for key, v in figures.items()))

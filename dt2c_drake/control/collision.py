@@ -45,6 +45,7 @@ the ground, a box under the robot that moves with the base's x and y (never yawi
 import dataclasses
 import logging
 import math
+import operator
 from collections.abc import Callable
 
 import numpy as np
@@ -134,6 +135,22 @@ class _Geometry:
     X_PG: tuple[tuple[float, ...], ...]  # its top three rows
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class _AllowedPair:
+    """An allowed pair as SceneGraph reports it: whether its geometry A is the robot link's,
+    the link's name, the obstacle's kind (``target``, ``base`` or ``ground``) and geometry,
+    and the pair's row columns (9: those that move the link and not the obstacle, 1.0)."""
+
+    link_is_A: bool
+    link: str
+    kind: str
+    obstacle: _Geometry
+    columns: np.ndarray
+
+
+_by_distance = operator.attrgetter("d")
+
+
 class CollisionModel:
     """The controller's collision model (module docstring): :meth:`set_state` places the
     robot at q (9: the plant's base x, y, yaw in {W}, then the arm) and the target vehicle
@@ -206,18 +223,23 @@ class CollisionModel:
             self._geometry[g] = _Geometry(body.name(), inspector.GetName(g),
                                           _OBSTACLE_RANK.get(self._obstacle.get(g), 0),
                                           moved_by, planar, tuple(map(tuple, X_PG[:3].tolist())))
-        # each allowed pair's row columns: those that move the link and not the obstacle
-        self._row_columns = {
-            (link.name, link.link, obstacle.name): link.columns - obstacle.columns
-            for link, obstacle in ((self._geometry[a], self._geometry[b]) for a, b in (
-                *((a, b) for a in near for b in target),
-                *((a, b) for a in arm for b in [*base, self._ground])))}
+        # each allowed pair, in either order of its geometries' ids: its link and obstacle
+        self._allowed = {}
+        for a, b in (*((a, b) for a in near for b in target),
+                     *((a, b) for a in arm for b in [*base, self._ground])):
+            link, obstacle = self._geometry[a], self._geometry[b]
+            for first, second, link_is_A in ((a, b, True), (b, a, False)):
+                self._allowed[first.get_value(), second.get_value()] = _AllowedPair(
+                    link_is_A, link.link, _OBSTACLES[obstacle.rank], obstacle,
+                    link.columns - obstacle.columns)
         X_WB0 = plant.GetFrameByName(BASE_FRAME, self._robot).CalcPoseInWorld(zero)
         if not X_WB0.IsNearlyIdentity(1e-12):  # (C3) takes {B} as the base's planar frame
             raise RuntimeError(f"CollisionModel: {BASE_FRAME} is not at the origin at zero "
                                f"positions: {X_WB0.GetAsMatrix4().tolist()}")
         self._X_TV = vehicle_in_board(board)
-        self._query_port = plant.get_geometry_query_input_port()
+        # SceneGraph's query object is live (each query updates the poses from the context's
+        # positions): evaluated once, not per query
+        self._query = plant.get_geometry_query_input_port().Eval(self._plant_context)
         self._kinematics: RobotKinematics | None = None  # for a state set without one
         self.touching_retries = 0  # queries tried again after Drake's touching-box failure
 
@@ -241,7 +263,7 @@ class CollisionModel:
         self.plant.SetPositions(self._plant_context, positions)
         x, y, yaw = q[:3].tolist()
         c, s = math.cos(yaw), math.sin(yaw)
-        x_v, y_v, yaw_v = (float(v) for v in target)
+        x_v, y_v, yaw_v = target.tolist() if isinstance(target, np.ndarray) else target
         dx, dy = x_v - x, y_v - y
         self._kin, self._cos_sin_yaw = kin, (c, s)
         # each planar frame {P} in {B}: (cos, sin) of its yaw there and its origin's x, y
@@ -277,11 +299,12 @@ class CollisionModel:
         c, s = self._cos_sin_yaw
         out = []
         for pair in found:
-            link, obstacle = self._geometry[pair.id_A], self._geometry[pair.id_B]
-            if link.rank > obstacle.rank:  # A is the obstacle
-                link, obstacle, p_GCb, n = obstacle, link, pair.p_ACa, -pair.nhat_BA_W
-            else:
+            allowed = self._allowed[pair.id_A.get_value(), pair.id_B.get_value()]
+            if allowed.link_is_A:
                 p_GCb, n = pair.p_BCb, pair.nhat_BA_W
+            else:  # A is the obstacle
+                p_GCb, n = pair.p_ACa, -pair.nhat_BA_W
+            obstacle = allowed.obstacle
             (g00, g01, g02, g03), (g10, g11, g12, g13), (g20, g21, g22, g23) = obstacle.X_PG
             gx, gy, gz = p_GCb.tolist()
             px, py = g00 * gx + g01 * gy + g02 * gz + g03, g10 * gx + g11 * gy + g12 * gz + g13
@@ -292,10 +315,11 @@ class CollisionModel:
             nx, ny = c * nx + s * ny, c * ny - s * nx
             a = np.array([nx, ny, nz, ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx]
                          ) @ B_J_E
-            a *= self._row_columns[link.name, link.link, obstacle.name]
-            out.append(DistancePair(link.link, _OBSTACLES[obstacle.rank], obstacle.name,
-                                    pair.distance, a, n))
-        out.sort(key=lambda p: p.d)
+            a *= allowed.columns
+            out.append(DistancePair(allowed.link, allowed.kind, obstacle.name, pair.distance, a,
+                                    n))
+        if len(out) > 1:
+            out.sort(key=_by_distance)
         return out
 
     def back_off(self, q: np.ndarray, X_WT: np.ndarray, direction: np.ndarray, travel: float,
@@ -355,9 +379,8 @@ class CollisionModel:
 
     def _try_query(self, max_distance: float) -> tuple[list, SystemExit | None]:
         """The query's pairs, or Drake's failed check (:mod:`dt2c_drake.drake_failure`)."""
-        query = self._query_port.Eval(self._plant_context)
         try:
-            return query.ComputeSignedDistancePairwiseClosestPoints(max_distance), None
+            return self._query.ComputeSignedDistancePairwiseClosestPoints(max_distance), None
         except SystemExit as exc:
             if not is_drake_failure(exc):
                 raise
