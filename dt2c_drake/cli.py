@@ -34,6 +34,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "vision"): ("bench.vision", "detector accuracy, detector and render time"),
     ("bench", "plant"): ("bench.plant", "measured step responses of the simulated robot"),
     ("bench", "speed"): ("bench.speed", "real-time factor of repeated runs: median and range"),
+    ("bench", "instructions"): ("bench.instructions", "instructions per controller step, "
+                                "counted by callgrind (needs valgrind)"),
     ("plot", "visibility"): ("commands.plot_visibility", "bearing, viewing angle, markers and the "
                              "reference's scale of runs against time"),
     ("plot", "gains"): ("commands.plot_gains",

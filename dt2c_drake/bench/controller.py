@@ -30,6 +30,7 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.math import RotationMatrix
@@ -93,10 +94,14 @@ def _closing_path(X_WT0: np.ndarray, t: float, direction: np.ndarray
 
 
 def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "exact",
-        collision: bool = False, closing: bool = False) -> dict[str, float]:
+        collision: bool = False, closing: bool = False,
+        collect: Callable[[], None] | None = None, collect_steps: range = range(0)
+        ) -> dict[str, float]:
     """Runs ``steps`` timed controller steps (after a short warm-up) on the closed loop;
     ``collision``: with the collision dampers and the near goal; ``closing`` (with
-    ``collision``): the target then drives at the robot (module docstring)."""
+    ``collision``): the target then drives at the robot (module docstring). ``collect``:
+    called right before and right after each step of ``collect_steps`` (indices of the timed
+    steps; an instruction count's toggle, :mod:`dt2c_drake.bench.instructions`)."""
     P = paper_params()
     X_TCstar = P.frames.X_TCstar()
     if collision:
@@ -148,8 +153,13 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         B_v_E = camera_to_flange_in_base(
             command.C_v_C, command.C_omega_C, kin.X_BC[:3, :3], C_t_E)
         lps = qp.fastest_rate_lps
+        counted = collect is not None and k in collect_steps
         c0, t0 = time.thread_time(), time.perf_counter()
+        if counted:
+            collect()
         solution = qp.step(q, B_v_E, X_CT, v_WT=v_WT)
+        if counted:
+            collect()
         t1, c1 = time.perf_counter(), time.thread_time()
         if k >= 0:
             guard[k] = qp.fastest_rate_lps > lps
@@ -201,6 +211,9 @@ def run(controller: str, steps: int, seed: int = 0, reference_scaling: str = "ex
         # how the LPs were answered: at the last optimum's vertex, after pivots, by ProxQP
         **{f"{lp}_lps_{how}": float(n) for lp, counts in lps.items()
            for how, n in counts.items()},
+        # the steps of collect_steps with a collision damper's row active
+        "collected_rows_active_steps": float(rows[[k for k in collect_steps
+                                                   if 0 <= k < steps]].sum()),
         "rss_growth_mb": rss_end - rss_start,
         "rss_growth_second_half_mb": rss_end - rss_half,  # 0: no growth per step
         "final_distance_C_Cstar_m": float(np.linalg.norm(C_t_Cstar)),
