@@ -34,8 +34,9 @@ def test_the_total_is_read_from_callgrinds_summary_line(tmp_path):
                     or not Path("/usr/include/valgrind/callgrind.h").exists(),
                     reason="needs valgrind, its headers and a C compiler")
 def test_a_count_under_callgrind_is_of_the_steps_alone(tmp_path):
-    """Under callgrind: three controller steps without the dampers count some 10^5 to 10^6
-    instructions each; the whole program, startup included, would count about 10^10."""
+    """Under callgrind: three controller steps without the dampers count between 10^5 and a
+    few 10^6 instructions each; the whole program, startup included, would count about
+    10^10."""
     out = tmp_path / "count.json"
     assert dt2c(["bench", "instructions", "--no-collision", "--first", "0", "--count", "3",
                  "--json", str(out)]) == 0

@@ -9,7 +9,7 @@ Drake, ProxQP), printed per step. By default with the collision dampers, near th
 (``dt2c bench controller --collision``'s case; ``--closing``: the target then closing in;
 ``--no-collision``: without them). ``PYTHONHASHSEED=0``, so that two runs of one code
 count the same. Collection is toggled by callgrind's client requests, through a C shim of
-three functions compiled at first use (needs ``cc`` and valgrind's headers) into
+two functions compiled at first use (needs ``cc`` and valgrind's headers) into
 ``~/.cache/dt2c_drake``.
 """
 
@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from dt2c_drake.bench.controller import run
@@ -30,7 +31,6 @@ from dt2c_drake.control.policies import CONTROLLERS
 _SHIM = """#include <valgrind/callgrind.h>
 void dt2c_toggle_collect(void) { CALLGRIND_TOGGLE_COLLECT; }
 void dt2c_start_instrumentation(void) { CALLGRIND_START_INSTRUMENTATION; }
-int dt2c_running_on_valgrind(void) { return RUNNING_ON_VALGRIND; }
 """
 _RESULT = "dt2c-bench-instructions: "  # the counted child's result line on stdout
 
@@ -59,19 +59,21 @@ def shim() -> ctypes.CDLL:
 
 
 def count(controller: str, first: int, steps: int, collision: bool = True,
-          closing: bool = False, toggle=None) -> dict[str, float]:
+          closing: bool = False, toggle: Callable[[], None] | None = None
+          ) -> dict[str, float]:
     """Runs the benchmark's loop to timed step ``first + steps`` with ``toggle`` called
     around each of the steps [first, first + steps) (None: the shim's collection toggle,
     instrumentation started at the first of them); returns how many of them had a collision
     damper's row active."""
     if toggle is None:
         library = shim()
-        started = []
+        started = False
 
         def toggle() -> None:
-            if not started:
+            nonlocal started
+            if not started:  # instrumented only from the first counted step on: faster
                 library.dt2c_start_instrumentation()
-                started.append(True)
+                started = True
             library.dt2c_toggle_collect()
 
     r = run(controller, first + steps, collision=collision, closing=closing, collect=toggle,
